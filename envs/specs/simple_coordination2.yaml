@@ -1,0 +1,42 @@
+# STL specification of MPE Simple Coordination II (paper, "MPE Testbed"): agent i visits its own
+# first-stage landmark, then covers its own second-stage landmark, without collisions.
+# Signals are per-agent arrays [n_agents, steps]; one env step per sample; episodes are 25 steps,
+# so the 25-step window is the whole episode so far. Weights and constants are ours.
+name: simple_coordination2
+description: Paired agents and landmarks, two stages, no collisions.
+window: 25
+bias: 0.0
+constants:
+  H: 24             # the paper's T over a 25-step episode
+  eps_1: 0.1        # "visited" radius, first stage [world units]
+  eps_2: 0.1        # "covered" radius, second stage
+  D_safe: 0.3       # the least centre distance between agents (two agent radii of 0.15)
+signals:
+  dist_first: distance from agent i to its first-stage landmark
+  dist_second: distance from agent i to its second-stage landmark
+  visited_first: 1 once agent i's first-stage landmark has been visited in this episode, else 0
+  dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
+formulas:
+  # phi_i1: eventually visit the first-stage landmark.
+  - name: visit_first
+    role: task
+    weight: 1.0
+    formula: eventually[0, H] (dist_first <= eps_1)
+  # phi_i2: eventually stay at the second-stage landmark (the paper's F G[0,T]; G runs to the end
+  # of the window).
+  - name: cover_second
+    role: task
+    weight: 1.0
+    formula: eventually[0, H] always[0, H] (dist_second <= eps_2)
+  # Requirement (4), stated in the paper's text only: no second-stage landmark before the first.
+  - name: first_before_second
+    role: task
+    weight: 1.0
+    clip: 1.0
+    formula: always[0, H] ((dist_second <= eps_2) -> (visited_first >= 0.5))
+  # phi_i3: keep the safe distance to every other agent.
+  - name: no_collision
+    role: safety
+    weight: 1.0
+    clip: 1.0
+    formula: always[0, H] (dist_nearest_agent >= D_safe)

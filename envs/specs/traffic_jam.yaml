@@ -1,0 +1,62 @@
+# STL specification of Traffic-jam and Traffic-jam Expansion (paper, "Case Study", eq. phi_i1..i4).
+# One trace per agent: signals are per-agent arrays [n_agents, steps]; envs.traffic_jam computes
+# them from its scene snapshot (stl_signals), the shield evaluates the same ones on predictions.
+# Time is in env steps. Weights, clips and constants are ours: the paper does not print them.
+name: traffic_jam
+description: >
+  Autonomous vehicles pass broken-down vehicles through the one open lane, keep a safe distance
+  from the leading vehicles in their own and neighbouring lanes, reach their destinations, stop
+  before the narrow road and are not blocked there for T_max steps or more.
+window: 25          # L: the reward reads the last 25 steps
+bias: 0.0           # b
+constants:
+  H: 24             # the paper's T - 1 over a 25-step window
+  eps_1: 1.0        # safe margin [m] (phi_i1)
+  a_brake: 5.0      # the ego's braking limit a_il [m/s^2]
+  eps_2: 5.0        # arrival radius [m] (phi_i2)
+  L_road: 15.0      # "near the narrow road": distance to p_road below this [m] (phi_i3, phi_i4)
+  tau: 10           # steps within which a vehicle near the narrow road must stop (phi_i3)
+  v_stop: 0.0       # "stopped": speed at or below this [m/s] (the paper: v <= 0)
+  T_max: 20         # the longest allowed wait before the narrow road [steps] (phi_i4)
+signals:
+  speed: the ego's speed [m/s]
+  dist_front: distance between the outlines of the ego and the nearest vehicle ahead in its lane [m], +inf if none
+  speed_front: that vehicle's speed [m/s] (any finite value if none)
+  dist_left_front: the same for the nearest vehicle ahead in the lane to the left [m], +inf if none or no lane
+  speed_left_front: its speed [m/s]
+  dist_right_front: the same in the lane to the right [m], +inf if none or no lane
+  speed_right_front: its speed [m/s]
+  dist_dest: distance from the ego to its destination p_i,dest [m]
+  dist_road: distance from the ego to the narrow-road point p_road [m]
+  wait: steps the ego has been blocked (stopped) in front of the narrow road, t_wait [steps]
+formulas:
+  # phi_i1. The paper subtracts (v_j - v_i)^2 / (2 a_il); we subtract the square of the closing
+  # speed max(v_i - v_j, 0): the same whenever the ego is faster, and no penalty for a leader that
+  # drives away. One conjunct per lane; each becomes a barrier h - eps_1 of the shield.
+  - name: safe_distance
+    role: safety
+    weight: 1.0
+    clip: 10.0
+    formula: >
+      always[0, H] (
+        (dist_front - max(speed - speed_front, 0) ** 2 / (2 * a_brake) >= eps_1)
+        and (dist_left_front - max(speed - speed_left_front, 0) ** 2 / (2 * a_brake) >= eps_1)
+        and (dist_right_front - max(speed - speed_right_front, 0) ** 2 / (2 * a_brake) >= eps_1)
+      )
+  # phi_i2: eventually reach the destination.
+  - name: reach_destination
+    role: task
+    weight: 0.1
+    formula: eventually[0, H] (dist_dest <= eps_2)
+  # phi_i3: near the narrow road, stop within tau steps.
+  - name: stop_before_narrow_road
+    role: task
+    weight: 1.0
+    clip: 5.0
+    formula: always[0, H] (not (dist_road <= L_road) or eventually[0, tau] (speed <= v_stop))
+  # phi_i4: near the narrow road, the wait stays below T_max.
+  - name: bounded_wait
+    role: task
+    weight: 1.0
+    clip: 5.0
+    formula: always[0, H] (not (dist_road <= L_road) or (wait < T_max))

@@ -1,0 +1,71 @@
+"""The public formula object: parsed text plus its compiled robustness evaluators."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import semantics, syntax
+from .errors import STLError
+from .parser import parse_node
+
+
+class Formula:
+    """An STL formula over named signals (semantics: :mod:`stlmarl.stl.semantics`).
+
+    Signals are arrays ``[..., T]`` (time last, any leading batch axes, broadcast together).
+    """
+
+    __slots__ = ("_at_fn", "_signal_fn", "node", "signals", "text")
+
+    def __init__(self, node: syntax.Node, text: str | None = None):
+        self.node = node
+        self.text = syntax.to_text(node) if text is None else text
+        #: the names of the signals the formula reads
+        self.signals: frozenset[str] = syntax.signal_names(node)
+        self._signal_fn = semantics.compile_formula(node)
+        self._at_fn = semantics.compile_at(node)
+
+    def trace(self, signals: Mapping[str, ArrayLike]) -> semantics.Trace:
+        """Validate and convert ``signals`` for this formula (raises :class:`STLError`)."""
+        return semantics.prepare_trace(signals, self.signals)
+
+    def robustness_signal(self, signals: Mapping[str, ArrayLike] | semantics.Trace) -> np.ndarray:
+        """Robustness at every time step: shape ``[..., T]``, float64."""
+        trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
+        with np.errstate(all="ignore"):
+            # results are fresh arrays, except read-only broadcasts of constants: copy those
+            return np.require(self._signal_fn(trace), np.float64, ["W"])
+
+    def robustness(self, signals: Mapping[str, ArrayLike] | semantics.Trace, t: int = 0) -> np.ndarray:
+        """Robustness at time step ``t`` (``0 <= t < T``): shape ``[...]``, float64."""
+        trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
+            raise STLError(f"time index t must be an integer, got {t!r}")
+        if not 0 <= t < trace.length:
+            raise STLError(f"time index t={t} is outside the trace (T={trace.length})")
+        with np.errstate(all="ignore"):
+            return np.require(self._at_fn(trace, int(t)), np.float64, ["W"])
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Formula) and other.node == self.node
+
+    def __hash__(self) -> int:
+        return hash(self.node)
+
+    def __str__(self) -> str:
+        return syntax.to_text(self.node)
+
+    def __repr__(self) -> str:
+        return f"Formula({self.text!r})"
+
+
+def parse(text: str, constants: Mapping[str, float] | None = None) -> Formula:
+    """Parse STL ``text``; names found in ``constants`` are constants, all others signals.
+
+    Raises :class:`STLSyntaxError` (with ``line``/``column``) for malformed text and
+    :class:`STLError` for bad constants.
+    """
+    return Formula(parse_node(text, constants), text)

@@ -1,0 +1,354 @@
+"""Quantitative (robustness) semantics of STL over discrete-time partial traces.
+
+Conventions (rtamt's discrete-time offline semantics, so rtamt serves as the test oracle):
+
+* A trace is a mapping ``signal name -> array [..., T]``: time is the last axis, one sample per
+  step, any leading batch axes; all signals broadcast together (numpy rules). The trace has
+  ``n = T`` samples, times ``0 .. n-1``.
+* ``lhs >= rhs`` and ``lhs > rhs`` have robustness ``lhs - rhs``; ``lhs <= rhs`` and ``lhs < rhs``
+  have ``rhs - lhs`` (strict and non-strict comparisons coincide). ``true`` is ``+inf``,
+  ``false`` is ``-inf``; ``not`` negates; ``and``/``or`` are min/max; ``a -> b`` is
+  ``max(-a, b)``.
+* ``G[a,b] phi`` at ``t`` is the min of ``phi`` over ``[t+a, min(t+b, n-1)]`` and ``+inf`` if that
+  window is empty (``t+a > n-1``); ``F[a,b]`` is the max, ``-inf`` when empty. A missing upper
+  bound (``hi is None``, written ``inf`` or no interval at all) runs to the end of the trace.
+* ``phi U[a,b] psi`` at ``t`` is the max over ``s`` in ``[t+a, min(t+b, n-1)]`` of
+  ``min(psi(s), min of phi over [t, s-1])``: ``phi`` must hold on the half-open ``[t, s)``; with
+  ``s = t`` (``a = 0``) only ``psi(t)`` counts. ``-inf`` when no ``s`` exists.
+* ``+inf``/``-inf`` signal values are legal and follow min/max. NaN is never legal: a NaN input
+  signal, or a predicate whose arithmetic gives NaN (``0/0``, ``inf - inf``, ``sqrt(-1)``), raises
+  :class:`STLError`.
+
+Cost: predicates and boolean operators are one numpy operation per node; bounded ``G``/``F`` use
+a sliding-window min/max vectorized over the batch (doubling for windows up to
+``DOUBLING_MAX_WIDTH`` steps, scipy's O(n) ``minimum_filter1d``/``maximum_filter1d`` beyond),
+unbounded ones a cumulative min/max; unbounded
+``U`` is an associative scan (O(n log n), ``log2 n`` vector steps), bounded ``U[a,b]`` a loop
+over the ``b + 1`` offsets of the window. Nothing loops over samples or batch entries in Python.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+from . import syntax as s
+from .errors import STLError
+
+INF = float("inf")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Validated input signals: float64 arrays that broadcast to ``shape`` (``[..., T]``)."""
+
+    arrays: Mapping[str, np.ndarray]
+    shape: tuple[int, ...]
+
+    @property
+    def length(self) -> int:
+        return self.shape[-1]
+
+
+def prepare_trace(signals: Mapping[str, object], names: Iterable[str]) -> Trace:
+    """Check and convert the signals a formula reads; every problem is an :class:`STLError`.
+
+    ``names`` are the signals that must be present. A formula that reads no signal takes its
+    shape from all given signals.
+    """
+    if not isinstance(signals, Mapping):
+        raise STLError(f"signals must be a mapping name -> array [..., T], got {type(signals).__name__}")
+    names = sorted(names)
+    missing = [n for n in names if n not in signals]
+    if missing:
+        raise STLError(
+            f"missing signal(s) {', '.join(map(repr, missing))}; the formula reads "
+            f"{', '.join(names)}; given signals: {', '.join(map(str, sorted(signals))) or 'none'}"
+        )
+    arrays: dict[str, np.ndarray] = {}
+    for name in names:
+        try:
+            value = np.asarray(signals[name], dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise STLError(f"signal {name!r} is not a numeric array: {exc}") from None
+        if value.ndim == 0:
+            raise STLError(f"signal {name!r} is a scalar; signals have shape [..., T] (time last)")
+        if np.isnan(value).any():
+            where = tuple(int(i) for i in np.argwhere(np.isnan(value))[0])
+            raise STLError(f"signal {name!r} contains NaN (first at index {where})")
+        arrays[name] = value
+    shapes = {n: a.shape for n, a in arrays.items()}
+    if not arrays:
+        shapes = {n: np.shape(v) for n, v in signals.items()}
+        if not shapes:
+            raise STLError("the formula reads no signal: pass at least one signal to fix the trace length")
+    distinct = set(shapes.values())
+    try:
+        shape = distinct.pop() if len(distinct) == 1 else tuple(np.broadcast_shapes(*distinct))
+    except ValueError:
+        detail = ", ".join(f"{n}: {list(sh)}" for n, sh in shapes.items())
+        raise STLError(f"signal shapes do not broadcast together ({detail})") from None
+    if len(shape) == 0 or shape[-1] == 0:
+        raise STLError(f"the trace is empty: signals broadcast to shape {list(shape)}, need [..., T>=1]")
+    return Trace(arrays, shape)
+
+
+# ----------------------------------------------------------------------------- expressions
+
+ExprFn = Callable[[Trace], "np.ndarray | float"]
+FormulaFn = Callable[[Trace], np.ndarray]
+AtFn = Callable[[Trace, int], np.ndarray]
+
+_BINARY = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "**": np.power}
+_CALLS = {"abs": np.abs, "sqrt": np.sqrt}
+
+
+def compile_expr(expr: s.Expr) -> ExprFn:
+    """A function of the trace computing ``expr``; constant sub-expressions are folded."""
+    match expr:
+        case s.Number(value=v) | s.Constant(value=v):
+            return lambda trace, v=float(v): v
+        case s.Signal(name=name):
+            return lambda trace: trace.arrays[name]
+        case s.Neg(operand=e):
+            fn = compile_expr(e)
+            return _fold(lambda trace: np.negative(fn(trace)), e)
+        case s.BinOp(op="**", left=a, right=s.Number(value=2.0)):
+            fa = compile_expr(a)  # np.square: 3x faster than np.power, and exact
+            return _fold(lambda trace: np.square(fa(trace)), a)
+        case s.BinOp(op=op, left=a, right=b):
+            ufunc, fa, fb = _BINARY[op], compile_expr(a), compile_expr(b)
+            return _fold(lambda trace: ufunc(fa(trace), fb(trace)), a, b)
+        case s.Call(func=func, args=args):
+            fns = [compile_expr(a) for a in args]
+            if func in _CALLS:
+                ufunc, (fa,) = _CALLS[func], fns
+                return _fold(lambda trace: ufunc(fa(trace)), *args)
+            reduce = np.minimum if func == "min" else np.maximum
+            first, rest = fns[0], fns[1:]
+
+            def call(trace: Trace):
+                out = first(trace)
+                for fn in rest:
+                    out = reduce(out, fn(trace))
+                return out
+
+            return _fold(call, *args)
+    raise TypeError(f"not an STL expression: {expr!r}")
+
+
+def _fold(fn: ExprFn, *operands: s.Expr) -> ExprFn:
+    """Evaluate ``fn`` once now if none of its operands reads a signal."""
+    if any(s.signal_names(o) for o in operands):
+        return fn
+    with np.errstate(all="ignore"):
+        value = float(fn(None))  # type: ignore[arg-type]  # constant: the trace is not read
+    return lambda trace: value
+
+
+# ----------------------------------------------------------------------------- windows
+
+
+def _fill(kind: str) -> float:
+    return INF if kind == "min" else -INF
+
+
+#: up to this window width the doubling scheme (log2(width) + 1 array passes) beats scipy's
+#: O(n) filters (about 12 passes' worth here, trace by trace); wider windows use scipy.
+DOUBLING_MAX_WIDTH = 256
+
+
+def _doubling(x: np.ndarray, width: int, kind: str) -> np.ndarray:
+    """Sliding min/max by doubling: ``m_2k[i] = op(m_k[i], m_k[i+k])``, then two overlapping
+    power-of-two windows cover ``width``. Each step is one vectorized pass over the batch,
+    alternating between two buffers (no allocation per step)."""
+    ufunc = np.minimum if kind == "min" else np.maximum
+    n, k = x.shape[-1], 1
+    spare = [np.empty(x.shape), np.empty(x.shape)]
+    m = x
+    while 2 * k <= width or k < width:
+        step = k if 2 * k <= width else width - k  # the last step overlaps two windows of k
+        out = spare.pop()
+        ufunc(m[..., : n - step], m[..., step:], out=out[..., : n - step])
+        out[..., n - step :] = m[..., n - step :]  # windows cut at the trace end
+        if m is not x:
+            spare.append(m)
+        m = out
+        if step < k:
+            break
+        k *= 2
+    return m
+
+
+def sliding(x: np.ndarray, width: int, kind: str) -> np.ndarray:
+    """``out[..., i] = min/max x[..., i : i+width]`` along the last axis, cut at the trace end."""
+    if width <= 1:
+        return x
+    if width <= DOUBLING_MAX_WIDTH:
+        return _doubling(x, min(width, x.shape[-1]), kind)
+    filt = minimum_filter1d if kind == "min" else maximum_filter1d
+    return filt(x, size=width, axis=-1, mode="constant", cval=_fill(kind), origin=-(width // 2))
+
+
+def suffix(x: np.ndarray, kind: str) -> np.ndarray:
+    """``out[..., i] = min/max x[..., i:]``."""
+    ufunc = np.minimum if kind == "min" else np.maximum
+    return np.flip(ufunc.accumulate(np.flip(x, -1), axis=-1), -1)
+
+
+def shift_left(x: np.ndarray, k: int, fill: float) -> np.ndarray:
+    """``out[..., t] = x[..., t+k]``, ``fill`` past the end."""
+    if k == 0:
+        return x
+    out = np.full(x.shape, fill)
+    if k < x.shape[-1]:
+        out[..., : x.shape[-1] - k] = x[..., k:]
+    return out
+
+
+def window(x: np.ndarray, interval: s.Interval, kind: str) -> np.ndarray:
+    """``out[..., t]`` = min/max of ``x`` over ``[t+lo, min(t+hi, n-1)]``; empty -> +-inf."""
+    n, lo, hi = x.shape[-1], interval.lo, interval.hi
+    if lo >= n:
+        return np.full(x.shape, _fill(kind))
+    reduced = suffix(x, kind) if hi is None or hi - lo + 1 >= n - lo else sliding(x, hi - lo + 1, kind)
+    return shift_left(reduced, lo, _fill(kind))
+
+
+def window_at(x: np.ndarray, interval: s.Interval, kind: str, t: int) -> np.ndarray:
+    """``window(x, interval, kind)[..., t]`` without computing the other times."""
+    n = x.shape[-1]
+    start = t + interval.lo
+    stop = n if interval.hi is None else min(t + interval.hi, n - 1) + 1
+    if start >= stop:
+        return np.full(x.shape[:-1], _fill(kind))
+    part = x[..., start:stop]
+    return part.min(axis=-1) if kind == "min" else part.max(axis=-1)
+
+
+def until_unbounded(phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """``phi U[0,inf) psi`` by an associative suffix scan.
+
+    Step ``t`` is the clamp ``f_t(x) = max(psi_t, min(phi_t, x)) = clip(x, psi_t, max(phi_t,
+    psi_t))``; the result at ``t`` is ``(f_t o ... o f_{n-1})(-inf)``, the lower bound of the
+    composed clamp. Clamps compose into clamps, so a Hillis-Steele scan needs log2(n) steps.
+    """
+    lo = psi.astype(np.float64, copy=True)
+    hi = np.maximum(phi, psi)
+    n, d = lo.shape[-1], 1
+    while d < n:
+        outer_lo, outer_hi = lo[..., : n - d], hi[..., : n - d]
+        new_lo = np.minimum(np.maximum(lo[..., d:], outer_lo), outer_hi)
+        new_hi = np.minimum(np.maximum(hi[..., d:], outer_lo), outer_hi)
+        lo[..., : n - d] = new_lo
+        hi[..., : n - d] = new_hi
+        d *= 2
+    return lo
+
+
+def until(phi: np.ndarray, psi: np.ndarray, interval: s.Interval) -> np.ndarray:
+    """``phi U[lo,hi] psi`` over the whole trace (see the module docstring)."""
+    n, lo, hi = phi.shape[-1], interval.lo, interval.hi
+    if hi is None or hi >= n - 1:
+        base = until_unbounded(phi, psi)
+        if lo == 0:
+            return base
+        # phi must hold on [t, t+lo) and then phi U[0,inf) psi from t+lo.
+        return np.minimum(sliding(phi, lo, "min"), shift_left(base, lo, -INF))
+    out = np.full(phi.shape, -INF)
+    phi_prefix = np.full(phi.shape, INF)  # min of phi over [t, t+k-1]
+    for k in range(hi + 1):
+        m = n - k
+        if m <= 0:
+            break
+        if k >= lo:
+            candidate = np.minimum(psi[..., k:], phi_prefix[..., :m])
+            np.maximum(out[..., :m], candidate, out=out[..., :m])
+        np.minimum(phi_prefix[..., :m], phi[..., k:], out=phi_prefix[..., :m])
+    return out
+
+
+# ----------------------------------------------------------------------------- formulas
+
+
+def _predicate_fn(node: s.Predicate) -> FormulaFn:
+    fl, fr = compile_expr(node.lhs), compile_expr(node.rhs)
+    greater = node.op in (">=", ">")
+
+    def predicate(trace: Trace) -> np.ndarray:
+        value = np.subtract(fl(trace), fr(trace)) if greater else np.subtract(fr(trace), fl(trace))
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != trace.shape:
+            value = np.broadcast_to(value, trace.shape)
+        if np.isnan(value).any():
+            where = tuple(int(i) for i in np.argwhere(np.isnan(value))[0])
+            raise STLError(
+                f"predicate {s.to_text(node)} is NaN at index {where} (0/0, inf - inf or the "
+                "square root of a negative number)"
+            )
+        return value
+
+    return predicate
+
+
+def compile_formula(node: s.Node) -> FormulaFn:
+    """A function of the trace returning the robustness signal, shape ``trace.shape``."""
+    match node:
+        case s.Predicate():
+            return _predicate_fn(node)
+        case s.BoolConst(value=v):
+            return lambda trace: np.full(trace.shape, INF if v else -INF)
+        case s.Not(operand=f):
+            fn = compile_formula(f)
+            return lambda trace: np.negative(fn(trace))
+        case s.And(left=a, right=b):
+            fa, fb = compile_formula(a), compile_formula(b)
+            return lambda trace: np.minimum(fa(trace), fb(trace))
+        case s.Or(left=a, right=b):
+            fa, fb = compile_formula(a), compile_formula(b)
+            return lambda trace: np.maximum(fa(trace), fb(trace))
+        case s.Implies(left=a, right=b):
+            fa, fb = compile_formula(a), compile_formula(b)
+            return lambda trace: np.maximum(np.negative(fa(trace)), fb(trace))
+        case s.Always(interval=i, operand=f):
+            fn = compile_formula(f)
+            return lambda trace: window(fn(trace), i, "min")
+        case s.Eventually(interval=i, operand=f):
+            fn = compile_formula(f)
+            return lambda trace: window(fn(trace), i, "max")
+        case s.Until(interval=i, left=a, right=b):
+            fa, fb = compile_formula(a), compile_formula(b)
+            return lambda trace: until(fa(trace), fb(trace), i)
+    raise TypeError(f"not an STL formula node: {node!r}")
+
+
+def compile_at(node: s.Node) -> AtFn:
+    """A function ``(trace, t) -> robustness at time t``, shape ``trace.shape[:-1]``.
+
+    Temporal operators at the top reduce only the window they need instead of computing the
+    whole robustness signal (the common case of a reward evaluated at ``t = 0``).
+    """
+    match node:
+        case s.Not(operand=f):
+            fn = compile_at(f)
+            return lambda trace, t: np.negative(fn(trace, t))
+        case s.And(left=a, right=b):
+            fa, fb = compile_at(a), compile_at(b)
+            return lambda trace, t: np.minimum(fa(trace, t), fb(trace, t))
+        case s.Or(left=a, right=b):
+            fa, fb = compile_at(a), compile_at(b)
+            return lambda trace, t: np.maximum(fa(trace, t), fb(trace, t))
+        case s.Implies(left=a, right=b):
+            fa, fb = compile_at(a), compile_at(b)
+            return lambda trace, t: np.maximum(np.negative(fa(trace, t)), fb(trace, t))
+        case s.Always(interval=i, operand=f):
+            fn = compile_formula(f)
+            return lambda trace, t: window_at(fn(trace), i, "min", t)
+        case s.Eventually(interval=i, operand=f):
+            fn = compile_formula(f)
+            return lambda trace, t: window_at(fn(trace), i, "max", t)
+    full = compile_formula(node)
+    return lambda trace, t: full(trace)[..., t]

@@ -1,0 +1,309 @@
+"""Scenario STL specifications (YAML) and the windowed STL reward.
+
+A spec file::
+
+    name: traffic_jam
+    window: 25            # L: the reward looks at the last L steps (fewer at episode start)
+    bias: 0.0             # b
+    clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
+    constants: {eps_1: 2.0, H: 24}
+    signals:              # every signal the formulas may read, with its meaning and unit
+      gap_front: bumper-to-bumper distance to the vehicle ahead [m], +inf if none
+    formulas:
+      - name: safe_distance
+        role: safety      # or: task
+        weight: 1.0       # c_j
+        formula: always[0, H] (gap_front >= eps_1)
+
+Agent ``i``'s reward at step ``t`` is ``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` where ``w`` is
+the partial trace of the last ``window`` steps (time index 0 = the oldest kept step). Signals are
+arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike
+
+from .errors import STLError, STLSyntaxError
+from .formula import Formula, parse
+from .parser import check_constants
+from .semantics import Trace, prepare_trace
+
+ROLES = ("task", "safety")
+_SPEC_KEYS = {"name", "description", "window", "bias", "clip", "constants", "signals", "formulas"}
+_FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "description"}
+_REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
+
+
+@dataclass(frozen=True)
+class SpecFormula:
+    """One weighted formula of a spec."""
+
+    name: str
+    formula: Formula
+    weight: float
+    role: str
+    clip: float = math.inf
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A scenario's STL specification: formulas with weights and roles, window, bias."""
+
+    name: str
+    window: int
+    formulas: tuple[SpecFormula, ...]
+    bias: float = 0.0
+    constants: Mapping[str, float] = field(default_factory=dict)
+    signals: Mapping[str, str] = field(default_factory=dict)
+    description: str = ""
+    source: str = "<mapping>"
+
+    @property
+    def task(self) -> tuple[SpecFormula, ...]:
+        return tuple(f for f in self.formulas if f.role == "task")
+
+    @property
+    def safety(self) -> tuple[SpecFormula, ...]:
+        """The safety formulas (``role: safety``): what the shield enforces."""
+        return tuple(f for f in self.formulas if f.role == "safety")
+
+    @property
+    def signal_names(self) -> frozenset[str]:
+        """The signals the formulas read."""
+        return frozenset().union(*(f.formula.signals for f in self.formulas))
+
+    def __getitem__(self, name: str) -> SpecFormula:
+        for f in self.formulas:
+            if f.name == name:
+                return f
+        raise KeyError(f"spec {self.name!r} has no formula {name!r}; formulas: {[f.name for f in self.formulas]}")
+
+    def trace(self, signals: Mapping[str, ArrayLike] | Trace) -> Trace:
+        """The last ``window`` steps of ``signals`` (arrays ``[..., steps]``), validated."""
+        trace = signals if isinstance(signals, Trace) else prepare_trace(signals, self.signal_names)
+        steps = trace.length
+        if steps <= self.window:
+            return trace
+        cut = {n: (a[..., -self.window :] if a.shape[-1] == steps else a) for n, a in trace.arrays.items()}
+        return Trace(cut, (*trace.shape[:-1], self.window))
+
+    def robustness(self, signals: Mapping[str, ArrayLike] | Trace) -> dict[str, np.ndarray]:
+        """Unclipped ``rho(phi_j, w, 0)`` of every formula over the window: name -> ``[...]``."""
+        trace = self.trace(signals)
+        return {f.name: f.formula.robustness(trace, 0) for f in self.formulas}
+
+    def reward(self, signals: Mapping[str, ArrayLike] | Trace) -> np.ndarray:
+        """``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` over the last-``window`` steps: ``[...]``."""
+        trace = self.trace(signals)
+        total = np.full(trace.shape[:-1], self.bias, dtype=np.float64)
+        for f in self.formulas:
+            rho = f.formula.robustness(trace, 0)
+            if f.clip != math.inf:
+                np.clip(rho, -f.clip, f.clip, out=rho)
+            total += f.weight * rho
+        return total
+
+    def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
+        """An incremental window of this spec's signals for ``batch_shape`` traces."""
+        return SignalWindow(self, batch_shape)
+
+
+class SignalWindow:
+    """The last ``spec.window`` steps of a spec's signals, pushed one step at a time.
+
+    ``push`` takes each signal's value at the new step, shape ``batch_shape`` (e.g. one value per
+    agent); ``reward()`` evaluates :meth:`Spec.reward` on the steps kept so far.
+    """
+
+    def __init__(self, spec: Spec, batch_shape: tuple[int, ...] = ()):
+        self.spec = spec
+        self.batch_shape = tuple(batch_shape)
+        self._names = sorted(spec.signal_names)
+        self._buffers = {n: np.zeros((*self.batch_shape, spec.window)) for n in self._names}
+        self.count = 0
+
+    def __len__(self) -> int:
+        return min(self.count, self.spec.window)
+
+    def reset(self) -> None:
+        self.count = 0
+
+    def push(self, step: Mapping[str, ArrayLike]) -> None:
+        missing = [n for n in self._names if n not in step]
+        if missing:
+            raise STLError(
+                f"step is missing signal(s) {', '.join(map(repr, missing))} of spec {self.spec.name!r}; "
+                f"the spec reads {', '.join(self._names)}; given: {', '.join(sorted(step)) or 'none'}"
+            )
+        for name in self._names:
+            try:
+                value = np.broadcast_to(np.asarray(step[name], dtype=np.float64), self.batch_shape)
+            except (TypeError, ValueError):
+                raise STLError(
+                    f"signal {name!r} has shape {list(np.shape(step[name]))}, the window holds "
+                    f"{list(self.batch_shape)} traces"
+                ) from None
+            buffer = self._buffers[name]
+            buffer[..., :-1] = buffer[..., 1:]
+            buffer[..., -1] = value
+        self.count += 1
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """The kept steps, oldest first: name -> ``[*batch_shape, len(self)]`` (a copy)."""
+        if self.count == 0:
+            raise STLError("the signal window is empty: push a step first")
+        kept = len(self)
+        return {n: b[..., -kept:].copy() for n, b in self._buffers.items()}
+
+    def reward(self) -> np.ndarray:
+        return self.spec.reward(self.signals())
+
+    def robustness(self) -> dict[str, np.ndarray]:
+        return self.spec.robustness(self.signals())
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def _number(value: object, where: str, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
+        raise STLError(f"{where} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise STLError(f"{where} must be positive, got {value!r}")
+    return float(value)
+
+
+def _formula_lines(text: str) -> list[int | None]:
+    """File line (1-based) of each ``formulas[i].formula`` value, for error messages."""
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return []
+    if not isinstance(root, yaml.MappingNode):
+        return []
+    for key, value in root.value:
+        if key.value == "formulas" and isinstance(value, yaml.SequenceNode):
+            lines: list[int | None] = []
+            for item in value.value:
+                found = None
+                if isinstance(item, yaml.MappingNode):
+                    for k, v in item.value:
+                        if k.value == "formula":
+                            found = v.start_mark.line + 1
+                lines.append(found)
+            return lines
+    return []
+
+
+def load_spec(path_or_mapping: str | Path | Mapping) -> Spec:
+    """Load a spec from a YAML file path or an already-parsed mapping; errors name the key."""
+    lines: list[int | None] = []
+    if isinstance(path_or_mapping, Mapping):
+        data, source = path_or_mapping, "<mapping>"
+    elif isinstance(path_or_mapping, (str, Path)):
+        path = Path(path_or_mapping)
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise STLError(f"cannot read spec file {source}: {exc.strerror}") from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise STLError(f"{source}: not valid YAML: {exc}") from None
+        lines = _formula_lines(text)
+    else:
+        raise STLError(f"load_spec takes a path or a mapping, got {type(path_or_mapping).__name__}")
+    return _build_spec(data, source, lines)
+
+
+def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
+    if not isinstance(data, Mapping):
+        raise STLError(f"{source}: a spec is a mapping with keys {sorted(_SPEC_KEYS)}")
+    unknown = sorted(set(data) - _SPEC_KEYS)
+    if unknown:
+        raise STLError(f"{source}: unknown key(s) {unknown}; allowed: {sorted(_SPEC_KEYS)}")
+    for key in ("name", "window", "formulas"):
+        if key not in data:
+            raise STLError(f"{source}: missing required key {key!r}")
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise STLError(f"{source}: 'name' must be a non-empty string")
+    window = data["window"]
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise STLError(f"{source}: 'window' must be an integer >= 1 (steps), got {window!r}")
+    bias = _number(data.get("bias", 0.0), f"{source}: 'bias'")
+    default_clip = math.inf if data.get("clip") is None else _number(data["clip"], f"{source}: 'clip'", positive=True)
+    try:
+        constants = check_constants(data.get("constants") or {})
+    except STLError as exc:
+        raise STLError(f"{source}: 'constants': {exc}") from None
+    signals = data.get("signals") or {}
+    if isinstance(signals, list):
+        signals = {str(n): "" for n in signals}
+    if not isinstance(signals, Mapping):
+        raise STLError(f"{source}: 'signals' must map each signal name to its description")
+    clashes = sorted(set(signals) & set(constants))
+    if clashes:
+        raise STLError(f"{source}: {clashes} declared both as signals and as constants")
+    entries = data["formulas"]
+    if not isinstance(entries, list) or not entries:
+        raise STLError(f"{source}: 'formulas' must be a non-empty list")
+
+    formulas: list[SpecFormula] = []
+    for index, entry in enumerate(entries):
+        where = f"{source}: formulas[{index}]"
+        if not isinstance(entry, Mapping):
+            raise STLError(f"{where} must be a mapping with keys {sorted(_FORMULA_KEYS)}")
+        unknown = sorted(set(entry) - _FORMULA_KEYS)
+        if unknown:
+            raise STLError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(_FORMULA_KEYS)}")
+        for key in _REQUIRED_FORMULA_KEYS:
+            if key not in entry:
+                raise STLError(f"{where}: missing required key {key!r}")
+        fname = entry["name"]
+        if not isinstance(fname, str) or not fname:
+            raise STLError(f"{where}: 'name' must be a non-empty string")
+        where = f"{where} {fname!r}"
+        if any(f.name == fname for f in formulas):
+            raise STLError(f"{where}: duplicate formula name")
+        if entry["role"] not in ROLES:
+            raise STLError(f"{where}: 'role' must be one of {list(ROLES)}, got {entry['role']!r}")
+        weight = _number(entry["weight"], f"{where}: 'weight'")
+        clip = default_clip if entry.get("clip") is None else _number(entry["clip"], f"{where}: 'clip'", positive=True)
+        text = entry["formula"]
+        if not isinstance(text, str):
+            raise STLError(f"{where}: 'formula' must be a string")
+        line = lines[index] if index < len(lines) else None
+        try:
+            formula = parse(text, constants)
+        except STLSyntaxError as exc:
+            at = f" (formula starts at file line {line})" if line else ""
+            raise exc.with_source(f"{where}{at}") from None
+        undeclared = sorted(formula.signals - set(signals)) if signals else []
+        if undeclared:
+            raise STLError(
+                f"{where} reads undeclared signal(s) {undeclared}; the spec declares: {', '.join(sorted(signals))}"
+            )
+        formulas.append(SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", ""))))
+
+    return Spec(
+        name=name,
+        window=window,
+        formulas=tuple(formulas),
+        bias=bias,
+        constants=constants,
+        signals={str(k): str(v) for k, v in signals.items()},
+        description=str(data.get("description", "")),
+        source=source,
+    )

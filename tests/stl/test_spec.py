@@ -1,0 +1,187 @@
+"""Spec files, the windowed STL reward and its incremental window."""
+
+from __future__ import annotations
+
+import textwrap
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from envs.specs import SPEC_DIR, spec_path
+from stlmarl.stl import STLError, STLSyntaxError, load_spec
+
+SPEC_FILES = sorted(SPEC_DIR.glob("*.yaml"))
+
+TOY = {
+    "name": "toy",
+    "window": 3,
+    "bias": 0.5,
+    "constants": {"c": 1.0},
+    "signals": {"x": "a signal", "y": "another"},
+    "formulas": [
+        {"name": "safe", "role": "safety", "weight": 2.0, "clip": 1.5, "formula": "always (x >= c)"},
+        {"name": "goal", "role": "task", "weight": -0.5, "formula": "eventually (y <= 0)"},
+    ],
+}
+
+
+def test_every_paper_scenario_has_a_spec():
+    assert {p.stem for p in SPEC_FILES} >= {"traffic_jam", "simple_coordination2", "simple_spread2"}
+
+
+@pytest.mark.parametrize("path", SPEC_FILES, ids=lambda p: p.stem)
+def test_spec_files_parse_and_declare_their_signals(path):
+    spec = load_spec(path)
+    assert spec.name == path.stem
+    assert spec.safety
+    assert spec.task
+    assert spec.signal_names <= set(spec.signals)
+    for f in spec.formulas:
+        assert f.formula.signals, f.name
+    # a finite reward for a batch of 3 agents on a finite 40-step trajectory, +inf distances allowed
+    rng = np.random.default_rng(0)
+    signals = {n: rng.uniform(0, 20, size=(3, 40)) for n in spec.signal_names}
+    for name, values in signals.items():
+        if (name.startswith("dist_") and "front" in name) or name == "dist_nearest_agent":
+            values[1] = np.inf
+    reward = spec.reward(signals)
+    assert reward.shape == (3,)
+    assert np.all(np.isfinite(reward))
+
+
+def test_traffic_jam_spec_is_the_papers():
+    spec = load_spec(spec_path("traffic_jam"))
+    assert [f.name for f in spec.formulas] == [
+        "safe_distance",
+        "reach_destination",
+        "stop_before_narrow_road",
+        "bounded_wait",
+    ]
+    assert [f.name for f in spec.safety] == ["safe_distance"]
+    # phi_i1 on a hand-built step: 12 m behind a stopped car at 10 m/s, a_brake 5 -> 12 - 100/10
+    one = {n: np.zeros((1, 1)) for n in spec.signal_names}
+    one.update(speed=[[10.0]], dist_front=[[12.0]], speed_front=[[0.0]])
+    one.update(dist_left_front=[[np.inf]], dist_right_front=[[np.inf]])
+    assert spec["safe_distance"].formula.robustness(one) == pytest.approx([12 - 10 - 1.0])
+
+
+def test_reward_is_weighted_clipped_robustness_over_the_last_window():
+    spec = load_spec(TOY)
+    x = np.array([[9.0, 5.0, 3.0, 2.0, 4.0], [0.0, 0.0, 9.0, 9.0, 9.0]])
+    y = np.array([[1.0, 1.0, 2.0, 3.0, -1.0], [5.0, 6.0, 7.0, 8.0, 9.0]])
+    # last 3 steps: agent 0 x=[3,2,4] -> G(x>=1)=1 ; y=[2,3,-1] -> F(y<=0)=1
+    #               agent 1 x=[9,9,9] -> 8 clipped to 1.5 ; y=[7,8,9] -> -7
+    expected = np.array([2.0 * 1 - 0.5 * 1 + 0.5, 2.0 * 1.5 - 0.5 * -7 + 0.5])
+    np.testing.assert_allclose(spec.reward({"x": x, "y": y}), expected)
+    rob = spec.robustness({"x": x, "y": y})
+    np.testing.assert_allclose(rob["safe"], [1.0, 8.0])  # unclipped
+    # at the start of an episode the window is shorter
+    np.testing.assert_allclose(
+        spec.reward({"x": x[:, :1], "y": y[:, :1]}), [2 * 1.5 - 0.5 * -1 + 0.5, 2 * -1 - 0.5 * -5 + 0.5]
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 12), st.integers(0, 2**31 - 1))
+def test_incremental_window_equals_the_full_trajectory(steps, seed):
+    spec = load_spec(TOY)
+    rng = np.random.default_rng(seed)
+    traj = {"x": rng.normal(size=(4, steps)), "y": rng.normal(size=(4, steps))}
+    window = spec.window_buffer((4,))
+    for t in range(steps):
+        window.push({"x": traj["x"][:, t], "y": traj["y"][:, t], "unused": 0.0})
+        expected = spec.reward({k: v[:, : t + 1] for k, v in traj.items()})
+        np.testing.assert_allclose(window.reward(), expected, rtol=0, atol=1e-12)
+    assert len(window) == min(steps, spec.window)
+
+
+def test_window_errors():
+    window = load_spec(TOY).window_buffer((2,))
+    with pytest.raises(STLError, match="empty"):
+        window.reward()
+    with pytest.raises(STLError, match=r"missing signal\(s\) 'y'.*given: x"):
+        window.push({"x": [1.0, 2.0]})
+    with pytest.raises(STLError, match="'x' has shape \\[3\\]"):
+        window.push({"x": [1.0, 2.0, 3.0], "y": [0.0, 0.0]})
+
+
+def _with(**changes):
+    data = {**TOY, "formulas": [dict(f) for f in TOY["formulas"]]}
+    for key, value in changes.items():
+        if key.startswith("f0_"):
+            data["formulas"][0][key[3:]] = value
+        else:
+            data[key] = value
+    return data
+
+
+@pytest.mark.parametrize(
+    ("data", "fragment"),
+    [
+        (_with(windw=3), r"unknown key\(s\) \['windw'\]"),
+        ({k: v for k, v in TOY.items() if k != "window"}, "missing required key 'window'"),
+        (_with(window=0), "'window' must be an integer >= 1"),
+        (_with(window=2.5), "'window' must be an integer >= 1"),
+        (_with(bias=float("nan")), "'bias' must be a finite number"),
+        (_with(clip=-1), "'clip' must be positive"),
+        (_with(constants={"c": float("inf")}), "constant 'c' must be finite"),
+        (_with(formulas=[]), "'formulas' must be a non-empty list"),
+        (_with(f0_role="safe"), r"formulas\[0\] 'safe': 'role' must be one of \['task', 'safety'\]"),
+        (_with(f0_weight="heavy"), r"formulas\[0\] 'safe': 'weight' must be a finite number"),
+        (_with(f0_colour="red"), r"formulas\[0\]: unknown key\(s\) \['colour'\]"),
+        (_with(f0_name="goal"), "duplicate formula name"),
+        (_with(f0_formula="always (speed >= c)"), r"undeclared signal\(s\) \['speed'\]; the spec declares: x, y"),
+        (_with(signals={"x": "", "c": ""}), "both as signals and as constants"),
+        ({k: v for k, v in TOY.items() if k != "name"}, "missing required key 'name'"),
+        ([1, 2], "takes a path or a mapping, got list"),
+    ],
+)
+def test_bad_specs_name_the_key(data, fragment):
+    with pytest.raises(STLError, match=fragment):
+        load_spec(data)
+
+
+def test_formula_errors_in_files_are_located(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text(
+        textwrap.dedent(
+            """\
+            name: bad
+            window: 5
+            signals: {x: ""}
+            formulas:
+              - name: ok
+                role: task
+                weight: 1
+                formula: x >= 0
+              - name: broken
+                role: safety
+                weight: 1
+                formula: always[0, 3 (x >= 0)
+            """
+        )
+    )
+    with pytest.raises(STLSyntaxError) as info:
+        load_spec(path)
+    message = str(info.value)
+    assert "formulas[1] 'broken'" in message
+    assert "file line 12" in message
+    assert (info.value.line, info.value.column) == (1, 13)
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(STLError, match="cannot read spec file"):
+        load_spec(tmp_path / "missing.yaml")
+    (tmp_path / "bad.yaml").write_text("name: [unclosed\n")
+    with pytest.raises(STLError, match="not valid YAML"):
+        load_spec(tmp_path / "bad.yaml")
+    with pytest.raises(FileNotFoundError, match="known: "):
+        spec_path("carla")
+
+
+def test_a_yaml_file_that_is_not_a_mapping(tmp_path):
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    with pytest.raises(STLError, match="a spec is a mapping"):
+        load_spec(tmp_path / "list.yaml")

@@ -1,0 +1,101 @@
+"""The repository's own contracts: quick start, CI, layering, lint."""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+LAYERS = ["stlmarl", "envs", "callbacks", "jobs"]  # each may import only those before it
+RLLIB_HOMES = ("stlmarl/rllib", "callbacks")
+
+
+def quick_start_commands() -> list[str]:
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    block = re.search(r"```bash\n(.*?)```", section, re.S)
+    assert block, "the quick start has a bash block"
+    return [line for line in block.group(1).splitlines() if line.strip()]
+
+
+def test_quick_start_is_exactly_two_commands():
+    commands = quick_start_commands()
+    assert len(commands) == 2
+    assert commands[0].endswith("-m jobs.stl_demo")
+    assert commands[1].endswith("-m pytest")
+
+
+def test_ci_runs_the_readme_test_command():
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert quick_start_commands()[1] in ci
+    assert "set -euo pipefail" in ci
+
+
+def test_platform_is_not_a_package_and_shadows_nothing():
+    assert (ROOT / "platform").is_dir()
+    assert not (ROOT / "platform" / "__init__.py").exists()
+    probe = "import platform, uuid; assert hasattr(platform, 'python_version'); uuid.uuid4()"
+    subprocess.run([sys.executable, "-c", probe], cwd=ROOT, check=True)
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def _modules(top: str):
+    return sorted((ROOT / top).rglob("*.py"))
+
+
+@pytest.mark.parametrize("layer", LAYERS)
+def test_layering(layer):
+    forbidden = LAYERS[LAYERS.index(layer) + 1 :]
+    for path in _modules(layer):
+        for name in _imports(path):
+            assert name.split(".")[0] not in forbidden, f"{path.relative_to(ROOT)} imports {name}"
+
+
+def test_rllib_is_imported_only_in_its_homes():
+    for top in LAYERS:
+        for path in _modules(top):
+            rel = path.relative_to(ROOT).as_posix()
+            if rel.startswith(RLLIB_HOMES):
+                continue
+            for name in _imports(path):
+                assert not name.startswith("ray.rllib"), f"{rel} imports {name}"
+    for path in _modules("stlmarl/stl"):
+        assert not any(n.split(".")[0] == "ray" for n in _imports(path)), path
+
+
+def test_ruff_lint_and_format_are_clean():
+    ruff = Path(sys.executable).with_name("ruff")
+    for args in (["check", "."], ["format", "--check", "."]):
+        result = subprocess.run([str(ruff), *args], cwd=ROOT, capture_output=True, text=True, check=False)
+        assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_main_job_runs():
+    result = subprocess.run(
+        [sys.executable, "-m", "jobs.stl_demo", "--every", "50"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "STL return over" in result.stdout
+    returns = [float(v) for v in re.findall(r"agent_\d (-?\d+\.\d)", result.stdout.split("STL return over")[1])[:3]]
+    assert returns[0] > returns[1] > returns[2]  # straight through > wait and merge > crash
+    assert "line 1, column" in result.stdout
