@@ -66,7 +66,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer rounds and a smaller rtamt sample")
     args = parser.parse_args()
-    rounds = 2 if args.quick else 3
+    rounds = 2 if args.quick else 5
     sample_cap = 4 if args.quick else 16
     rng = np.random.default_rng(0)
     specs = [load_spec(p) for p in sorted(SPEC_DIR.glob("*.yaml"))]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 
 import numpy as np
@@ -18,26 +19,28 @@ class Formula:
     Signals are arrays ``[..., T]`` (time last, any leading batch axes, broadcast together).
     """
 
-    __slots__ = ("_at_fn", "_signal_fn", "node", "signals", "text")
+    __slots__ = ("_at_fn", "_signal_fn", "nan_check", "node", "signals", "text")
 
     def __init__(self, node: syntax.Node, text: str | None = None):
         self.node = node
         self.text = syntax.to_text(node) if text is None else text
         #: the names of the signals the formula reads
         self.signals: frozenset[str] = syntax.signal_names(node)
+        #: the signals to scan for NaN on input (the rest is caught by the predicates)
+        self.nan_check: frozenset[str] = semantics.nan_masking_signals(node)
         self._signal_fn = semantics.compile_formula(node)
         self._at_fn = semantics.compile_at(node)
 
     def trace(self, signals: Mapping[str, ArrayLike]) -> semantics.Trace:
         """Validate and convert ``signals`` for this formula (raises :class:`STLError`)."""
-        return semantics.prepare_trace(signals, self.signals)
+        return semantics.prepare_trace(signals, self.signals, self.nan_check)
 
     def robustness_signal(self, signals: Mapping[str, ArrayLike] | semantics.Trace) -> np.ndarray:
         """Robustness at every time step: shape ``[..., T]``, float64."""
         trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
         with np.errstate(all="ignore"):
             # results are fresh arrays, except read-only broadcasts of constants: copy those
-            return np.require(self._signal_fn(trace), np.float64, ["W"])
+            return np.require(semantics.in_chunks(self._signal_fn, trace, True), np.float64, ["W"])
 
     def robustness(self, signals: Mapping[str, ArrayLike] | semantics.Trace, t: int = 0) -> np.ndarray:
         """Robustness at time step ``t`` (``0 <= t < T``): shape ``[...]``, float64."""
@@ -47,7 +50,8 @@ class Formula:
         if not 0 <= t < trace.length:
             raise STLError(f"time index t={t} is outside the trace (T={trace.length})")
         with np.errstate(all="ignore"):
-            return np.require(self._at_fn(trace, int(t)), np.float64, ["W"])
+            at = functools.partial(self._at_fn, t=int(t))
+            return np.require(semantics.in_chunks(at, trace, False), np.float64, ["W"])
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Formula) and other.node == self.node

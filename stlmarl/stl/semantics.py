@@ -53,11 +53,13 @@ class Trace:
         return self.shape[-1]
 
 
-def prepare_trace(signals: Mapping[str, object], names: Iterable[str]) -> Trace:
+def prepare_trace(signals: Mapping[str, object], names: Iterable[str], nan_check: Iterable[str] | None = None) -> Trace:
     """Check and convert the signals a formula reads; every problem is an :class:`STLError`.
 
     ``names`` are the signals that must be present. A formula that reads no signal takes its
-    shape from all given signals.
+    shape from all given signals. ``nan_check`` (default: all of ``names``) are scanned for NaN
+    here; the others need not be, because every predicate checks its value and NaN propagates
+    through all arithmetic but ``**`` (see :func:`nan_masking_signals`).
     """
     if not isinstance(signals, Mapping):
         raise STLError(f"signals must be a mapping name -> array [..., T], got {type(signals).__name__}")
@@ -69,6 +71,7 @@ def prepare_trace(signals: Mapping[str, object], names: Iterable[str]) -> Trace:
             f"{', '.join(names)}; given signals: {', '.join(map(str, sorted(signals))) or 'none'}"
         )
     arrays: dict[str, np.ndarray] = {}
+    nan_check = set(names if nan_check is None else nan_check)
     for name in names:
         try:
             value = np.asarray(signals[name], dtype=np.float64)
@@ -76,9 +79,8 @@ def prepare_trace(signals: Mapping[str, object], names: Iterable[str]) -> Trace:
             raise STLError(f"signal {name!r} is not a numeric array: {exc}") from None
         if value.ndim == 0:
             raise STLError(f"signal {name!r} is a scalar; signals have shape [..., T] (time last)")
-        if np.isnan(value).any():
-            where = tuple(int(i) for i in np.argwhere(np.isnan(value))[0])
-            raise STLError(f"signal {name!r} contains NaN (first at index {where})")
+        if name in nan_check:
+            _check_signal_nan(name, value)
         arrays[name] = value
     shapes = {n: a.shape for n, a in arrays.items()}
     if not arrays:
@@ -94,6 +96,46 @@ def prepare_trace(signals: Mapping[str, object], names: Iterable[str]) -> Trace:
     if len(shape) == 0 or shape[-1] == 0:
         raise STLError(f"the trace is empty: signals broadcast to shape {list(shape)}, need [..., T>=1]")
     return Trace(arrays, shape)
+
+
+#: evaluate big batches this many samples at a time, so that every intermediate array of a
+#: chunk stays in the CPU's L2 cache (about 2x faster than whole-batch passes at 1024 x 150).
+CHUNK_SAMPLES = 2**15
+
+
+def in_chunks(fn: Callable[[Trace], np.ndarray], trace: Trace, keep_time: bool) -> np.ndarray:
+    """``fn(trace)`` evaluated over slices of the flattened batch, results stitched together.
+
+    ``keep_time``: ``fn`` returns ``[..., T]`` (else ``[...]``). An error in a chunk is re-raised
+    from the whole trace, so that its message gives the index in the caller's arrays.
+    """
+    n = trace.length
+    batch = int(np.prod(trace.shape[:-1], dtype=np.int64))
+    rows = max(1, CHUNK_SAMPLES // n)
+    if batch <= rows:
+        return fn(trace)
+    flat = {k: np.broadcast_to(a, trace.shape).reshape(batch, n) for k, a in trace.arrays.items()}
+    out = np.empty((batch, n) if keep_time else (batch,))
+    try:
+        for start in range(0, batch, rows):
+            stop = min(start + rows, batch)
+            out[start:stop] = fn(Trace({k: v[start:stop] for k, v in flat.items()}, (stop - start, n)))
+    except STLError:
+        fn(trace)  # raises the same error, located in the caller's shape
+        raise
+    return out.reshape(trace.shape if keep_time else trace.shape[:-1])
+
+
+def _check_signal_nan(name: str, value: np.ndarray) -> None:
+    if np.isnan(value).any():
+        where = tuple(int(i) for i in np.argwhere(np.isnan(value))[0])
+        raise STLError(f"signal {name!r} contains NaN (first at index {where})")
+
+
+def nan_masking_signals(node: s.Node | s.Expr) -> frozenset[str]:
+    """Signals under a ``**``: ``nan ** 0`` and ``1 ** nan`` are 1, so a NaN there would not
+    reach the predicate's value and must be caught on input."""
+    return frozenset().union(*(s.signal_names(n) for n in s.walk(node) if isinstance(n, s.BinOp) and n.op == "**"))
 
 
 # ----------------------------------------------------------------------------- expressions
@@ -277,13 +319,17 @@ def until(phi: np.ndarray, psi: np.ndarray, interval: s.Interval) -> np.ndarray:
 def _predicate_fn(node: s.Predicate) -> FormulaFn:
     fl, fr = compile_expr(node.lhs), compile_expr(node.rhs)
     greater = node.op in (">=", ">")
+    names = sorted(s.signal_names(node))
 
     def predicate(trace: Trace) -> np.ndarray:
         value = np.subtract(fl(trace), fr(trace)) if greater else np.subtract(fr(trace), fl(trace))
-        value = np.asarray(value, dtype=np.float64)
+        if not isinstance(value, np.ndarray):
+            value = np.asarray(value, dtype=np.float64)
         if value.shape != trace.shape:
             value = np.broadcast_to(value, trace.shape)
         if np.isnan(value).any():
+            for name in names:  # a NaN input signal, or NaN made by the arithmetic?
+                _check_signal_nan(name, trace.arrays[name])
             where = tuple(int(i) for i in np.argwhere(np.isnan(value))[0])
             raise STLError(
                 f"predicate {s.to_text(node)} is NaN at index {where} (0/0, inf - inf or the "

@@ -90,7 +90,10 @@ class Spec:
 
     def trace(self, signals: Mapping[str, ArrayLike] | Trace) -> Trace:
         """The last ``window`` steps of ``signals`` (arrays ``[..., steps]``), validated."""
-        trace = signals if isinstance(signals, Trace) else prepare_trace(signals, self.signal_names)
+        if not isinstance(signals, Trace):
+            nan_check = frozenset().union(*(f.formula.nan_check for f in self.formulas))
+            signals = prepare_trace(signals, self.signal_names, nan_check)
+        trace = signals
         steps = trace.length
         if steps <= self.window:
             return trace

@@ -158,3 +158,31 @@ def test_results_are_writeable_arrays_even_for_constant_formulas():
     out[0, 0] = 5.0  # a read-only broadcast would raise here
     assert out.shape == (2, 3)
     assert out[1, 1] == 1.0
+
+
+def test_big_batches_are_evaluated_in_chunks_with_the_same_result(monkeypatch):
+    from stlmarl.stl import semantics
+
+    rng = np.random.default_rng(1)
+    signals = {"x": rng.normal(size=(5, 7, 40)), "y": rng.normal(size=(40,))}  # y shared by the batch
+    f = parse("(x >= -1) U[2, 9] (y >= 1) and F[0,5] G[0,3] x >= 0")
+    whole_signal, whole_at = f.robustness_signal(signals), f.robustness(signals, 3)
+    monkeypatch.setattr(semantics, "CHUNK_SAMPLES", 80)  # 2 rows of 40 samples per chunk
+    np.testing.assert_array_equal(f.robustness_signal(signals), whole_signal)
+    np.testing.assert_array_equal(f.robustness(signals, 3), whole_at)
+    signals["x"][4, 6, 39] = np.inf
+    signals["x"][4, 6, 38] = -np.inf
+    with pytest.raises(STLError, match=r"is NaN at index \(4, 6, 38\)"):
+        parse("x + x * 0 >= 0").robustness_signal(signals)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["x >= 0", "G[0,2] (abs(x) - y >= 0)", "F (min(x, y) <= 1)", "x ** 0 >= 0", "1 ** x >= 0", "(y >= 0) U x >= 0"],
+)
+def test_nan_in_any_used_signal_is_named_whatever_the_arithmetic(text):
+    signals = {"x": np.array([[0.0, 1.0, 2.0], [3.0, np.nan, 4.0]]), "y": np.zeros((2, 3))}
+    f = parse(text)
+    for call in (lambda: f.robustness_signal(signals), lambda: f.robustness(signals, 2)):
+        with pytest.raises(STLError, match=r"signal 'x' contains NaN \(first at index \(1, 1\)\)"):
+            call()
