@@ -205,17 +205,23 @@ DOUBLING_MAX_WIDTH = 256
 
 def _doubling(x: np.ndarray, width: int, kind: str) -> np.ndarray:
     """Sliding min/max by doubling: ``m_2k[i] = op(m_k[i], m_k[i+k])``, then two overlapping
-    power-of-two windows cover ``width``. Each step is one vectorized pass over the batch,
-    alternating between two buffers (no allocation per step)."""
+    power-of-two windows cover ``width``.
+
+    Each step is one ufunc call over the whole batch seen as one flat array (long SIMD loops, no
+    per-trace overhead); the last ``k`` samples of every trace, where the flat shift would read
+    the next trace, are then reset (their windows are cut at the trace end). Two buffers
+    alternate, so a step allocates nothing.
+    """
     ufunc = np.minimum if kind == "min" else np.maximum
     n, k = x.shape[-1], 1
+    m = np.ascontiguousarray(x)
     spare = [np.empty(x.shape), np.empty(x.shape)]
-    m = x
-    while 2 * k <= width or k < width:
+    while k < width:
         step = k if 2 * k <= width else width - k  # the last step overlaps two windows of k
         out = spare.pop()
-        ufunc(m[..., : n - step], m[..., step:], out=out[..., : n - step])
-        out[..., n - step :] = m[..., n - step :]  # windows cut at the trace end
+        flat_m, flat_out = m.reshape(-1), out.reshape(-1)
+        ufunc(flat_m[:-step], flat_m[step:], out=flat_out[:-step])
+        out[..., n - step :] = m[..., n - step :]
         if m is not x:
             spare.append(m)
         m = out

@@ -1,0 +1,311 @@
+"""Traffic-jam on highway-env: the paper's CARLA scenario rebuilt on highway-env's road network,
+kinematic bicycle vehicles, controllers and renderer (registered as ``traffic-jam-v0``).
+
+Broken-down vehicles stand still across every lane but ``open_lane`` at ``blockage_position``;
+``n_agents`` controlled vehicles start behind them in random (seeded) start slots and must pass
+through the open lane to their destinations beyond it, keeping a safe distance and not waiting
+too long in front of the narrow road ``p_road`` (the open lane at the blockage).
+
+Multi-agent from the first line: per-agent rewards, ``crashed``, arrival and termination; an
+agent that arrives leaves the road, one that crashes stays on it as a wreck; the episode ends
+when every agent is done or after ``duration`` steps. The gym API follows highway-env's
+multi-agent convention (tuple actions and observations, ``info["agents_rewards"]`` and
+``info["agents_terminated"]``); :mod:`envs.traffic_jam.parallel` is the PettingZoo face.
+
+Actions per agent (Discrete(4 + l)): 0 keep lane and target speed, 1 change to the left lane,
+2 change to the right lane, 3 brake (target speed 0), 4.. ``throttle_levels``: target speed
+changed by that many m/s. They set the targets of highway-env's ``ControlledVehicle``
+controllers (a speed P-controller bounded by ``accel_limit``/``brake_limit``, the lateral
+position/heading cascade); observations: :func:`envs.traffic_jam.scene.observations`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.action import ActionType
+from highway_env.envs.common.graphics import EnvViewer
+from highway_env.envs.common.observation import ObservationType
+from highway_env.road.lane import StraightLane
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.objects import Obstacle
+
+from . import scene
+from .config import DEFAULTS, validate
+
+KEEP, LANE_LEFT, LANE_RIGHT, BRAKE = 0, 1, 2, 3
+ACTION_NAMES = ("keep", "lane_left", "lane_right", "brake")
+STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still
+
+
+class BrokenDownVehicle(Obstacle):
+    """A car-sized obstacle."""
+
+    LENGTH = 5.0
+    WIDTH = 2.0
+
+
+class AgentVehicle(ControlledVehicle):
+    """highway-env's ``ControlledVehicle`` with bounded acceleration and a stop hold.
+
+    The discrete action only changes the controllers' targets (lane, speed); the controllers
+    then compute steering and acceleration at every simulation frame, as in highway-env.
+    """
+
+    def __init__(self, road, position, heading: float = 0, speed: float = 0, *, limits: dict[str, Any]):
+        super().__init__(road, position, heading, speed, target_speed=speed)
+        self.accel_limit = float(limits["accel_limit"])
+        self.brake_limit = float(limits["brake_limit"])
+        self.max_speed = float(limits["max_speed"])
+        self.throttle_levels = tuple(limits["throttle_levels"])
+
+    def speed_control(self, target_speed: float) -> float:
+        return float(np.clip(super().speed_control(target_speed), -self.brake_limit, self.accel_limit))
+
+    def apply(self, action: int) -> None:
+        """Set the controllers' targets for one discrete action (see the module docstring)."""
+        meta = None
+        if action == LANE_LEFT:
+            meta = "LANE_LEFT"
+        elif action == LANE_RIGHT:
+            meta = "LANE_RIGHT"
+        elif action == BRAKE:
+            self.target_speed = 0.0
+        elif action > BRAKE:
+            delta = self.throttle_levels[action - BRAKE - 1]
+            self.target_speed = float(np.clip(self.speed + delta, 0.0, self.max_speed))
+        self.act(meta)
+
+    def step(self, dt: float) -> None:
+        super().step(dt)
+        if self.target_speed <= 0.0 and 0.0 < self.speed < STOP_HOLD_SPEED:
+            self.speed = 0.0
+
+
+class TrafficJamAction(ActionType):
+    """One Discrete(4 + l) action per agent; finished agents' actions are ignored."""
+
+    def __init__(self, env: TrafficJamEnv, **kwargs) -> None:
+        super().__init__(env)
+        self.n_actions = 4 + len(env.config["throttle_levels"])
+
+    def space(self) -> spaces.Tuple:
+        return spaces.Tuple([spaces.Discrete(self.n_actions) for _ in range(self.env.config["n_agents"])])
+
+    @property
+    def vehicle_class(self):
+        keys = ("accel_limit", "brake_limit", "max_speed", "throttle_levels")
+        return functools.partial(AgentVehicle, limits={k: self.env.config[k] for k in keys})
+
+    def act(self, action) -> None:
+        for i, vehicle in enumerate(self.env.controlled_vehicles):
+            if not self.env.done[i] and not vehicle.crashed:
+                vehicle.apply(int(action[i]))
+
+
+class TrafficJamObservation(ObservationType):
+    """Per-agent float vectors computed with numpy from the scene snapshot (no pandas)."""
+
+    def space(self) -> spaces.Tuple:
+        cfg = self.env.config
+        size = scene.observation_size(cfg["n_agents"], cfg["obstacles_observed"])
+        box = spaces.Box(-scene.OBS_BOUND, scene.OBS_BOUND, (size,), dtype=np.float32)
+        return spaces.Tuple([box for _ in range(cfg["n_agents"])])
+
+    def observe(self) -> tuple[np.ndarray, ...]:
+        return tuple(scene.observations(self.env.snapshot(), self.env.config["obstacles_observed"]))
+
+
+class AgentsViewer(EnvViewer):
+    """highway-env's viewer with the camera on the centre of the agents still on the road."""
+
+    def window_position(self) -> np.ndarray:
+        active = [v.position for i, v in enumerate(self.env.controlled_vehicles) if not self.env.done[i]]
+        if not active:
+            return self.env.p_road.copy()
+        return np.mean(active, axis=0)
+
+
+class TrafficJamEnv(AbstractEnv):
+    """The Traffic-jam scenario (see the module docstring)."""
+
+    @classmethod
+    def default_config(cls) -> dict:
+        config = super().default_config()
+        config.update(DEFAULTS)
+        return config
+
+    def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
+        self.done = np.zeros(0, dtype=bool)
+        self._snapshot: scene.Snapshot | None = None
+        super().__init__(config, render_mode)
+
+    def configure(self, config: dict | None) -> None:
+        merged = validate({**self.config, **(config or {})}, set(self.default_config()))
+        super().configure(merged)
+
+    def define_spaces(self) -> None:
+        self.observation_type = TrafficJamObservation(self)
+        self.action_type = TrafficJamAction(self)
+        self.observation_space = self.observation_type.space()
+        self.action_space = self.action_type.space()
+
+    # ------------------------------------------------------------------ scene construction
+    @property
+    def n_agents(self) -> int:
+        return self.config["n_agents"]
+
+    def _reset(self) -> None:
+        cfg = self.config
+        self.p_road = np.array([cfg["blockage_position"], cfg["open_lane"] * StraightLane.DEFAULT_WIDTH])
+        self.destinations = np.tile(self.p_road + [cfg["destination_offset"], 0.0], (self.n_agents, 1))
+        self.road_end = cfg["blockage_position"] + cfg["destination_offset"] + cfg["road_margin"]
+        self._make_road()
+        self._make_vehicles()
+        n = self.n_agents
+        self.step_count = 0
+        self.wait = np.zeros(n, dtype=np.int64)
+        self.done = np.zeros(n, dtype=bool)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.crashed = np.zeros(n, dtype=bool)
+        self.newly_crashed = np.zeros(n, dtype=bool)
+        self.newly_done = np.zeros(n, dtype=bool)
+        self.collision = False
+        self._snapshot = None
+
+    def _make_road(self) -> None:
+        cfg = self.config
+        network = RoadNetwork.straight_road_network(
+            cfg["lanes_count"], length=self.road_end, speed_limit=cfg["max_speed"]
+        )
+        self.road = Road(network=network, np_random=self.np_random, record_history=cfg["show_trajectories"])
+        for lane_id in cfg["blocked_lanes"]:
+            lane = network.get_lane(("0", "1", lane_id))
+            self.road.objects.append(BrokenDownVehicle(self.road, lane.position(cfg["blockage_position"], 0.0)))
+
+    def _make_vehicles(self) -> None:
+        """Agents in distinct random start slots (rows behind the blockage x lanes)."""
+        cfg = self.config
+        slots = cfg["start_rows"] * cfg["lanes_count"]
+        chosen = self.np_random.choice(slots, size=self.n_agents, replace=False)
+        self.controlled_vehicles = []
+        for slot in chosen:
+            row, lane_id = divmod(int(slot), cfg["lanes_count"])
+            lane = self.road.network.get_lane(("0", "1", lane_id))
+            x = cfg["blockage_position"] - cfg["start_distance"] - row * cfg["row_spacing"]
+            x += self.np_random.uniform(-cfg["start_jitter"], cfg["start_jitter"])
+            speed = self.np_random.uniform(*cfg["initial_speed"])
+            vehicle = self.action_type.vehicle_class(self.road, lane.position(x, 0.0), lane.heading_at(x), speed)
+            self.controlled_vehicles.append(vehicle)
+            self.road.vehicles.append(vehicle)
+
+    # ------------------------------------------------------------------ dynamics and bookkeeping
+    def _simulate(self, action=None) -> None:
+        super()._simulate(action)
+        self.step_count += 1
+        self._snapshot = None
+        self._update_agents()
+
+    def _update_agents(self) -> None:
+        """Crashes, arrivals, the wait counter; arrived agents leave the road."""
+        was_done = self.done.copy()
+        crashed = np.array([v.crashed for v in self.controlled_vehicles])
+        self.newly_crashed = crashed & ~self.crashed & ~was_done
+        self.crashed |= self.newly_crashed
+        self.collision = self.collision or bool(self.newly_crashed.any())
+        snap = self.snapshot()
+        signals = scene.stl_signals(snap)
+        arrived = ~was_done & ~self.crashed & (signals["dist_dest"] <= self.config["arrival_radius"])
+        left_road = ~was_done & ~self.crashed & (snap.position[: self.n_agents, 0] > self.road_end)
+        self.arrived |= arrived
+        self.done = was_done | self.crashed | arrived | left_road
+        self.newly_done = self.done & ~was_done
+        self.wait += scene.waiting(snap, self.config["wait_zone"], self.config["wait_speed"]) & ~self.done
+        for i in np.flatnonzero(arrived | left_road):
+            self.road.vehicles.remove(self.controlled_vehicles[i])
+        self._snapshot = None
+
+    def snapshot(self) -> scene.Snapshot:
+        """The scene now, as numpy arrays (cached until the next step)."""
+        if self._snapshot is None:
+            self._snapshot = self._take_snapshot()
+        return self._snapshot
+
+    def _take_snapshot(self) -> scene.Snapshot:
+        agents, obstacles = self.controlled_vehicles, self.road.objects
+        everything = [*agents, *obstacles]
+        on_road = set(map(id, self.road.vehicles))
+        return scene.Snapshot(
+            position=np.array([v.position for v in everything], dtype=np.float64),
+            speed=np.array([v.speed for v in everything], dtype=np.float64),
+            heading=np.array([v.heading for v in everything], dtype=np.float64),
+            acceleration=np.array([v.action["acceleration"] for v in agents] + [0.0] * len(obstacles)),
+            lane=np.array([v.lane_index[2] for v in everything], dtype=np.int64),
+            length=np.array([v.LENGTH for v in everything], dtype=np.float64),
+            width=np.array([v.WIDTH for v in everything], dtype=np.float64),
+            is_agent=np.arange(len(everything)) < len(agents),
+            active=np.array([id(v) in on_road for v in agents] + [True] * len(obstacles)),
+            crashed=np.array([v.crashed for v in everything]),
+            destination=self.destinations,
+            wait=self.wait.copy() if hasattr(self, "wait") else np.zeros(len(agents), dtype=np.int64),
+            p_road=self.p_road,
+            lanes_count=self.config["lanes_count"],
+            lane_width=StraightLane.DEFAULT_WIDTH,
+            step=getattr(self, "step_count", 0),
+            duration=self.config["duration"],
+        )
+
+    # ------------------------------------------------------------------ rewards, ends, info
+    def _rewards(self, action=None) -> dict[str, np.ndarray]:
+        """The paper's baseline reward terms per agent (before weighting), [N] each."""
+        snap = self.snapshot()
+        n = self.n_agents
+        dist = np.linalg.norm(snap.position[:n] - self.destinations, axis=1)
+        return {
+            "speed": np.abs(snap.speed[:n]) / self.config["max_speed"],
+            "collision": -self.newly_crashed.astype(np.float64),  # -I_col: 1 on the step of the crash
+            "destination": -dist + self.config["destination_constant"],
+        }
+
+    def agent_rewards(self) -> np.ndarray:
+        """[N]: w1 |v|/v_max + w2 (-I_col) + w3 (-|p - p_dest| + c); 0 for agents done before."""
+        weights = self.config["reward_weights"]
+        total = sum(weights[name] * term for name, term in self._rewards().items())
+        live = ~self.done | self.newly_done
+        return np.where(live, total, 0.0)
+
+    def _reward(self, action) -> float:
+        return float(self.agent_rewards().sum())
+
+    def _is_terminated(self) -> bool:
+        return bool(self.done.all())
+
+    def _is_truncated(self) -> bool:
+        return self.step_count >= self.config["duration"]
+
+    def _info(self, obs, action=None) -> dict:
+        signals = scene.stl_signals(self.snapshot())
+        return {
+            "agents_rewards": tuple(float(r) for r in self.agent_rewards()),
+            "agents_terminated": tuple(bool(d) for d in self.done),
+            "crashed": tuple(bool(c) for c in self.crashed),
+            "arrived": tuple(bool(a) for a in self.arrived),
+            "collision": self.collision,
+            "wait": tuple(int(w) for w in self.wait),
+            "stl_signals": signals,
+        }
+
+    def state(self) -> np.ndarray:
+        """The global state for a centralized critic (:func:`scene.global_state`)."""
+        return scene.global_state(self.snapshot())
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        if self.viewer is None and self.render_mode is not None:
+            self.viewer = AgentsViewer(self)
+        return super().render()

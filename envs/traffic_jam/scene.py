@@ -1,0 +1,168 @@
+"""The Traffic-jam scene as numpy arrays, and pure functions of it: STL signals, observations.
+
+The shield evaluates the STL predicates on *predicted* scenes, so everything here is a function
+of a :class:`Snapshot` alone, never of the simulator. Vehicles are indexed agents first (in agent
+order), then the broken-down vehicles. Units: metres, seconds, m/s, m/s^2, radians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+INF = np.inf
+LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
+
+#: observation scales: positions / 100 m, speeds / 20 m/s, accelerations / 5 m/s^2
+POSITION_SCALE, SPEED_SCALE, ACCEL_SCALE = 100.0, 20.0, 5.0
+OBS_BOUND = 10.0  # observations are clipped to [-10, 10]
+OWN_FEATURES = 9  # x, y, vx, vy, ax, ay, cos h, sin h, wait / duration
+OTHER_FEATURES = 9  # present, dx, dy, dvx, dvy, ax, ay, cos h, sin h
+OBSTACLE_FEATURES = 3  # present, dx, dy
+DEST_FEATURES = 2  # dx, dy to the destination
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One instant of the scene. Arrays have one row per vehicle (``V`` = agents + obstacles)
+    unless marked ``[N]`` (agents only)."""
+
+    position: np.ndarray  # [V, 2] centre (x, y) [m]
+    speed: np.ndarray  # [V] [m/s]
+    heading: np.ndarray  # [V] [rad]
+    acceleration: np.ndarray  # [V] longitudinal acceleration last applied [m/s^2]
+    lane: np.ndarray  # [V] int lane index (0 = leftmost)
+    length: np.ndarray  # [V] [m]
+    width: np.ndarray  # [V] [m]
+    is_agent: np.ndarray  # [V] bool
+    active: np.ndarray  # [V] bool: on the road (arrived agents have left it)
+    crashed: np.ndarray  # [V] bool
+    destination: np.ndarray  # [N, 2] p_i,dest [m]
+    wait: np.ndarray  # [N] int: steps waited in front of the narrow road (t_wait)
+    p_road: np.ndarray  # [2] the narrow-road point [m]
+    lanes_count: int
+    lane_width: float
+    step: int = 0
+    duration: int = 150
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.destination.shape[0])
+
+    def replace(self, **changes) -> Snapshot:
+        return dataclasses.replace(self, **changes)
+
+
+def outline_distance(snap: Snapshot, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Distance between the outlines of vehicles ``i`` and ``j`` (axis-aligned boxes), 0 if
+    they overlap. Broadcasts over index arrays."""
+    d = np.abs(snap.position[j] - snap.position[i])
+    gap_x = np.maximum(d[..., 0] - (snap.length[i] + snap.length[j]) / 2, 0.0)
+    gap_y = np.maximum(d[..., 1] - (snap.width[i] + snap.width[j]) / 2, 0.0)
+    return np.hypot(gap_x, gap_y)
+
+
+def leaders(snap: Snapshot, lane_offset: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every agent, the nearest active vehicle ahead (centre further along x) in the lane
+    ``lane_offset`` from its own: its outline distance [N] (+inf if none or no such lane) and
+    its speed [N] (0 if none)."""
+    n = snap.n_agents
+    agents = np.arange(n)[:, None]
+    others = np.arange(len(snap.speed))[None, :]
+    target_lane = snap.lane[:n, None] + lane_offset
+    ahead = snap.position[others, 0] - snap.position[agents, 0]
+    candidate = (snap.lane[others] == target_lane) & (ahead > 0) & snap.active[others] & (others != agents)
+    gap = np.where(candidate, ahead, INF)
+    nearest = np.argmin(gap, axis=1)
+    found = np.isfinite(gap[np.arange(n), nearest])
+    dist = np.where(found, outline_distance(snap, np.arange(n), nearest), INF)
+    speed = np.where(found, snap.speed[nearest], 0.0)
+    return dist, speed
+
+
+def stl_signals(snap: Snapshot) -> dict[str, np.ndarray]:
+    """Every signal of ``envs/specs/traffic_jam.yaml``, one value per agent ([N] float64)."""
+    n = snap.n_agents
+    signals = {"speed": snap.speed[:n].astype(np.float64)}
+    for name, offset in LANE_OFFSETS.items():
+        signals[f"dist_{name}"], signals[f"speed_{name}"] = leaders(snap, offset)
+    pos = snap.position[:n]
+    signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=1)
+    signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=1)
+    signals["wait"] = snap.wait.astype(np.float64)
+    return signals
+
+
+def waiting(snap: Snapshot, wait_zone: float, wait_speed: float) -> np.ndarray:
+    """[N] bool: the agent stands (slower than ``wait_speed``) in the ``wait_zone`` metres
+    before the narrow road. The wait counter advances on these steps only."""
+    n = snap.n_agents
+    behind = snap.p_road[0] - snap.position[:n, 0]
+    return snap.active[:n] & ~snap.crashed[:n] & (behind >= 0) & (behind <= wait_zone) & (snap.speed[:n] < wait_speed)
+
+
+def _kinematics(snap: Snapshot, index: np.ndarray) -> np.ndarray:
+    """[k, 8]: x, y relative to p_road, velocity, acceleration, cos/sin heading; scaled."""
+    direction = np.stack([np.cos(snap.heading[index]), np.sin(snap.heading[index])], axis=-1)
+    rel = (snap.position[index] - snap.p_road) / POSITION_SCALE
+    vel = snap.speed[index, None] * direction / SPEED_SCALE
+    acc = snap.acceleration[index, None] * direction / ACCEL_SCALE
+    return np.concatenate([rel, vel, acc, direction], axis=-1)
+
+
+def observation_size(n_agents: int, obstacles_observed: int) -> int:
+    return OWN_FEATURES + (n_agents - 1) * OTHER_FEATURES + obstacles_observed * OBSTACLE_FEATURES + DEST_FEATURES
+
+
+def observations(snap: Snapshot, obstacles_observed: int) -> np.ndarray:
+    """[N, obs] float32, one row per agent (the paper's list).
+
+    Row layout: own kinematics (x, y relative to p_road, vx, vy, ax, ay, cos h, sin h) and
+    wait / duration; for every other agent in agent order (skipping itself): present, its
+    kinematics relative to the ego (dx, dy, dvx, dvy), its ax, ay, cos h, sin h; the
+    ``obstacles_observed`` nearest broken-down vehicles: present, dx, dy; the destination dx, dy.
+    Positions / 100 m, speeds / 20 m/s, accelerations / 5 m/s^2; absent entries are zeros.
+    """
+    n = snap.n_agents
+    kin = _kinematics(snap, np.arange(n))  # [N, 8]
+    own = np.concatenate([kin, (snap.wait / snap.duration)[:, None]], axis=1)
+
+    pairs = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=int).reshape(n, n - 1)
+    rel = kin[pairs, :4] - kin[:, None, :4]  # dx, dy, dvx, dvy
+    present = snap.active[pairs][..., None].astype(np.float64)
+    others = present * np.concatenate([np.ones_like(present), rel, kin[pairs, 4:]], axis=-1)
+
+    obstacles = np.flatnonzero(~snap.is_agent)
+    obst = np.zeros((n, obstacles_observed, OBSTACLE_FEATURES))
+    if obstacles.size and obstacles_observed:
+        d = (snap.position[obstacles][None] - snap.position[:n, None]) / POSITION_SCALE  # [N, O, 2]
+        order = np.argsort(np.hypot(d[..., 0], d[..., 1]), axis=1)[:, :obstacles_observed]
+        k = order.shape[1]
+        obst[:, :k, 0] = 1.0
+        obst[:, :k, 1:] = np.take_along_axis(d, order[..., None], axis=1)
+
+    dest = (snap.destination - snap.position[:n]) / POSITION_SCALE
+    obs = np.concatenate([own, others.reshape(n, -1), obst.reshape(n, -1), dest], axis=1)
+    obs[~snap.active[:n]] = 0.0
+    return np.clip(obs, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+
+
+def state_size(n_agents: int, n_obstacles: int) -> int:
+    return n_agents * (8 + 1 + 1 + 1 + DEST_FEATURES) + n_obstacles * 2 + 1
+
+
+def global_state(snap: Snapshot) -> np.ndarray:
+    """[state] float32 for a centralized critic: per agent its kinematics (as in
+    :func:`observations`), active, crashed, wait / duration and destination offset; the
+    obstacles' positions relative to p_road; the elapsed fraction of the episode."""
+    n = snap.n_agents
+    kin = _kinematics(snap, np.arange(n))
+    flags = np.stack([snap.active[:n], snap.crashed[:n], snap.wait / snap.duration], axis=1).astype(np.float64)
+    dest = (snap.destination - snap.position[:n]) / POSITION_SCALE
+    agents = np.concatenate([kin, flags, dest], axis=1)
+    agents[~snap.active[:n], :8] = 0.0
+    obstacles = (snap.position[~snap.is_agent] - snap.p_road) / POSITION_SCALE
+    state = np.concatenate([agents.ravel(), obstacles.ravel(), [snap.step / snap.duration]])
+    return np.clip(state, -OBS_BOUND, OBS_BOUND).astype(np.float32)
