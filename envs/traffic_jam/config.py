@@ -113,7 +113,7 @@ def validate(config: Mapping[str, Any], allowed: set[str]) -> dict[str, Any]:
         raise _fail("blocked_lanes", f"lanes {bad} do not exist (lanes 0..{lanes - 1})")
     if open_lane in blocked:
         raise _fail("blocked_lanes", f"contains the open lane {open_lane}")
-    out["blocked_lanes"] = sorted(set(int(b) for b in blocked))
+    out["blocked_lanes"] = sorted({int(b) for b in blocked})
     for key in ("blockage_position", "destination_offset", "road_margin", "start_distance", "row_spacing"):
         _number(config, key, low=0.0, strict=True)
     _number(config, "start_jitter", low=0.0)

@@ -43,8 +43,11 @@ ACTION_NAMES = ("keep", "lane_left", "lane_right", "brake")
 STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still
 
 
+AGENT_COLOR, CRASHED_COLOR = (50, 120, 255), (255, 140, 0)
+
+
 class BrokenDownVehicle(Obstacle):
-    """A car-sized obstacle."""
+    """A car-sized obstacle (highway-env draws obstacles yellow, red once hit)."""
 
     LENGTH = 5.0
     WIDTH = 2.0
@@ -63,6 +66,11 @@ class AgentVehicle(ControlledVehicle):
         self.brake_limit = float(limits["brake_limit"])
         self.max_speed = float(limits["max_speed"])
         self.throttle_levels = tuple(limits["throttle_levels"])
+
+    @property
+    def color(self) -> tuple[int, int, int]:
+        """Blue (the paper's autonomous vehicles); orange once crashed. Read by highway-env's renderer."""
+        return CRASHED_COLOR if self.crashed else AGENT_COLOR
 
     def speed_control(self, target_speed: float) -> float:
         return float(np.clip(super().speed_control(target_speed), -self.brake_limit, self.accel_limit))
@@ -163,7 +171,7 @@ class TrafficJamEnv(AbstractEnv):
     def _reset(self) -> None:
         cfg = self.config
         self.p_road = np.array([cfg["blockage_position"], cfg["open_lane"] * StraightLane.DEFAULT_WIDTH])
-        self.destinations = np.tile(self.p_road + [cfg["destination_offset"], 0.0], (self.n_agents, 1))
+        self.destinations = np.tile(self.p_road + np.array([cfg["destination_offset"], 0.0]), (self.n_agents, 1))
         self.road_end = cfg["blockage_position"] + cfg["destination_offset"] + cfg["road_margin"]
         self._make_road()
         self._make_vehicles()

@@ -15,7 +15,7 @@ limit the remaining agents are truncated.
 
 from __future__ import annotations
 
-import functools
+from typing import ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -25,7 +25,7 @@ from .core import TrafficJamEnv
 
 
 class TrafficJamParallelEnv(ParallelEnv):
-    metadata = {"name": "traffic_jam_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
+    metadata: ClassVar[dict] = {"name": "traffic_jam_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
     def __init__(self, n_agents: int = 3, render_mode: str | None = None, **config):
         self.core = TrafficJamEnv({**config, "n_agents": n_agents}, render_mode=render_mode)
@@ -35,14 +35,14 @@ class TrafficJamParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.metadata = {**self.metadata, "render_fps": self.core.config["policy_frequency"]}
         self.state_space = spaces.Box(-10.0, 10.0, self.core.state().shape, dtype=np.float32)
+        self._observation_spaces = dict(zip(self.possible_agents, self.core.observation_space, strict=True))
+        self._action_spaces = dict(zip(self.possible_agents, self.core.action_space, strict=True))
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo requires
     def observation_space(self, agent: str) -> spaces.Box:
-        return self.core.observation_space[self.agent_index[agent]]
+        return self._observation_spaces[agent]  # the same object every call, as PettingZoo requires
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
     def action_space(self, agent: str) -> spaces.Discrete:
-        return self.core.action_space[self.agent_index[agent]]
+        return self._action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, info = self.core.reset(seed=seed, options=options)
