@@ -66,6 +66,9 @@ class AgentVehicle(ControlledVehicle):
         self.brake_limit = float(limits["brake_limit"])
         self.max_speed = float(limits["max_speed"])
         self.throttle_levels = tuple(limits["throttle_levels"])
+        #: (acceleration, steering) applied instead of the controllers' output for one env step
+        #: (a CBF-QP correction of the shield); None: the controllers drive
+        self.control_override: tuple[float, float] | None = None
 
     @property
     def color(self) -> tuple[int, int, int]:
@@ -75,8 +78,10 @@ class AgentVehicle(ControlledVehicle):
     def speed_control(self, target_speed: float) -> float:
         return float(np.clip(super().speed_control(target_speed), -self.brake_limit, self.accel_limit))
 
-    def apply(self, action: int) -> None:
-        """Set the controllers' targets for one discrete action (see the module docstring)."""
+    def apply(self, action: int, control: tuple[float, float] | None = None) -> None:
+        """Set the controllers' targets for one discrete action (see the module docstring);
+        ``control`` overrides the controllers' output during this step."""
+        self.control_override = control
         meta = None
         if action == LANE_LEFT:
             meta = "LANE_LEFT"
@@ -88,6 +93,12 @@ class AgentVehicle(ControlledVehicle):
             delta = self.throttle_levels[action - BRAKE - 1]
             self.target_speed = float(np.clip(self.speed + delta, 0.0, self.max_speed))
         self.act(meta)
+
+    def act(self, action=None) -> None:
+        super().act(action)
+        if self.control_override is not None:
+            acceleration, steering = self.control_override
+            self.action = {"acceleration": float(acceleration), "steering": float(steering)}
 
     def step(self, dt: float) -> None:
         super().step(dt)
@@ -111,9 +122,10 @@ class TrafficJamAction(ActionType):
         return functools.partial(AgentVehicle, limits={k: self.env.config[k] for k in keys})
 
     def act(self, action) -> None:
+        overrides = self.env.control_overrides
         for i, vehicle in enumerate(self.env.controlled_vehicles):
             if not self.env.done[i] and not vehicle.crashed:
-                vehicle.apply(int(action[i]))
+                vehicle.apply(int(action[i]), overrides.get(i))
 
 
 class TrafficJamObservation(ObservationType):
@@ -150,6 +162,8 @@ class TrafficJamEnv(AbstractEnv):
 
     def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
         self.done = np.zeros(0, dtype=bool)
+        #: agent index -> (acceleration, steering) replacing its controllers for the next step only
+        self.control_overrides: dict[int, tuple[float, float]] = {}
         self._snapshot: scene.Snapshot | None = None
         super().__init__(config, render_mode)
 
@@ -215,6 +229,7 @@ class TrafficJamEnv(AbstractEnv):
     # ------------------------------------------------------------------ dynamics and bookkeeping
     def _simulate(self, action=None) -> None:
         super()._simulate(action)
+        self.control_overrides = {}
         self.step_count += 1
         self._snapshot = None
         self._update_agents()
@@ -259,6 +274,8 @@ class TrafficJamEnv(AbstractEnv):
             is_agent=np.arange(len(everything)) < len(agents),
             active=np.array([id(v) in on_road for v in agents] + [True] * len(obstacles)),
             crashed=np.array([v.crashed for v in everything]),
+            target_speed=np.array([v.target_speed for v in agents] + [0.0] * len(obstacles)),
+            target_lane=np.array([v.target_lane_index[2] for v in agents] + [v.lane_index[2] for v in obstacles]),
             destination=self.destinations,
             wait=self.wait.copy() if hasattr(self, "wait") else np.zeros(len(agents), dtype=np.int64),
             p_road=self.p_road,

@@ -27,7 +27,12 @@ DEST_FEATURES = 2  # dx, dy to the destination
 @dataclass(frozen=True)
 class Snapshot:
     """One instant of the scene. Arrays have one row per vehicle (``V`` = agents + obstacles)
-    unless marked ``[N]`` (agents only)."""
+    unless marked ``[N]`` (agents only).
+
+    The shield predicts a batch of scenes at once: then the moving state (position, speed,
+    heading, acceleration, lane, active, crashed, targets) carries leading batch dims
+    ``[..., V]``, the rest stays as it is. :func:`stl_signals` works on both.
+    """
 
     position: np.ndarray  # [V, 2] centre (x, y) [m]
     speed: np.ndarray  # [V] [m/s]
@@ -39,6 +44,8 @@ class Snapshot:
     is_agent: np.ndarray  # [V] bool
     active: np.ndarray  # [V] bool: on the road (arrived agents have left it)
     crashed: np.ndarray  # [V] bool
+    target_speed: np.ndarray  # [V] the speed controller's set-point [m/s] (0 for obstacles)
+    target_lane: np.ndarray  # [V] int the lane the lateral controller steers to
     destination: np.ndarray  # [N, 2] p_i,dest [m]
     wait: np.ndarray  # [N] int: steps waited in front of the narrow road (t_wait)
     p_road: np.ndarray  # [2] the narrow-road point [m]
@@ -57,8 +64,10 @@ class Snapshot:
 
 def outline_distance(snap: Snapshot, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Distance between the outlines of vehicles ``i`` and ``j`` (axis-aligned boxes), 0 if
-    they overlap. Broadcasts over index arrays."""
-    d = np.abs(snap.position[j] - snap.position[i])
+    they overlap. ``i``, ``j``: index arrays ``[..., k]`` matching the batch dims of ``snap``."""
+    pos_i = np.take_along_axis(snap.position, i[..., None], axis=-2)
+    pos_j = np.take_along_axis(snap.position, j[..., None], axis=-2)
+    d = np.abs(pos_j - pos_i)
     gap_x = np.maximum(d[..., 0] - (snap.length[i] + snap.length[j]) / 2, 0.0)
     gap_y = np.maximum(d[..., 1] - (snap.width[i] + snap.width[j]) / 2, 0.0)
     return np.hypot(gap_x, gap_y)
@@ -66,32 +75,34 @@ def outline_distance(snap: Snapshot, i: np.ndarray, j: np.ndarray) -> np.ndarray
 
 def leaders(snap: Snapshot, lane_offset: int) -> tuple[np.ndarray, np.ndarray]:
     """For every agent, the nearest active vehicle ahead (centre further along x) in the lane
-    ``lane_offset`` from its own: its outline distance [N] (+inf if none or no such lane) and
-    its speed [N] (0 if none)."""
-    n = snap.n_agents
-    agents = np.arange(n)[:, None]
-    others = np.arange(len(snap.speed))[None, :]
-    target_lane = snap.lane[:n, None] + lane_offset
-    ahead = snap.position[others, 0] - snap.position[agents, 0]
-    candidate = (snap.lane[others] == target_lane) & (ahead > 0) & snap.active[others] & (others != agents)
+    ``lane_offset`` from its own: its outline distance ``[..., N]`` (+inf if none or no such
+    lane) and its speed ``[..., N]`` (0 if none). Batched snapshots (leading dims on the
+    per-vehicle state arrays) give batched results."""
+    n, v = snap.n_agents, snap.speed.shape[-1]
+    x = snap.position[..., 0]
+    ahead = x[..., None, :] - x[..., :n, None]  # [..., N, V]
+    same_lane = snap.lane[..., None, :] == snap.lane[..., :n, None] + lane_offset
+    not_self = np.arange(v) != np.arange(n)[:, None]
+    candidate = same_lane & (ahead > 0) & snap.active[..., None, :] & not_self
     gap = np.where(candidate, ahead, INF)
-    nearest = np.argmin(gap, axis=1)
-    found = np.isfinite(gap[np.arange(n), nearest])
-    dist = np.where(found, outline_distance(snap, np.arange(n), nearest), INF)
-    speed = np.where(found, snap.speed[nearest], 0.0)
+    nearest = np.argmin(gap, axis=-1)  # [..., N]
+    found = np.isfinite(np.take_along_axis(gap, nearest[..., None], axis=-1)[..., 0])
+    agents = np.broadcast_to(np.arange(n), nearest.shape)
+    dist = np.where(found, outline_distance(snap, agents, nearest), INF)
+    speed = np.where(found, np.take_along_axis(snap.speed, nearest, axis=-1), 0.0)
     return dist, speed
 
 
 def stl_signals(snap: Snapshot) -> dict[str, np.ndarray]:
-    """Every signal of ``envs/specs/traffic_jam.yaml``, one value per agent ([N] float64)."""
+    """Every signal of ``envs/specs/traffic_jam.yaml``, one value per agent: ``[..., N]``."""
     n = snap.n_agents
-    signals = {"speed": snap.speed[:n].astype(np.float64)}
+    signals = {"speed": snap.speed[..., :n].astype(np.float64)}
     for name, offset in LANE_OFFSETS.items():
         signals[f"dist_{name}"], signals[f"speed_{name}"] = leaders(snap, offset)
-    pos = snap.position[:n]
-    signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=1)
-    signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=1)
-    signals["wait"] = snap.wait.astype(np.float64)
+    pos = snap.position[..., :n, :]
+    signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=-1)
+    signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=-1)
+    signals["wait"] = np.broadcast_to(snap.wait.astype(np.float64), signals["speed"].shape)
     return signals
 
 

@@ -92,6 +92,8 @@ def hand_scene() -> scene.Snapshot:
         is_agent=np.array([True, True, True, False, False]),
         active=np.array([True, True, True, True, True]),
         crashed=np.zeros(5, dtype=bool),
+        target_speed=np.array([10.0, 4.0, 6.0, 0.0, 0.0]),
+        target_lane=np.array(lane),
         destination=np.tile([300.0, 12.0], (3, 1)),
         wait=np.array([0, 3, 0]),
         p_road=np.array([200.0, 12.0]),
