@@ -9,6 +9,8 @@ description: >
   before the narrow road and are not blocked there for T_max steps or more.
 window: 25          # L: the reward reads the last 25 steps
 bias: 0.0           # b
+shield:
+  gamma: 0.5        # CBF condition h(x') - h(x) >= -gamma h(x) (stlmarl.shield)
 constants:
   H: 24             # the paper's T - 1 over a 25-step window
   eps_1: 1.0        # safe margin [m] (phi_i1)
@@ -20,7 +22,7 @@ constants:
   T_max: 20         # the longest allowed wait before the narrow road [steps] (phi_i4)
 signals:
   speed: the ego's speed [m/s]
-  dist_front: distance between the outlines of the ego and the nearest vehicle ahead in its lane [m], +inf if none
+  dist_front: distance between the bounding boxes of the ego and the nearest vehicle ahead in its lane [m], +inf if none (lanes count from a lane change's command on; envs.traffic_jam.scene.leaders)
   speed_front: that vehicle's speed [m/s] (any finite value if none)
   dist_left_front: the same for the nearest vehicle ahead in the lane to the left [m], +inf if none or no lane
   speed_left_front: its speed [m/s]
@@ -30,18 +32,23 @@ signals:
   dist_road: distance from the ego to the narrow-road point p_road [m]
   wait: steps the ego has been blocked (stopped) in front of the narrow road, t_wait [steps]
 formulas:
-  # phi_i1. The paper subtracts (v_j - v_i)^2 / (2 a_il); we subtract the square of the closing
-  # speed max(v_i - v_j, 0): the same whenever the ego is faster, and no penalty for a leader that
-  # drives away. One conjunct per lane; each becomes a barrier h - eps_1 of the shield.
+  # phi_i1: a safe distance to the leading vehicle in the ego's and the neighbouring lanes.
+  # The paper writes d - (v_j - v_i)^2 / (2 a_il) >= eps_1. We use the difference of the two
+  # braking distances, d - max(v_i^2 - v_j^2, 0) / (2 a_brake): the gap the ego needs to stop
+  # behind where its leader stops when both brake as hard as they can. That form is invariant
+  # under braking, so the shield (which assumes every other vehicle may brake at once) can always
+  # keep it; the paper's form is not when the leader brakes too (the paper's own CBF adds a
+  # (1 + eps) v headway for that). Both vanish for equal speeds and penalise closing in. One
+  # conjunct per lane; each becomes a barrier h - eps_1 of the shield.
   - name: safe_distance
     role: safety
     weight: 1.0
     clip: 10.0
     formula: >
       always[0, H] (
-        (dist_front - max(speed - speed_front, 0) ** 2 / (2 * a_brake) >= eps_1)
-        and (dist_left_front - max(speed - speed_left_front, 0) ** 2 / (2 * a_brake) >= eps_1)
-        and (dist_right_front - max(speed - speed_right_front, 0) ** 2 / (2 * a_brake) >= eps_1)
+        (dist_front - max(speed ** 2 - speed_front ** 2, 0) / (2 * a_brake) >= eps_1)
+        and (dist_left_front - max(speed ** 2 - speed_left_front ** 2, 0) / (2 * a_brake) >= eps_1)
+        and (dist_right_front - max(speed ** 2 - speed_right_front ** 2, 0) / (2 * a_brake) >= eps_1)
       )
   # phi_i2: eventually reach the destination.
   - name: reach_destination

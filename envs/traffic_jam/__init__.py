@@ -4,6 +4,7 @@
 >>> env = traffic_jam.parallel_env(n_agents=3)            # PettingZoo ParallelEnv
 >>> obs, infos = env.reset(seed=0)
 >>> env6 = traffic_jam.expansion_parallel_env()            # 6 agents
+>>> safe = traffic_jam.parallel_env(shield=True)          # observations with an action_mask
 
 For highway-env users the same scenario is registered with Gymnasium as ``traffic-jam-v0`` and
 ``traffic-jam-expansion-v0`` (highway-env's multi-agent convention: tuple actions and
@@ -19,18 +20,34 @@ from .config import DEFAULTS, EXPANSION, ConfigError
 from .core import TrafficJamEnv
 from .parallel import TrafficJamParallelEnv
 from .scene import Snapshot, global_state, observations, stl_signals
+from .shielded import ShieldedParallelEnv
 
 SPEC = "traffic_jam"  # envs/specs/traffic_jam.yaml
 
 
-def parallel_env(n_agents: int = 3, **config) -> TrafficJamParallelEnv:
-    """Traffic-jam as a PettingZoo ParallelEnv; ``config`` keys: :data:`DEFAULTS`."""
-    return TrafficJamParallelEnv(n_agents=n_agents, **config)
+def parallel_env(
+    n_agents: int = 3,
+    *,
+    shield: bool = False,
+    shield_correction: bool = False,
+    shield_spec: str | None = None,
+    **config,
+) -> TrafficJamParallelEnv | ShieldedParallelEnv:
+    """Traffic-jam as a PettingZoo ParallelEnv; ``config`` keys: :data:`DEFAULTS`.
+
+    ``shield=True`` adds the STL safety shield (:class:`ShieldedParallelEnv`: observations with
+    an ``action_mask``), built from ``shield_spec`` (default ``envs/specs/traffic_jam.yaml``);
+    ``shield_correction`` turns on its CBF-QP control corrections.
+    """
+    env = TrafficJamParallelEnv(n_agents=n_agents, **config)
+    if not shield:
+        return env
+    return ShieldedParallelEnv(env, shield_spec, correction=shield_correction)
 
 
-def expansion_parallel_env(**config) -> TrafficJamParallelEnv:
-    """Traffic-jam Expansion: 6 agents, three start rows."""
-    return TrafficJamParallelEnv(**{**EXPANSION, **config})
+def expansion_parallel_env(**config) -> TrafficJamParallelEnv | ShieldedParallelEnv:
+    """Traffic-jam Expansion: 6 agents, three start rows (same keywords as :func:`parallel_env`)."""
+    return parallel_env(**{**EXPANSION, **config})
 
 
 for _id, _kwargs in (("traffic-jam-v0", {}), ("traffic-jam-expansion-v0", {"config": dict(EXPANSION)})):
@@ -42,6 +59,7 @@ __all__ = [
     "EXPANSION",
     "SPEC",
     "ConfigError",
+    "ShieldedParallelEnv",
     "Snapshot",
     "TrafficJamEnv",
     "TrafficJamParallelEnv",

@@ -31,7 +31,7 @@ DEFAULTS: dict[str, Any] = {
     "start_rows": 2,  # start slots: start_rows x lanes_count; agents take random slots
     "row_spacing": 20.0,  # [m] between start rows
     "start_jitter": 3.0,  # random longitudinal offset within a slot, +- [m]
-    "initial_speed": (8.0, 12.0),  # uniform range [m/s]
+    "initial_speed": (8.0, 12.0),  # uniform range [m/s]; one draw per episode, shared by all agents
     "max_speed": 20.0,  # v_max: the highest target speed, and the speed reward's scale [m/s]
     # actions: 0 keep, 1 change left, 2 change right, 3 brake, 4.. throttle levels
     "throttle_levels": (-4.0, -2.0, 2.0, 4.0),  # target-speed changes [m/s], one action each

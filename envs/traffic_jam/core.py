@@ -211,17 +211,18 @@ class TrafficJamEnv(AbstractEnv):
             self.road.objects.append(BrokenDownVehicle(self.road, lane.position(cfg["blockage_position"], 0.0)))
 
     def _make_vehicles(self) -> None:
-        """Agents in distinct random start slots (rows behind the blockage x lanes)."""
+        """Agents in distinct random start slots (rows behind the blockage x lanes), all at one
+        random speed, as a queue of traffic moves (and so that no start breaks a safe distance)."""
         cfg = self.config
         slots = cfg["start_rows"] * cfg["lanes_count"]
         chosen = self.np_random.choice(slots, size=self.n_agents, replace=False)
+        speed = self.np_random.uniform(*cfg["initial_speed"])
         self.controlled_vehicles = []
         for slot in chosen:
             row, lane_id = divmod(int(slot), cfg["lanes_count"])
             lane = self.road.network.get_lane(("0", "1", lane_id))
             x = cfg["blockage_position"] - cfg["start_distance"] - row * cfg["row_spacing"]
             x += self.np_random.uniform(-cfg["start_jitter"], cfg["start_jitter"])
-            speed = self.np_random.uniform(*cfg["initial_speed"])
             vehicle = self.action_type.vehicle_class(self.road, lane.position(x, 0.0), lane.heading_at(x), speed)
             self.controlled_vehicles.append(vehicle)
             self.road.vehicles.append(vehicle)
@@ -283,6 +284,7 @@ class TrafficJamEnv(AbstractEnv):
             lane_width=StraightLane.DEFAULT_WIDTH,
             step=getattr(self, "step_count", 0),
             duration=self.config["duration"],
+            brake_limit=self.config["brake_limit"],
         )
 
     # ------------------------------------------------------------------ rewards, ends, info

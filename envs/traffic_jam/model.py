@@ -16,7 +16,7 @@ from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from . import scene
-from .core import BRAKE, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED
+from .core import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED
 
 _KP_A, _KP_HEADING, _KP_LATERAL = ControlledVehicle.KP_A, ControlledVehicle.KP_HEADING, ControlledVehicle.KP_LATERAL
 _MAX_STEERING = ControlledVehicle.MAX_STEERING_ANGLE
@@ -48,26 +48,40 @@ class TrafficJamModel:
         self.control_low = np.array([-self.brake_limit, -_MAX_STEERING])
         self.control_high = np.array([self.accel_limit, _MAX_STEERING])
         self.worst_action = BRAKE
+        self.interacting_actions = np.zeros(self.n_actions, dtype=bool)
+        self.interacting_actions[[LANE_LEFT, LANE_RIGHT]] = True
+        self.reference_action = KEEP
 
-    def signals(self, snap: scene.Snapshot) -> dict[str, np.ndarray]:
-        return scene.stl_signals(snap)
+    def signals(self, snap: scene.Snapshot, names=None) -> dict[str, np.ndarray]:
+        return scene.stl_signals(snap, names)
+
+    def candidate_actions(self, snap: scene.Snapshot) -> np.ndarray:
+        """[N, A, N]: agent i tries each action, every other agent brakes (its worst for i)."""
+        n, a = self.n_agents, self.n_actions
+        joint = np.full((n, a, n), self.worst_action, dtype=np.int64)
+        joint[np.arange(n), :, np.arange(n)] = np.arange(a)
+        return joint
 
     def active_agents(self, snap: scene.Snapshot) -> np.ndarray:
         """[N] bool: agents still deciding (on the road, not crashed)."""
         n = self.n_agents
         return snap.active[:n] & ~snap.crashed[:n]
 
-    def _controls(self, y, heading, speed, target_speed, lane_y, crashed):
-        """One frame of highway-env's controllers: (acceleration, steering), elementwise."""
-        # ControlledVehicle.steering_control on a straight lane (heading 0)
-        speed_nz = _not_zero(speed)
+    def _controls(self, y, heading, speed, target_speed, lane_y):
+        """One frame of highway-env's controllers: (acceleration, steering), elementwise.
+
+        The same arithmetic as ``ControlledVehicle.steering_control`` on a straight lane
+        (heading 0) and ``AgentVehicle.speed_control``, with ``np.clip`` spelled as
+        minimum/maximum (its Python overhead dominates on these small arrays).
+        """
+        speed_nz = np.maximum(speed, 1e-2) if (speed >= 0).all() else _not_zero(speed)
         lateral_speed = -_KP_LATERAL * (y - lane_y)
-        heading_ref = np.clip(np.arcsin(np.clip(lateral_speed / speed_nz, -1, 1)), -np.pi / 4, np.pi / 4)
+        heading_command = np.arcsin(np.minimum(np.maximum(lateral_speed / speed_nz, -1.0), 1.0))
+        heading_ref = np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4)
         heading_rate = _KP_HEADING * (((heading_ref - heading) + np.pi) % (2 * np.pi) - np.pi)
-        slip = np.arcsin(np.clip(Vehicle.LENGTH / 2 / speed_nz * heading_rate, -1, 1))
-        steering = np.clip(np.arctan(2 * np.tan(slip)), -_MAX_STEERING, _MAX_STEERING)
-        # AgentVehicle.speed_control: a bounded P-controller
-        accel = np.clip(_KP_A * (target_speed - speed), -self.brake_limit, self.accel_limit)
+        slip = np.arcsin(np.minimum(np.maximum(Vehicle.LENGTH / 2 / speed_nz * heading_rate, -1.0), 1.0))
+        steering = np.minimum(np.maximum(np.arctan(2 * np.tan(slip)), -_MAX_STEERING), _MAX_STEERING)
+        accel = np.minimum(np.maximum(_KP_A * (target_speed - speed), -self.brake_limit), self.accel_limit)
         return accel, steering
 
     def _targets(self, snap: scene.Snapshot, actions: np.ndarray):
@@ -95,61 +109,80 @@ class TrafficJamModel:
             snap.speed[:n],
             target_speed[:, :n],
             target_lane[:, :n] * snap.lane_width,
-            snap.crashed[:n],
         )
         return np.stack([accel, np.broadcast_to(steering, accel.shape)], axis=-1)
 
-    def predict(self, snap: scene.Snapshot, actions: np.ndarray, controls: np.ndarray | None = None) -> scene.Snapshot:
+    def predict(
+        self,
+        snap: scene.Snapshot,
+        actions: np.ndarray,
+        controls: np.ndarray | None = None,
+        include_current: bool = False,
+    ) -> scene.Snapshot:
         """The scene one env step later for each joint action ``actions[p]`` ([P, N] ints).
 
         ``controls`` ([P, N, 2], NaN = none) replaces the controllers' output by a constant
         (acceleration, steering) for the whole step, as a CBF-QP correction does. Returns a
-        snapshot whose moving state is batched ``[P, V]``.
+        snapshot whose moving state is batched ``[P, V]`` (``[1 + P, V]`` with the current scene
+        as row 0 when ``include_current``). Only agents on the road move; obstacles stand.
         """
         actions = np.asarray(actions)
         p, n = actions.shape
-        v = snap.speed.shape[-1]
-        moving = (np.arange(v) < n) & snap.active  # agents on the road; obstacles stand
         deciding, target_speed, target_lane = self._targets(snap, actions)
-        x = np.broadcast_to(snap.position[:, 0], (p, v)).copy()
-        y = np.broadcast_to(snap.position[:, 1], (p, v)).copy()
-        heading = np.broadcast_to(snap.heading, (p, v)).copy()
-        speed = np.broadcast_to(snap.speed, (p, v)).copy()
-        crashed = np.broadcast_to(snap.crashed, (p, v))
-        override = np.full((p, v, 2), np.nan)
+        deciding, target_speed, target_lane = deciding[:, :n], target_speed[:, :n], target_lane[:, :n]
+        moving = snap.active[:n]
+        x = np.tile(snap.position[:n, 0], (p, 1))
+        y = np.tile(snap.position[:n, 1], (p, 1))
+        heading = np.tile(snap.heading[:n], (p, 1))
+        speed = np.tile(snap.speed[:n], (p, 1))
+        crashed = snap.crashed[:n]
+        overridden = None
         if controls is not None:
-            override[:, :n] = controls
-        overridden = deciding & ~np.isnan(override[..., 0])
+            overridden = deciding & ~np.isnan(controls[..., 0])
         lane_y = target_lane * snap.lane_width
         half_length = Vehicle.LENGTH / 2
-        accel = np.zeros((p, v))
+        hold = moving & (target_speed <= 0)
+        any_hold, all_moving = bool(hold.any()), bool(moving.all())
         for _ in range(self.frames):
-            accel, steering = self._controls(y, heading, speed, target_speed, lane_y, crashed)
-            steering = np.where(overridden, override[..., 1], steering)
-            accel = np.where(overridden, override[..., 0], accel)
-            # Vehicle.clip_actions: a crashed vehicle brakes to a stop, straight; the speed bound
-            steering = np.where(crashed, 0.0, steering)
-            accel = np.where(crashed, -speed, accel)
-            accel = np.where(speed > Vehicle.MAX_SPEED, np.minimum(accel, Vehicle.MAX_SPEED - speed), accel)
+            accel, steering = self._controls(y, heading, speed, target_speed, lane_y)
+            if overridden is not None:
+                steering = np.where(overridden, controls[..., 1], steering)
+                accel = np.where(overridden, controls[..., 0], accel)
+            if crashed.any():  # Vehicle.clip_actions: a crashed vehicle brakes to a stop, straight
+                steering = np.where(crashed, 0.0, steering)
+                accel = np.where(crashed, -speed, accel)
+            if (speed > Vehicle.MAX_SPEED).any():
+                accel = np.where(speed > Vehicle.MAX_SPEED, np.minimum(accel, Vehicle.MAX_SPEED - speed), accel)
             # Vehicle.step: the kinematic bicycle model
             beta = np.arctan(0.5 * np.tan(steering))
-            x = np.where(moving, x + speed * np.cos(heading + beta) * self.dt, x)
-            y = np.where(moving, y + speed * np.sin(heading + beta) * self.dt, y)
-            heading = np.where(moving, heading + speed * np.sin(beta) / half_length * self.dt, heading)
-            speed = np.where(moving, speed + accel * self.dt, speed)
-            # AgentVehicle.step: the stop hold
-            speed = np.where(moving & (target_speed <= 0) & (speed > 0) & (speed < STOP_HOLD_SPEED), 0.0, speed)
+            step = speed * self.dt if all_moving else np.where(moving, speed * self.dt, 0.0)
+            direction = heading + beta
+            x = x + step * np.cos(direction)
+            y = y + step * np.sin(direction)
+            heading = heading + step * np.sin(beta) / half_length
+            speed = speed + accel * self.dt if all_moving else np.where(moving, speed + accel * self.dt, speed)
+            if any_hold:  # AgentVehicle.step: the stop hold
+                speed = np.where(hold & (speed > 0) & (speed < STOP_HOLD_SPEED), 0.0, speed)
 
         lanes_y = np.arange(self.lanes_count) * snap.lane_width
-        lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane)
+        lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane[:n])
+        rows = p + include_current
+
+        def full(agent_part: np.ndarray, current: np.ndarray) -> np.ndarray:
+            """[rows, V]: the agents' predicted values, the other vehicles' as they are."""
+            if include_current:
+                agent_part = np.concatenate([current[None, :n], agent_part])
+            rest = np.broadcast_to(current[n:], (rows, *current[n:].shape))
+            return np.concatenate([agent_part, rest], axis=1)
+
         return snap.replace(
-            position=np.stack([x, y], axis=-1),
-            speed=speed,
-            heading=heading,
-            acceleration=np.where(moving, accel, 0.0),
-            lane=lane,
-            active=np.broadcast_to(snap.active, (p, v)),
-            crashed=crashed,
-            target_speed=target_speed,
-            target_lane=target_lane,
+            position=full(np.stack([x, y], axis=-1), snap.position),
+            speed=full(speed, snap.speed),
+            heading=full(heading, snap.heading),
+            acceleration=full(np.where(moving, accel, 0.0), snap.acceleration),
+            lane=full(lane, snap.lane),
+            active=np.broadcast_to(snap.active, (rows, len(snap.active))),
+            crashed=np.broadcast_to(snap.crashed, (rows, len(snap.crashed))),
+            target_speed=full(target_speed, snap.target_speed),
+            target_lane=full(target_lane, snap.target_lane),
         )

@@ -8,12 +8,16 @@ order), then the broken-down vehicles. Units: metres, seconds, m/s, m/s^2, radia
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 INF = np.inf
 LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
+_LEADER_SIGNALS = {f"{kind}_{lane}" for kind in ("dist", "speed") for lane in LANE_OFFSETS}
+#: the signals :func:`stl_signals` provides (those of envs/specs/traffic_jam.yaml)
+SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_dest", "dist_road", "wait")
 
 #: observation scales: positions / 100 m, speeds / 20 m/s, accelerations / 5 m/s^2
 POSITION_SCALE, SPEED_SCALE, ACCEL_SCALE = 100.0, 20.0, 5.0
@@ -53,6 +57,7 @@ class Snapshot:
     lane_width: float
     step: int = 0
     duration: int = 150
+    brake_limit: float = 5.0  # [m/s^2]: ranks the leaders (see leaders)
 
     @property
     def n_agents(self) -> int:
@@ -62,47 +67,90 @@ class Snapshot:
         return dataclasses.replace(self, **changes)
 
 
-def outline_distance(snap: Snapshot, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-    """Distance between the outlines of vehicles ``i`` and ``j`` (axis-aligned boxes), 0 if
-    they overlap. ``i``, ``j``: index arrays ``[..., k]`` matching the batch dims of ``snap``."""
-    pos_i = np.take_along_axis(snap.position, i[..., None], axis=-2)
-    pos_j = np.take_along_axis(snap.position, j[..., None], axis=-2)
-    d = np.abs(pos_j - pos_i)
-    gap_x = np.maximum(d[..., 0] - (snap.length[i] + snap.length[j]) / 2, 0.0)
-    gap_y = np.maximum(d[..., 1] - (snap.width[i] + snap.width[j]) / 2, 0.0)
-    return np.hypot(gap_x, gap_y)
+def _gather(values: np.ndarray, index: np.ndarray, batch_ndim: int) -> np.ndarray:
+    """Per batch entry, ``values[b][index[b]]``: values ``[*B, V(, d)]``, index ``[*B, K]``."""
+    if batch_ndim == 0:
+        return values[index]
+    batch = values.shape[:batch_ndim]
+    flat_values = values.reshape(-1, *values.shape[batch_ndim:])
+    rows = np.arange(len(flat_values))[:, None]
+    picked = flat_values[rows, index.reshape(len(flat_values), -1)]
+    return picked.reshape(*batch, *index.shape[batch_ndim:], *values.shape[batch_ndim + 1 :])
 
 
-def leaders(snap: Snapshot, lane_offset: int) -> tuple[np.ndarray, np.ndarray]:
-    """For every agent, the nearest active vehicle ahead (centre further along x) in the lane
-    ``lane_offset`` from its own: its outline distance ``[..., N]`` (+inf if none or no such
-    lane) and its speed ``[..., N]`` (0 if none). Batched snapshots (leading dims on the
-    per-vehicle state arrays) give batched results."""
+def half_extents(snap: Snapshot) -> np.ndarray:
+    """``[..., V, 2]``: half width along x and y of each vehicle's bounding box, heading included
+    (a rotated rectangle lies inside it, so box distances never overstate the real gap)."""
+    cos, sin = np.abs(np.cos(snap.heading)), np.abs(np.sin(snap.heading))
+    hx = snap.length / 2 * cos + snap.width / 2 * sin
+    hy = snap.length / 2 * sin + snap.width / 2 * cos
+    return np.stack([hx, hy], axis=-1)
+
+
+def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
+    """For every agent and each lane of :data:`LANE_OFFSETS` (own, left, right), the leading
+    vehicle in that lane: among the active vehicles ahead of or beside the agent (not entirely
+    behind: front edge beyond the agent's rear edge), the one that binds the safe-distance rule,
+    i.e. with the least ``d - max(v_ego**2 - v**2, 0) / (2 brake_limit)`` where ``d`` is the distance
+    between the two vehicles' bounding boxes (:func:`half_extents`). Returned: that distance
+    (+inf if none or no such lane) and its speed (0 if none). Usually that is the nearest one; a
+    stopped car behind a moving one binds first, so the barrier does not jump when the moving
+    one leaves the lane. Both ``[..., 3, N]``; batched snapshots (leading dims on the moving state) give
+    batched results.
+
+    "In a lane" counts lane changes as they are commanded, not only once they are done: a vehicle
+    spans the lanes from its current one to its target lane, and vehicle ``j`` is in agent
+    ``i``'s lane ``+ offset`` when their spans (``i``'s shifted by the offset) overlap. So a car
+    that starts to move into a lane is a leader there at once, while still far away sideways,
+    and the barrier shrinks continuously as it comes over, instead of jumping when its centre
+    crosses the lane line.
+    """
     n, v = snap.n_agents, snap.speed.shape[-1]
+    offsets = np.array(list(LANE_OFFSETS.values()))[:, None, None]  # [3, 1, 1]
     x = snap.position[..., 0]
-    ahead = x[..., None, :] - x[..., :n, None]  # [..., N, V]
-    same_lane = snap.lane[..., None, :] == snap.lane[..., :n, None] + lane_offset
-    not_self = np.arange(v) != np.arange(n)[:, None]
-    candidate = same_lane & (ahead > 0) & snap.active[..., None, :] & not_self
-    gap = np.where(candidate, ahead, INF)
-    nearest = np.argmin(gap, axis=-1)  # [..., N]
-    found = np.isfinite(np.take_along_axis(gap, nearest[..., None], axis=-1)[..., 0])
-    agents = np.broadcast_to(np.arange(n), nearest.shape)
-    dist = np.where(found, outline_distance(snap, agents, nearest), INF)
-    speed = np.where(found, np.take_along_axis(snap.speed, nearest, axis=-1), 0.0)
-    return dist, speed
+    half = half_extents(snap)  # [..., V, 2]
+    # not entirely behind the ego: j's front edge beyond the ego's rear edge (ahead or beside)
+    front_edge, rear_edge = x + half[..., 0], x - half[..., 0]
+    ahead = front_edge[..., None, None, :] - rear_edge[..., None, :n, None]  # [..., 1, N, V]
+    low, high = np.minimum(snap.lane, snap.target_lane), np.maximum(snap.lane, snap.target_lane)
+    ego_low = low[..., None, :n, None] + offsets  # [..., 3, N, 1]
+    ego_high = high[..., None, :n, None] + offsets
+    same_lane = (low[..., None, None, :] <= ego_high) & (high[..., None, None, :] >= ego_low)  # [..., 3, N, V]
+    not_self = np.arange(v) != np.arange(n)[:, None]  # [N, V]
+    candidate = same_lane & (ahead > 0) & (snap.active[..., None, None, :] & not_self)
+    d = np.abs(snap.position[..., None, :, :] - snap.position[..., :n, None, :])  # [..., N, V, 2]
+    d = d - half[..., None, :, :] - half[..., :n, None, :]
+    box = np.hypot(np.maximum(d[..., 0], 0.0), np.maximum(d[..., 1], 0.0))  # [..., N, V]
+    speed2 = snap.speed**2
+    braking_gap = np.maximum(speed2[..., :n, None] - speed2[..., None, :], 0.0) / (2 * snap.brake_limit)
+    margin = box - braking_gap  # [..., N, V]
+    ranked = np.where(candidate, margin[..., None, :, :], INF)  # [..., 3, N, V]
+    binding = np.argmin(ranked, axis=-1)  # [..., 3, N]
+    found = np.isfinite(np.min(ranked, axis=-1))
+    batch_ndim = snap.speed.ndim - 1
+    flat = binding.reshape(*binding.shape[:-2], -1)
+    lead_box = np.take_along_axis(box[..., None, :, :], binding[..., None], axis=-1)[..., 0]
+    lead_speed = _gather(snap.speed, flat, batch_ndim).reshape(binding.shape)
+    return np.where(found, lead_box, INF), np.where(found, lead_speed, 0.0)
 
 
-def stl_signals(snap: Snapshot) -> dict[str, np.ndarray]:
-    """Every signal of ``envs/specs/traffic_jam.yaml``, one value per agent: ``[..., N]``."""
+def stl_signals(snap: Snapshot, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    """Every signal of ``envs/specs/traffic_jam.yaml`` (or only ``names``), one value per agent:
+    ``[..., N]``."""
     n = snap.n_agents
+    wanted = set(SIGNALS if names is None else names)
     signals = {"speed": snap.speed[..., :n].astype(np.float64)}
-    for name, offset in LANE_OFFSETS.items():
-        signals[f"dist_{name}"], signals[f"speed_{name}"] = leaders(snap, offset)
+    if wanted & _LEADER_SIGNALS:
+        dist, speed = leaders(snap)
+        for k, name in enumerate(LANE_OFFSETS):
+            signals[f"dist_{name}"], signals[f"speed_{name}"] = dist[..., k, :], speed[..., k, :]
     pos = snap.position[..., :n, :]
-    signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=-1)
-    signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=-1)
-    signals["wait"] = np.broadcast_to(snap.wait.astype(np.float64), signals["speed"].shape)
+    if "dist_dest" in wanted:
+        signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=-1)
+    if "dist_road" in wanted:
+        signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=-1)
+    if "wait" in wanted:
+        signals["wait"] = np.broadcast_to(snap.wait.astype(np.float64), signals["speed"].shape)
     return signals
 
 

@@ -18,7 +18,7 @@ Semantics and the partial-trace convention: :mod:`stlmarl.stl.semantics`.
 
 from .errors import STLError, STLSyntaxError
 from .formula import Formula, parse
-from .semantics import Trace
+from .semantics import Trace, prepare_trace
 from .spec import SignalWindow, Spec, SpecFormula, load_spec
 
 __all__ = [
@@ -31,4 +31,5 @@ __all__ = [
     "Trace",
     "load_spec",
     "parse",
+    "prepare_trace",
 ]

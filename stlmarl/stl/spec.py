@@ -7,6 +7,7 @@ A spec file::
     bias: 0.0             # b
     clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
     constants: {eps_1: 2.0, H: 24}
+    shield: {gamma: 0.5}  # optional: the CBF decay rate of the safety shield
     signals:              # every signal the formulas may read, with its meaning and unit
       gap_front: bumper-to-bumper distance to the vehicle ahead [m], +inf if none
     formulas:
@@ -38,7 +39,8 @@ from .parser import check_constants
 from .semantics import Trace, prepare_trace
 
 ROLES = ("task", "safety")
-_SPEC_KEYS = {"name", "description", "window", "bias", "clip", "constants", "signals", "formulas"}
+_SPEC_KEYS = {"name", "description", "window", "bias", "clip", "constants", "signals", "formulas", "shield"}
+_SHIELD_KEYS = {"gamma"}
 _FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "description"}
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
@@ -67,6 +69,8 @@ class Spec:
     signals: Mapping[str, str] = field(default_factory=dict)
     description: str = ""
     source: str = "<mapping>"
+    #: shield settings: ``gamma`` in (0, 1], the CBF decay rate (see :mod:`stlmarl.shield`)
+    shield: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def task(self) -> tuple[SpecFormula, ...]:
@@ -259,6 +263,14 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
     clashes = sorted(set(signals) & set(constants))
     if clashes:
         raise STLError(f"{source}: {clashes} declared both as signals and as constants")
+    shield = data.get("shield") or {}
+    if not isinstance(shield, Mapping) or set(shield) - _SHIELD_KEYS:
+        raise STLError(f"{source}: 'shield' must be a mapping with keys {sorted(_SHIELD_KEYS)}, got {shield!r}")
+    if "gamma" in shield:
+        gamma = _number(shield["gamma"], f"{source}: 'shield.gamma'", positive=True)
+        if gamma > 1:
+            raise STLError(f"{source}: 'shield.gamma' must be in (0, 1], got {gamma!r}")
+        shield = {"gamma": gamma}
     entries = data["formulas"]
     if not isinstance(entries, list) or not entries:
         raise STLError(f"{source}: 'formulas' must be a non-empty list")
@@ -309,4 +321,5 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
         signals={str(k): str(v) for k, v in signals.items()},
         description=str(data.get("description", "")),
         source=source,
+        shield=dict(shield),
     )

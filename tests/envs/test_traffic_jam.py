@@ -125,8 +125,8 @@ def test_stl_signals_on_a_hand_built_scene():
 def test_safety_formula_on_the_hand_built_scene():
     rho = SPEC["safe_distance"].formula.robustness({k: v[:, None] for k, v in scene.stl_signals(hand_scene()).items()})
     # agent 2 (6 m/s): the stopped car 25 m ahead -> 25 - 6**2/10 - 1; the stopped car in lane 1
-    # -> hypot(25, 2) - 3.6 - 1; agent 1 ahead in lane 3 (4 m/s) -> hypot(10, 2) - 2**2/10 - 1
-    assert rho[2] == pytest.approx(min(25 - 3.6 - 1, np.hypot(25, 2) - 3.6 - 1, np.hypot(10, 2) - 0.4 - 1))
+    # -> hypot(25, 2) - 3.6 - 1; agent 1 ahead in lane 3 (4 m/s) -> hypot(10, 2) - (6**2 - 4**2)/10 - 1
+    assert rho[2] == pytest.approx(min(25 - 3.6 - 1, np.hypot(25, 2) - 3.6 - 1, np.hypot(10, 2) - 2.0 - 1))
     # agent 1 has nobody ahead in its lane; on its left, the stopped car at 15 m, lateral 2 m
     assert rho[1] == pytest.approx(np.hypot(10, 2) - 4**2 / 10 - 1)
 
@@ -305,3 +305,74 @@ def run_info(env, seed: int):
     while env.agents:
         _, _, _, _, infos = env.step({a: int(rng.integers(env.action_space(a).n)) for a in env.agents})
     return infos.values()
+
+
+def scene_of(x, lane, speed, target_lane=None, n_agents=None) -> scene.Snapshot:
+    """Vehicles on a 4-lane road, heading straight; the last ones are obstacles."""
+    v = len(x)
+    n = v if n_agents is None else n_agents
+    lane = np.array(lane)
+    return scene.Snapshot(
+        position=np.array([[xi, 4.0 * li] for xi, li in zip(x, lane, strict=True)], dtype=float),
+        speed=np.array(speed, dtype=float),
+        heading=np.zeros(v),
+        acceleration=np.zeros(v),
+        lane=lane,
+        length=np.full(v, 5.0),
+        width=np.full(v, 2.0),
+        is_agent=np.arange(v) < n,
+        active=np.ones(v, dtype=bool),
+        crashed=np.zeros(v, dtype=bool),
+        target_speed=np.array(speed, dtype=float),
+        target_lane=lane if target_lane is None else np.array(target_lane),
+        destination=np.tile([300.0, 12.0], (n, 1)),
+        wait=np.zeros(n, dtype=int),
+        p_road=np.array([200.0, 12.0]),
+        lanes_count=4,
+        lane_width=4.0,
+    )
+
+
+def test_a_vehicle_beside_the_ego_counts_and_one_entirely_behind_does_not():
+    # agent 1 is beside agent 0 (centre 2 m behind, front edge past agent 0's rear edge)
+    sig = scene.stl_signals(scene_of([100.0, 98.0], [3, 2], [10.0, 10.0]))
+    assert sig["dist_left_front"][0] == pytest.approx(2.0)  # the lateral gap between the boxes
+    sig = scene.stl_signals(scene_of([100.0, 94.0], [3, 2], [10.0, 10.0]))  # 6 m behind: clear
+    assert sig["dist_left_front"][0] == np.inf
+
+
+def test_a_commanded_lane_change_counts_in_the_target_lane_at_once():
+    # agent 1 in lane 1 heading for lane 2 is in agent 0's left lane (2) before it arrives there
+    snap = scene_of([100.0, 120.0], [3, 1], [10.0, 10.0], target_lane=[3, 2])
+    sig = scene.stl_signals(snap)
+    assert sig["dist_left_front"][0] == pytest.approx(np.hypot(15.0, 6.0))
+    assert scene.stl_signals(scene_of([100.0, 120.0], [3, 1], [10.0, 10.0]))["dist_left_front"][0] == np.inf
+
+
+def test_the_leader_is_the_vehicle_that_binds_the_safe_distance():
+    # lane 2: agent 1 10 m ahead at the ego's speed; a stopped car 45 m ahead. At 20 m/s the
+    # stopped car binds (45 - 400/10 = 5 < 10); at 10 m/s the moving one does (10 < 45 - 10)
+    fast = scene.stl_signals(scene_of([150.0, 165.0, 200.0], [2, 2, 2], [20.0, 20.0, 0.0], n_agents=2))
+    assert (fast["dist_front"][0], fast["speed_front"][0]) == (pytest.approx(45.0), 0.0)
+    slow = scene.stl_signals(scene_of([150.0, 165.0, 200.0], [2, 2, 2], [10.0, 10.0, 0.0], n_agents=2))
+    assert (slow["dist_front"][0], slow["speed_front"][0]) == (pytest.approx(10.0), 10.0)
+
+
+def test_signals_of_batched_scenes_equal_the_scenes_one_by_one():
+    rng = np.random.default_rng(0)
+    snaps = [
+        scene_of(list(rng.uniform(100, 200, 5)), list(rng.integers(0, 4, 5)), list(rng.uniform(0, 15, 5)), n_agents=3)
+        for _ in range(4)
+    ]
+    batched = snaps[0].replace(
+        position=np.stack([s.position for s in snaps]),
+        speed=np.stack([s.speed for s in snaps]),
+        heading=np.stack([s.heading for s in snaps]),
+        lane=np.stack([s.lane for s in snaps]),
+        target_lane=np.stack([s.target_lane for s in snaps]),
+        active=np.stack([s.active for s in snaps]),
+    )
+    together = scene.stl_signals(batched)
+    for b, snap in enumerate(snaps):
+        for name, value in scene.stl_signals(snap).items():
+            np.testing.assert_allclose(together[name][b], value, err_msg=name)

@@ -185,3 +185,17 @@ def test_a_yaml_file_that_is_not_a_mapping(tmp_path):
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     with pytest.raises(STLError, match="a spec is a mapping"):
         load_spec(tmp_path / "list.yaml")
+
+
+@pytest.mark.parametrize(
+    ("shield", "fragment"),
+    [({"gamma": 0.0}, "must be positive"), ({"gamma": 1.5}, r"in \(0, 1\]"), ({"gama": 0.5}, "keys \\['gamma'\\]")],
+)
+def test_bad_shield_settings(shield, fragment):
+    with pytest.raises(STLError, match=fragment):
+        load_spec(_with(shield=shield))
+
+
+def test_shield_settings_are_kept():
+    assert load_spec(_with(shield={"gamma": 0.25})).shield == {"gamma": 0.25}
+    assert load_spec(spec_path("traffic_jam")).shield["gamma"] == 0.5

@@ -1,0 +1,63 @@
+"""The shield's cost per env step, against the env step itself, measured side by side.
+
+How to run:  .venv/bin/python -m bench.shield_overhead [--steps 3000]
+
+Runs Traffic-jam (3 agents) and Traffic-jam Expansion (6 agents) with a random policy over the
+allowed actions; on the same steps it times the env step (``TrafficJamParallelEnv.step``:
+simulation, observations, STL signals, rewards) and the shield (``Shield.mask`` on the new
+snapshot: predictions of every agent's every action, barriers, CBF check), without and with
+CBF-QP corrections. Prints microseconds per step and the shield's share of the env step.
+Target: <= 25%.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from envs import traffic_jam
+
+
+def measure(factory, steps: int, correction: bool) -> tuple[float, float]:
+    env = factory(shield=True, shield_correction=correction)
+    inner, shield = env.env, env.shield
+    rng = np.random.default_rng(0)
+    env_time = shield_time = 0.0
+    done = seed = 0
+    obs, _ = env.reset(seed=seed)
+    while done < steps:
+        if not env.agents:
+            seed += 1
+            obs, _ = env.reset(seed=seed)
+        actions = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+        start = time.perf_counter()
+        observations, *_ = inner.step(actions)
+        middle = time.perf_counter()
+        mask = shield.mask(inner.snapshot()) if inner.agents else env._mask
+        end = time.perf_counter()
+        env_time, shield_time = env_time + middle - start, shield_time + end - middle
+        env._mask = mask
+        env.agents = list(inner.agents)
+        obs = env._wrap({a: observations[a] for a in env.agents})
+        done += 1
+    return env_time / steps, shield_time / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=3000)
+    args = parser.parse_args()
+    print(f"{'agents':>6s} {'QP':>4s} {'env step':>10s} {'shield':>10s} {'share':>7s}")
+    for n_agents, factory in ((3, traffic_jam.parallel_env), (6, traffic_jam.expansion_parallel_env)):
+        for correction in (False, True):
+            env_t, shield_t = measure(factory, args.steps, correction)
+            print(
+                f"{n_agents:6d} {'on' if correction else 'off':>4s} {env_t * 1e6:8.0f}us {shield_t * 1e6:8.0f}us "
+                f"{shield_t / env_t:6.0%}"
+            )
+
+
+if __name__ == "__main__":
+    main()

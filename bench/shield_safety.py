@@ -1,0 +1,79 @@
+"""The shield's guarantee, measured: collisions, fallbacks, barriers and arrivals per policy.
+
+How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200]
+
+For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, three policies: uniformly
+random over all actions without the shield (the baseline), uniformly random over the actions the
+shield allows, and two "go" policies with the shield: ``go`` takes the fastest allowed throttle,
+``go-open`` first heads for the open lane (right), then the fastest allowed throttle. Prints the
+share of episodes with a collision, the arrival rate, the shield's fallbacks and the least signed
+barrier value seen (negative: a barrier was violated at some step, e.g. by a start position).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from envs import traffic_jam
+from envs.traffic_jam.core import BRAKE, KEEP, LANE_RIGHT
+
+
+def choose(policy: str, env, agent: str, obs, rng) -> int:
+    n_actions = env.action_space(agent).n
+    if policy == "random":
+        return int(rng.integers(n_actions))
+    allowed = np.flatnonzero(obs["action_mask"])
+    if policy == "random-shielded":
+        return int(rng.choice(allowed))
+    core = env.env.core
+    i = env.env.agent_index[agent]
+    if policy == "go-open" and core.snapshot().target_lane[i] != core.config["open_lane"] and LANE_RIGHT in allowed:
+        return LANE_RIGHT
+    throttles = [a for a in allowed if a > BRAKE]
+    if throttles:
+        return int(max(throttles, key=lambda a: core.config["throttle_levels"][a - BRAKE - 1]))
+    return KEEP if KEEP in allowed else int(allowed[0])
+
+
+def run(factory, policy: str, episodes: int) -> dict:
+    shielded = policy != "random"
+    env = factory(shield=shielded)
+    collided = arrived = agents = 0
+    for seed in range(episodes):
+        rng = np.random.default_rng(seed)
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, *_ = env.step({a: choose(policy, env, a, obs[a], rng) for a in env.agents})
+        core = env.env.core if shielded else env.core
+        collided += core.collision
+        arrived += int(core.arrived.sum())
+        agents += core.n_agents
+    out = {"collision episodes": collided / episodes, "arrival rate": arrived / agents}
+    if shielded:
+        total = env.shield.total
+        out.update(fallbacks=total.fallbacks, steps=total.steps, min_barrier=total.min_barrier)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=200)
+    args = parser.parse_args()
+    print(
+        f"{'scenario':12s} {'policy':16s} {'collisions':>10s} {'arrivals':>9s} {'fallbacks':>14s} {'min barrier':>11s}"
+    )
+    for name, factory in (("traffic_jam", traffic_jam.parallel_env), ("expansion", traffic_jam.expansion_parallel_env)):
+        for policy in ("random", "random-shielded", "go", "go-open"):
+            r = run(factory, policy, args.episodes)
+            fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"
+            barrier = f"{r['min_barrier']:.3f}" if "min_barrier" in r else "-"
+            print(
+                f"{name:12s} {policy:16s} {r['collision episodes']:10.1%} {r['arrival rate']:9.1%} "
+                f"{fallbacks:>14s} {barrier:>11s}"
+            )
+
+
+if __name__ == "__main__":
+    main()

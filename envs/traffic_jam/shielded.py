@@ -1,0 +1,122 @@
+"""Traffic-jam with the STL safety shield, in PettingZoo's action-mask convention.
+
+Each observation becomes ``{"observation": <the env's>, "action_mask": int8[n_actions]}``, 1 for
+the actions the shield certifies (:mod:`stlmarl.shield`), so that any policy can sample only
+allowed actions. An action that is sent although masked is replaced by the agent's safest
+allowed action (the shield guarantees safety whatever the policy does); infos say so. With
+``correction`` on, an action allowed thanks to a CBF-QP correction is executed with the
+corrected low-level control. Every info gets ``shield``: this agent's ``removed`` actions,
+``fallback``, ``overridden``, ``corrected`` flags, and the step's ``min_barrier``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.specs import spec_path
+from stlmarl.shield import Shield
+from stlmarl.stl import Spec, load_spec
+
+from .model import TrafficJamModel
+from .parallel import TrafficJamParallelEnv
+
+
+class ShieldedParallelEnv(ParallelEnv):
+    metadata: ClassVar[dict] = {"name": "traffic_jam_shielded_v0", "render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        env: TrafficJamParallelEnv,
+        spec: Spec | str | Path | None = None,
+        *,
+        correction: bool = False,
+        gamma: float | None = None,
+    ):
+        self.env = env
+        spec = spec if isinstance(spec, Spec) else load_spec(spec or spec_path("traffic_jam"))
+        self.shield = Shield(spec, TrafficJamModel(env.core.config), correction=correction, gamma=gamma)
+        self.possible_agents = list(env.possible_agents)
+        self.agents: list[str] = []
+        self.render_mode = env.render_mode
+        self.metadata = {**self.metadata, "render_fps": env.metadata["render_fps"]}
+        self.state_space = env.state_space
+        n_actions = self.shield.model.n_actions
+        self._observation_spaces = {
+            a: spaces.Dict(
+                {
+                    "observation": env.observation_space(a),
+                    "action_mask": spaces.Box(0, 1, (n_actions,), dtype=np.int8),
+                }
+            )
+            for a in self.possible_agents
+        }
+        self._mask = np.ones((len(self.possible_agents), n_actions), dtype=bool)
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.env.action_space(agent)
+
+    def _update_mask(self) -> None:
+        self._mask = self.shield.mask(self.env.snapshot())
+
+    def _wrap(self, observations: dict) -> dict:
+        index = self.env.agent_index
+        return {
+            a: {"observation": o, "action_mask": self._mask[index[a]].astype(np.int8)} for a, o in observations.items()
+        }
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self.agents = list(self.env.agents)
+        self._update_mask()
+        return self._wrap(observations), infos
+
+    def step(self, actions: dict[str, int]):
+        index = self.env.agent_index
+        mask, removed = self._mask, (~self._mask).sum(axis=1)
+        executed, overridden, corrected = {}, {}, {}
+        for agent, action in actions.items():
+            i, a = index[agent], int(action)
+            overridden[agent] = not mask[i, a]
+            if overridden[agent]:  # never execute a masked action: the safest allowed instead
+                allowed = np.flatnonzero(mask[i])
+                a = int(allowed[np.argmax(self.shield.safety[i, allowed])])
+            executed[agent] = a
+            control = self.shield.corrections[i, a]
+            corrected[agent] = bool(np.isfinite(control).all())
+            if corrected[agent]:
+                self.env.core.control_overrides[i] = (float(control[0]), float(control[1]))
+        fell_back, min_barrier = self.shield.fell_back.copy(), self.shield.last.min_barrier
+        observations, rewards, terminations, truncations, infos = self.env.step(executed)
+        self.agents = list(self.env.agents)
+        if self.agents:
+            self._update_mask()
+        for agent, info in infos.items():
+            i = index[agent]
+            info["shield"] = {
+                "removed": int(removed[i]),
+                "fallback": bool(fell_back[i]),
+                "overridden": overridden.get(agent, False),
+                "corrected": corrected.get(agent, False),
+                "min_barrier": min_barrier,
+            }
+        return self._wrap(observations), rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        return self.env.state()
+
+    def snapshot(self):
+        return self.env.snapshot()
+
+    def render(self):
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()

@@ -1,0 +1,227 @@
+"""The STL safety shield: which discrete actions keep every barrier of the safety spec.
+
+For each agent ``i`` and each of its actions ``a``, the scenario model predicts the next state
+(agent ``i`` doing ``a``, every other agent its worst admissible action for ``i``), and the action
+is safe when the discrete-time CBF condition holds for each of ``i``'s barriers::
+
+    h(x') - h(x) >= -gamma h(x)      i.e.  h(x') >= (1 - gamma) h(x)
+
+(with ``h(x) = +inf``, e.g. no vehicle ahead, the condition is ``h(x') >= 0``). An
+*interacting* action of ``i`` (a lane change) must also leave every other agent ``j``'s barriers
+at or above ``min((1 - gamma) h_j(x), h_j`` after ``i``'s reference action``)``: ``i`` may not cut in
+where ``j``, braking, could not keep its own condition. With
+``correction`` on, an action that fails by at most ``band`` gets a CBF-QP: the least change of its
+low-level control that satisfies the linearized condition; if the corrected control passes the
+exact check, the action is allowed with that control (:attr:`Shield.corrections`). The mask never
+forbids every action of an agent: if none is certified, the one with the largest minimum barrier
+value after the step (normally hardest braking) is allowed, and counted as a ``fallback``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, fields
+from typing import Any, Protocol
+
+import numpy as np
+
+from stlmarl.stl import Spec, STLError, prepare_trace
+
+from .barriers import Barrier, extract_barriers
+from .qp import CbfQp
+
+TOLERANCE = 1e-9
+
+
+class ScenarioModel(Protocol):
+    """What the shield needs of a scenario (``envs.traffic_jam.model.TrafficJamModel``).
+
+    States are the scenario's own snapshot objects; a *batch* of states comes out of ``predict``.
+    Controls are vectors of ``len(control_low)`` numbers.
+    """
+
+    n_agents: int
+    n_actions: int
+    control_low: np.ndarray
+    control_high: np.ndarray
+    #: [A] bool: actions that can hurt *other* agents' barriers beyond what those agents' own
+    #: worst-case predictions cover (a lane change cuts in front of a follower)
+    interacting_actions: np.ndarray
+    #: the action an interacting action is compared with (keep lane and speed)
+    reference_action: int
+
+    def signals(self, state: Any, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+        """The spec's signals (at least ``names``) per agent, ``[..., N]`` (batched states give
+        batched signals)."""
+
+    def active_agents(self, state: Any) -> np.ndarray:
+        """[N] bool: the agents that still choose actions."""
+
+    def candidate_actions(self, state: Any) -> np.ndarray:
+        """[N, A, N] joint actions: row ``(i, a)`` has agent ``i`` doing ``a`` and every other agent
+        its worst admissible action for ``i``."""
+
+    def predict(
+        self, state: Any, actions: np.ndarray, controls: np.ndarray | None = None, include_current: bool = False
+    ) -> Any:
+        """The states one step later for joint actions ``[P, N]``; ``controls`` ``[P, N, m]``
+        (NaN: none) replace the low-level controls of those agents; ``include_current`` puts the
+        current state first (one batch to evaluate instead of two)."""
+
+    def nominal_controls(self, state: Any, actions: np.ndarray) -> np.ndarray:
+        """[P, N, m]: the low-level controls the scenario's controllers apply for ``actions``."""
+
+
+@dataclass
+class ShieldStats:
+    """Counts of one or more shield steps."""
+
+    steps: int = 0
+    removed: int = 0  # actions masked out (active agents only)
+    fallbacks: int = 0  # agents with no certified action, given their safest one
+    qp_solves: int = 0
+    qp_infeasible: int = 0  # QPs not solved, or whose corrected control failed the exact check
+    corrected: int = 0  # actions allowed only thanks to a QP correction
+    min_barrier: float = np.inf  # the least barrier value of an active agent seen (signed)
+
+    def add(self, other: ShieldStats) -> None:
+        for f in fields(self):
+            if f.name == "min_barrier":
+                self.min_barrier = min(self.min_barrier, other.min_barrier)
+            else:
+                setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def as_dict(self) -> dict[str, float]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class Shield:
+    """The shield of one scenario: barriers from ``spec.safety``, predictions from ``model``."""
+
+    def __init__(
+        self,
+        spec: Spec,
+        model: ScenarioModel,
+        *,
+        gamma: float | None = None,
+        correction: bool = False,
+        band: float = 2.0,
+        fd_step: float = 1e-4,
+    ):
+        self.spec = spec
+        self.model = model
+        self.barriers: tuple[Barrier, ...] = extract_barriers(spec)
+        self._signal_names = sorted(frozenset().union(*(b.formula.signals for b in self.barriers)))
+        gamma = spec.shield.get("gamma", 0.5) if gamma is None else gamma
+        if not 0 < gamma <= 1:
+            raise STLError(f"shield gamma must be in (0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+        self.correction = bool(correction)
+        self.band, self.fd_step = float(band), float(fd_step)
+        self.qp = CbfQp(model.control_low, model.control_high, len(self.barriers))
+        self.last = ShieldStats()
+        self.total = ShieldStats()
+        #: [N, A, m] corrected controls of the last mask (NaN where the controllers drive)
+        self.corrections = np.full((model.n_agents, model.n_actions, len(model.control_low)), np.nan)
+        #: [N, A] the least CBF margin of each action in the last mask (>= 0: certified)
+        self.margins = np.zeros((model.n_agents, model.n_actions))
+        #: [N] bool: the agents that got a fallback action in the last mask
+        self.fell_back = np.zeros(model.n_agents, dtype=bool)
+        #: [N, A] each action's least barrier value after the step, for ranking (the fallback)
+        self.safety = np.zeros((model.n_agents, model.n_actions))
+
+    def barrier_values(self, state: Any) -> np.ndarray:
+        """``[..., N, K]``: every barrier for every agent; ``-inf`` where a signal is NaN (a state
+        the shield cannot judge counts as the least safe)."""
+        signals = {k: np.asarray(v, dtype=np.float64) for k, v in self.model.signals(state, self._signal_names).items()}
+        unknown = np.zeros(np.shape(signals[self._signal_names[0]]), dtype=bool)
+        for name in self._signal_names:
+            bad = np.isnan(signals[name])
+            if bad.any():
+                unknown |= bad
+                signals[name] = np.where(bad, 0.0, signals[name])
+        trace = prepare_trace({k: signals[k][..., None] for k in self._signal_names}, self._signal_names)
+        h = np.stack([b.value(trace) for b in self.barriers], axis=-1)
+        h[unknown] = -np.inf
+        return h
+
+    def required(self, h_now: np.ndarray) -> np.ndarray:
+        """The CBF lower bound on the next barrier values: ``(1 - gamma) h``; 0 where h = +inf
+        (nothing near); +inf where h = -inf (unknown state: nothing is certified)."""
+        finite = np.where(np.isfinite(h_now), h_now, 0.0)
+        return np.where(h_now == -np.inf, np.inf, np.where(np.isfinite(h_now), (1.0 - self.gamma) * finite, 0.0))
+
+    def mask(self, state: Any) -> np.ndarray:
+        """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
+        model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
+        stats = ShieldStats(steps=1)
+        active = np.asarray(model.active_agents(state), dtype=bool)
+        joint = np.asarray(model.candidate_actions(state)).reshape(n * n_actions, n)
+        h = self.barrier_values(model.predict(state, joint, include_current=True))
+        h_now, h_all = h[0], h[1:].reshape(n, n_actions, n, -1)  # [N, K], [N, A, N, K]
+        if active.any():
+            stats.min_barrier = float(np.min(h_now[active]))
+        required = self.required(h_now)
+        h_next = h_all[np.arange(n), :, np.arange(n)]  # [N, A, K]: agent i's barriers in its rows
+        margins = np.min(h_next - required[:, None, :], axis=-1)
+        margins = np.where(np.isnan(margins), -np.inf, margins)
+        safe = (margins >= -TOLERANCE) & self._harmless_to_others(h_all, required, active)
+        self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
+        if self.correction:
+            self._correct(state, joint, active, required, margins, safe, stats)
+        self.margins = margins
+        self.safety = np.nan_to_num(h_next.min(axis=-1), nan=-np.inf)
+        mask = safe | ~active[:, None]
+        self.fell_back = active & ~mask.any(axis=1)
+        for i in np.flatnonzero(self.fell_back):
+            mask[i, int(np.argmax(self.safety[i]))] = True
+            stats.fallbacks += 1
+        stats.removed = int((~mask[active]).sum())
+        self.last = stats
+        self.total.add(stats)
+        return mask
+
+    def _harmless_to_others(self, h_all: np.ndarray, required: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """[N, A] bool: interacting actions keep the other agents' barriers (see the module doc)."""
+        n = self.model.n_agents
+        interacting = np.asarray(self.model.interacting_actions, dtype=bool)
+        reference = h_all[:, self.model.reference_action][:, None]  # [N, 1, N, K]
+        floor = np.minimum(required[None, None], reference)
+        ok = np.all((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [N, A, N]
+        others = active[None, None, :] & ~np.eye(n, dtype=bool)[:, None, :]
+        ok = np.all(ok | ~others, axis=-1)
+        return ok | ~interacting[None, :]
+
+    def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
+        """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place."""
+        n_actions, m = self.model.n_actions, len(self.model.control_low)
+        rows = np.argwhere(active[:, None] & ~safe & (margins >= -self.band))
+        if not len(rows):
+            return
+        flat = rows[:, 0] * n_actions + rows[:, 1]
+        nominal = self.model.nominal_controls(state, joint[flat])  # [R, N, m]
+        for (i, a), actions, u_all in zip(rows, joint[flat], nominal, strict=True):
+            u_q = u_all[i]
+            probes = np.vstack([u_q, u_q + self.fd_step * np.eye(m)])  # u_q and one step per control
+            h = self._barriers_with_control(state, actions, i, probes)  # [1 + m, K]
+            with np.errstate(invalid="ignore"):  # inf - inf: no leader either way; the QP rejects NaN
+                grad = ((h[1:] - h[0]) / self.fd_step).T  # [K, m]
+            stats.qp_solves += 1
+            u_star = self.qp.solve(u_q, h[0], grad, required[i])
+            if u_star is not None:
+                check = self._barriers_with_control(state, actions, i, u_star[None])[0]
+                if np.all(check >= required[i] - TOLERANCE):
+                    safe[i, a] = True
+                    margins[i, a] = float(np.min(check - required[i]))
+                    self.corrections[i, a] = u_star
+                    stats.corrected += 1
+                    continue
+            stats.qp_infeasible += 1
+
+    def _barriers_with_control(self, state, actions: np.ndarray, agent: int, controls: np.ndarray) -> np.ndarray:
+        """Agent ``agent``'s barriers after one step with each control row of ``controls``."""
+        p, n = len(controls), self.model.n_agents
+        overrides = np.full((p, n, len(self.model.control_low)), np.nan)
+        overrides[:, agent] = controls
+        predicted = self.model.predict(state, np.tile(actions, (p, 1)), overrides)
+        return self.barrier_values(predicted)[:, agent]

@@ -1,0 +1,163 @@
+"""The STL safety shield on Traffic-jam: hand-built scenes, the mask contract, the guarantee."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+from pettingzoo.test import parallel_api_test
+
+from envs import traffic_jam
+from envs.specs import spec_path
+from envs.traffic_jam.core import BRAKE, KEEP, LANE_LEFT
+from envs.traffic_jam.model import TrafficJamModel
+from stlmarl.shield import Shield
+from stlmarl.stl import load_spec
+
+from .test_traffic_jam import place
+
+FASTEST = 4 + len(traffic_jam.DEFAULTS["throttle_levels"]) - 1  # +4 m/s
+
+
+def one_agent(x: float, lane: int, speed: float, **kwargs):
+    env = traffic_jam.parallel_env(n_agents=1, shield=True, **kwargs)
+    env.reset(seed=0)
+    place(env.env, 0, x, lane, speed)
+    env._update_mask()
+    return env
+
+
+def test_closing_in_fast_on_a_stopped_car_forbids_speeding_up_and_allows_braking():
+    env = one_agent(200.0 - 33.0, 2, 15.0)  # lane 2 is blocked at x = 200: 28 m to go, 22.5 to stop
+    mask = env._mask[0]
+    assert not mask[FASTEST]
+    assert mask[BRAKE]
+    far = one_agent(40.0, 2, 10.0)
+    assert far._mask[0].all()
+
+
+def test_two_agents_the_follower_may_not_accelerate_into_the_leader():
+    env = traffic_jam.parallel_env(n_agents=2, shield=True)
+    env.reset(seed=0)
+    place(env.env, 0, 100.0, 3, 14.0)
+    place(env.env, 1, 126.0, 3, 2.0, target_speed=2.0)
+    env._update_mask()
+    assert not env._mask[0, FASTEST]
+    assert env._mask[0, BRAKE]
+    assert env._mask[1, FASTEST]  # the leader has nobody ahead
+
+
+def test_a_lane_change_that_cuts_in_front_of_a_follower_is_forbidden():
+    env = traffic_jam.parallel_env(n_agents=2, shield=True)
+    env.reset(seed=0)
+    place(env.env, 0, 100.0, 3, 12.0)  # follower in lane 3
+    place(env.env, 1, 104.0, 2, 6.0, target_speed=6.0)  # slower, just ahead, one lane left
+    env._update_mask()
+    assert not env._mask[1, 2]  # agent 1 may not change right into agent 0's path
+    assert env._mask[1, LANE_LEFT]
+
+
+def test_the_mask_is_never_empty_and_an_impossible_scene_falls_back_to_the_safest_action():
+    env = one_agent(200.0 - 6.0, 2, 15.0)  # 1 m gap at 15 m/s: nothing can be certified
+    mask = env._mask[0]
+    assert mask.sum() == 1
+    assert env.shield.last.fallbacks == 1
+    assert int(np.flatnonzero(mask)[0]) in (BRAKE, LANE_LEFT, 2)  # the largest barrier after a step
+    rng = np.random.default_rng(0)
+    env = traffic_jam.expansion_parallel_env(shield=True)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            for agent in env.agents:
+                assert obs[agent]["action_mask"].any()
+            obs, *_ = env.step({a: int(rng.integers(8)) for a in env.agents})  # masked ones are replaced
+
+
+def test_nan_in_the_state_and_infeasible_qps_fall_back_never_raise():
+    env = one_agent(200.0 - 6.0, 2, 15.0)
+    snap = env.snapshot()
+    spec = load_spec(spec_path("traffic_jam"))
+    eager = Shield(spec, TrafficJamModel(env.env.core.config), correction=True, band=np.inf)  # a QP for every action
+    mask = eager.mask(snap)
+    assert mask[0].sum() == 1
+    assert eager.last.fallbacks == 1
+    assert eager.last.qp_solves == 8
+    assert eager.last.qp_infeasible == 8  # no control stops in 1 m from 15 m/s
+    broken = snap.replace(speed=np.where(np.arange(len(snap.speed)) == 0, np.nan, snap.speed))
+    mask = env.shield.mask(broken)
+    assert mask[0].sum() >= 1
+    assert env.shield.last.fallbacks == 1
+
+
+def test_editing_the_safety_margin_in_the_spec_changes_the_mask(tmp_path):
+    data = yaml.safe_load(spec_path("traffic_jam").read_text())
+    data["constants"]["eps_1"] = 50.0  # keep 50 m to every leader
+    wide = tmp_path / "wide.yaml"
+    wide.write_text(yaml.safe_dump(data))
+    masks = []
+    for spec in (None, str(wide)):
+        env = traffic_jam.parallel_env(n_agents=1, shield=True, shield_spec=spec)
+        env.reset(seed=0)
+        place(env.env, 0, 200.0 - 60.0, 2, 8.0)
+        env._update_mask()
+        masks.append(env._mask[0].copy())
+    assert masks[0][FASTEST]
+    assert not masks[1][FASTEST]
+
+
+def test_a_masked_action_is_never_executed():
+    env = one_agent(200.0 - 33.0, 2, 15.0)
+    _, _, _, _, infos = env.step({"agent_0": FASTEST})
+    assert infos["agent_0"]["shield"]["overridden"]
+    assert env.env.core.controlled_vehicles[0].target_speed <= 15.0  # not sped up
+    assert infos["agent_0"]["shield"]["removed"] >= 1
+
+
+def test_pettingzoo_api_with_masks():
+    parallel_api_test(traffic_jam.parallel_env(shield=True), num_cycles=100)
+    env = traffic_jam.parallel_env(shield=True)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space("agent_0").contains(obs["agent_0"])
+    assert obs["agent_0"]["action_mask"].dtype == np.int8
+
+
+def test_corrections_are_applied_as_control_overrides():
+    env = traffic_jam.parallel_env(shield=True, shield_correction=True)
+    rng = np.random.default_rng(3)
+    for seed in range(10):
+        _obs, _ = env.reset(seed=seed)
+        while env.agents:
+            corrected = np.isfinite(env.shield.corrections[..., 0])
+            actions = {}
+            for agent in env.agents:
+                i = env.env.agent_index[agent]
+                options = np.flatnonzero(corrected[i] & env._mask[i])
+                actions[agent] = int(options[0]) if len(options) else int(rng.choice(np.flatnonzero(env._mask[i])))
+            _, _, _, _, infos = env.step(actions)
+            if any(info["shield"]["corrected"] for info in infos.values()):
+                assert env.shield.total.corrected >= 1
+                return
+    pytest.skip("no QP correction was needed in these episodes")
+
+
+@pytest.mark.parametrize("factory", [traffic_jam.parallel_env, traffic_jam.expansion_parallel_env])
+def test_the_guarantee_random_shielded_policy_never_collides(factory):
+    """A uniformly random policy over the allowed actions: no collision in 200 fixed-seed episodes."""
+    env = factory(shield=True)
+    collisions = []
+    for seed in range(200):
+        rng = np.random.default_rng(seed)
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, *_ = env.step({a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents})
+        if env.env.core.collision:
+            collisions.append(seed)
+    assert collisions == []
+
+
+def test_shield_uses_the_spec_gamma():
+    env = traffic_jam.parallel_env(shield=True)
+    assert env.shield.gamma == load_spec(spec_path("traffic_jam")).shield["gamma"]
+    shield = Shield(load_spec(spec_path("traffic_jam")), TrafficJamModel(env.env.core.config), gamma=1.0)
+    assert shield.gamma == 1.0
+    assert shield.model.reference_action == KEEP
