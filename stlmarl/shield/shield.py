@@ -6,7 +6,8 @@ is safe when the discrete-time CBF condition holds for each of ``i``'s barriers:
 
     h(x') - h(x) >= -gamma h(x)      i.e.  h(x') >= (1 - gamma) h(x)
 
-(with ``h(x) = +inf``, e.g. no vehicle ahead, the condition is ``h(x') >= 0``). An
+(with ``h(x) = +inf``, e.g. no vehicle ahead, the condition is ``h(x') >= 0``; outside the safe
+set, ``h(x) < 0``, it is ``h(x') >= h(x)``: see :meth:`Shield.required`). An
 *interacting* action of ``i`` (a lane change) must also leave every other agent ``j``'s barriers
 at or above ``min((1 - gamma) h_j(x), h_j`` after ``i``'s reference action``)``: ``i`` may not cut in
 where ``j``, braking, could not keep its own condition. With
@@ -107,6 +108,8 @@ class Shield:
         correction: bool = False,
         band: float = 2.0,
         fd_step: float = 1e-4,
+        qp_margin: float = 0.02,
+        qp_iterations: int = 3,
     ):
         self.spec = spec
         self.model = model
@@ -118,6 +121,7 @@ class Shield:
         self.gamma = float(gamma)
         self.correction = bool(correction)
         self.band, self.fd_step = float(band), float(fd_step)
+        self.qp_margin, self.qp_iterations = float(qp_margin), int(qp_iterations)
         self.qp = CbfQp(model.control_low, model.control_high, len(self.barriers))
         self.last = ShieldStats()
         self.total = ShieldStats()
@@ -146,10 +150,14 @@ class Shield:
         return h
 
     def required(self, h_now: np.ndarray) -> np.ndarray:
-        """The CBF lower bound on the next barrier values: ``(1 - gamma) h``; 0 where h = +inf
-        (nothing near); +inf where h = -inf (unknown state: nothing is certified)."""
+        """The lower bound on the next barrier values: the CBF condition ``(1 - gamma) h`` where
+        ``h >= 0``; ``h`` itself where ``h < 0`` (outside the safe set an action may not make things
+        worse; demanding a recovery, as the plain condition does, can ask the impossible of a car
+        standing too close, and would starve it into fallbacks); 0 where ``h = +inf`` (nothing
+        near); +inf where ``h = -inf`` (a state that cannot be judged: nothing is certified)."""
         finite = np.where(np.isfinite(h_now), h_now, 0.0)
-        return np.where(h_now == -np.inf, np.inf, np.where(np.isfinite(h_now), (1.0 - self.gamma) * finite, 0.0))
+        bound = np.where(finite >= 0, (1.0 - self.gamma) * finite, finite)
+        return np.where(h_now == -np.inf, np.inf, np.where(np.isfinite(h_now), bound, 0.0))
 
     def mask(self, state: Any) -> np.ndarray:
         """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
@@ -201,22 +209,38 @@ class Shield:
         flat = rows[:, 0] * n_actions + rows[:, 1]
         nominal = self.model.nominal_controls(state, joint[flat])  # [R, N, m]
         for (i, a), actions, u_all in zip(rows, joint[flat], nominal, strict=True):
-            u_q = u_all[i]
-            probes = np.vstack([u_q, u_q + self.fd_step * np.eye(m)])  # u_q and one step per control
-            h = self._barriers_with_control(state, actions, i, probes)  # [1 + m, K]
-            with np.errstate(invalid="ignore"):  # inf - inf: no leader either way; the QP rejects NaN
-                grad = ((h[1:] - h[0]) / self.fd_step).T  # [K, m]
-            stats.qp_solves += 1
-            u_star = self.qp.solve(u_q, h[0], grad, required[i])
-            if u_star is not None:
-                check = self._barriers_with_control(state, actions, i, u_star[None])[0]
+            u = u_all[i]
+            for _ in range(self.qp_iterations):  # re-linearize where the last correction landed
+                stats.qp_solves += 1
+                u = self._qp_step(state, actions, i, u, required[i])
+                if u is None:
+                    break
+                check = self._barriers_with_control(state, actions, i, u[None])[0]
                 if np.all(check >= required[i] - TOLERANCE):
                     safe[i, a] = True
                     margins[i, a] = float(np.min(check - required[i]))
-                    self.corrections[i, a] = u_star
+                    self.corrections[i, a] = u
                     stats.corrected += 1
-                    continue
-            stats.qp_infeasible += 1
+                    break
+            else:
+                u = None
+            if u is None:
+                stats.qp_infeasible += 1
+
+    def _qp_step(self, state, actions: np.ndarray, agent: int, u: np.ndarray, required: np.ndarray):
+        """One CBF-QP around control ``u``: the barriers and their finite-difference gradient."""
+        m = len(u)
+        probes = np.vstack([u, u + self.fd_step * np.eye(m)])
+        h = self._barriers_with_control(state, actions, agent, probes)  # [1 + m, K]
+        with np.errstate(invalid="ignore"):
+            grad = ((h[1:] - h[0]) / self.fd_step).T  # [K, m]
+        # a barrier at +inf (nothing in that lane) constrains nothing here: the exact check of
+        # the corrected control still sees anything that comes into range
+        free = ~(np.isfinite(h[0]) & np.isfinite(grad).all(axis=1) & np.isfinite(required))
+        h0 = np.where(free, 1.0, h[0])
+        grad = np.where(free[:, None], 0.0, grad)
+        bound = np.where(free, 0.0, required + self.qp_margin)  # aim a little inside: h is not linear
+        return self.qp.solve(u, h0, grad, bound)
 
     def _barriers_with_control(self, state, actions: np.ndarray, agent: int, controls: np.ndarray) -> np.ndarray:
         """Agent ``agent``'s barriers after one step with each control row of ``controls``."""
