@@ -13,7 +13,7 @@ multi-agent convention (tuple actions and observations, ``info["agents_rewards"]
 ``info["agents_terminated"]``); :mod:`envs.traffic_jam.parallel` is the PettingZoo face.
 
 Actions per agent (Discrete(4 + l)): 0 keep lane and target speed, 1 change to the left lane,
-2 change to the right lane, 3 brake (target speed 0), 4.. ``throttle_levels``: target speed
+2 change to the right lane, 3 brake (full braking to a standstill), 4.. ``throttle_levels``: target speed
 changed by that many m/s. They set the targets of highway-env's ``ControlledVehicle``
 controllers (a speed P-controller bounded by ``accel_limit``/``brake_limit``, the lateral
 position/heading cascade); observations: :func:`envs.traffic_jam.scene.observations`.
@@ -40,7 +40,7 @@ from .config import DEFAULTS, validate
 
 KEEP, LANE_LEFT, LANE_RIGHT, BRAKE = 0, 1, 2, 3
 ACTION_NAMES = ("keep", "lane_left", "lane_right", "brake")
-STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still
+STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still (no reversing)
 
 
 AGENT_COLOR, CRASHED_COLOR = (50, 120, 255), (255, 140, 0)
@@ -76,6 +76,11 @@ class AgentVehicle(ControlledVehicle):
         return CRASHED_COLOR if self.crashed else AGENT_COLOR
 
     def speed_control(self, target_speed: float) -> float:
+        """highway-env's speed P-controller, bounded; a target of 0 means braking at
+        ``brake_limit`` to a standstill (a P-controller would brake ever softer near 0 m/s, and
+        the safe-distance rule counts on full braking)."""
+        if target_speed <= 0.0:
+            return -self.brake_limit if self.speed > 0.0 else 0.0
         return float(np.clip(super().speed_control(target_speed), -self.brake_limit, self.accel_limit))
 
     def apply(self, action: int, control: tuple[float, float] | None = None) -> None:
@@ -102,7 +107,7 @@ class AgentVehicle(ControlledVehicle):
 
     def step(self, dt: float) -> None:
         super().step(dt)
-        if self.target_speed <= 0.0 and 0.0 < self.speed < STOP_HOLD_SPEED:
+        if self.target_speed <= 0.0 and self.speed < STOP_HOLD_SPEED:
             self.speed = 0.0
 
 

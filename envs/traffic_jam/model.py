@@ -82,7 +82,8 @@ class TrafficJamModel:
         slip = np.arcsin(np.minimum(np.maximum(Vehicle.LENGTH / 2 / speed_nz * heading_rate, -1.0), 1.0))
         steering = np.minimum(np.maximum(np.arctan(2 * np.tan(slip)), -_MAX_STEERING), _MAX_STEERING)
         accel = np.minimum(np.maximum(_KP_A * (target_speed - speed), -self.brake_limit), self.accel_limit)
-        return accel, steering
+        full_stop = np.where(speed > 0.0, -self.brake_limit, 0.0)  # AgentVehicle: target 0 = full braking
+        return np.where(target_speed <= 0.0, full_stop, accel), steering
 
     def _targets(self, snap: scene.Snapshot, actions: np.ndarray):
         """AgentVehicle.apply, vectorized: the targets after ``actions`` ([P, N]) -> [P, V] each."""
@@ -162,7 +163,7 @@ class TrafficJamModel:
             heading = heading + step * np.sin(beta) / half_length
             speed = speed + accel * self.dt if all_moving else np.where(moving, speed + accel * self.dt, speed)
             if any_hold:  # AgentVehicle.step: the stop hold
-                speed = np.where(hold & (speed > 0) & (speed < STOP_HOLD_SPEED), 0.0, speed)
+                speed = np.where(hold & (speed < STOP_HOLD_SPEED), 0.0, speed)
 
         lanes_y = np.arange(self.lanes_count) * snap.lane_width
         lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane[:n])

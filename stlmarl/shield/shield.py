@@ -106,7 +106,7 @@ class Shield:
         *,
         gamma: float | None = None,
         correction: bool = False,
-        band: float = 2.0,
+        band: float = 0.5,
         fd_step: float = 1e-4,
         qp_margin: float = 0.02,
         qp_iterations: int = 3,
@@ -202,7 +202,7 @@ class Shield:
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
         """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place."""
-        n_actions, m = self.model.n_actions, len(self.model.control_low)
+        n_actions = self.model.n_actions
         rows = np.argwhere(active[:, None] & ~safe & (margins >= -self.band))
         if not len(rows):
             return

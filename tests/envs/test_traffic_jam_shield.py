@@ -57,13 +57,12 @@ def test_a_lane_change_that_cuts_in_front_of_a_follower_is_forbidden():
     assert env._mask[1, LANE_LEFT]
 
 
-NEAR_STOP = 200.0 - 5.0 - 1.41  # 1.41 m behind a stopped car at 2 m/s: barrier 0.01
-RESCUE = 200.0 - 5.0 - 1.5  # 1.5 m behind it at 1.5 m/s: the controller brakes too softly, -5 m/s^2 is enough
+NEAR_STOP = 200.0 - 5.0 - 1.2  # 1.2 m behind a stopped car at 2 m/s: barrier -0.2
 
 
 def test_the_mask_is_never_empty_and_a_hopeless_scene_falls_back_to_the_safest_action():
-    # below 3 m/s highway-env's speed controller brakes softer than 5 m/s^2 (v / 0.6): no action
-    # keeps the barrier, so the shield falls back to the one with the largest barrier after a step
+    # already inside the safe distance and still closing in: no action keeps the barrier from
+    # shrinking, so the shield falls back to the one with the largest barrier after a step
     env = one_agent(NEAR_STOP, 2, 2.0)
     assert env._mask[0].tolist() == [i == BRAKE for i in range(8)]
     assert env.shield.last.fallbacks == 1
@@ -75,24 +74,6 @@ def test_the_mask_is_never_empty_and_a_hopeless_scene_falls_back_to_the_safest_a
             for agent in env.agents:
                 assert obs[agent]["action_mask"].any()
             obs, *_ = env.step({a: int(rng.integers(8)) for a in env.agents})  # masked ones are replaced
-
-
-def test_a_qp_correction_rescues_what_the_controller_cannot_and_is_executed():
-    assert one_agent(RESCUE, 2, 1.5).shield.last.fallbacks == 1  # without corrections
-    env = one_agent(RESCUE, 2, 1.5, shield_correction=True)
-    assert env.shield.last.fallbacks == 0
-    assert env.shield.last.corrected >= 1
-    assert env._mask[0, BRAKE]
-    control = env.shield.corrections[0, BRAKE]
-    low, high = env.shield.model.control_low, env.shield.model.control_high
-    assert np.all(control >= low - 1e-9)
-    assert np.all(control <= high + 1e-9)
-    _, _, _, _, infos = env.step({"agent_0": BRAKE})
-    assert infos["agent_0"]["shield"]["corrected"]
-    assert not infos["agent_0"]["crashed"]
-    after = env.shield.barrier_values(env.snapshot())[0]
-    before = 1.5 - 1.5**2 / 10 - 1.0
-    assert after.min() >= (1 - env.shield.gamma) * before - 1e-6  # the prediction held in the simulator
 
 
 def test_infeasible_qps_and_nan_states_fall_back_never_raise():
