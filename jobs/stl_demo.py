@@ -2,15 +2,16 @@
 
 How to run:  python -m jobs.stl_demo [--spec envs/specs/traffic_jam.yaml] [--every 10]
 
-Until the Traffic-jam environment and training land, this is the platform's main job. Three
+Until training lands, this is the platform's main job. Three
 vehicles approach broken-down cars that block lanes 0-2 at x = 200 m; lane 3 is open. Agent 0
 drives straight through the open lane at 10 m/s (too fast past the stopped cars beside it for
 phi_i1, which counts the leaders in the neighbouring lanes too), agent 1 brakes, waits and merges
-behind it, agent 2 keeps its speed and runs into the blockage. The scripted kinematics produce the
-spec's signals step by step; a :class:`SignalWindow` keeps the last L steps per agent and gives each
-agent's STL reward ``sum_j c_j rho(phi_j, w, 0) + b`` at every step, as training will.
+behind it, agent 2 keeps its speed and runs into the blockage. The scripted kinematics give the
+spec's signals step by step, computed by the Traffic-jam env's own signal functions; a
+:class:`SignalWindow` keeps the last L steps per agent and gives each agent's STL reward
+``sum_j c_j rho(phi_j, w, 0) + b`` at every step, as training will.
 
-Results to expect: STL returns of about 944 (agent 0), 247 (agent 1) and -1571 (agent 2); every
+Results to expect: STL returns of about 298 (agent 0), 30 (agent 1) and -1582 (agent 2); every
 agent violates safe_distance at some window, only agent 2 violates bounded_wait. The last lines
 show how a malformed formula is rejected with its line and column.
 """
@@ -22,6 +23,7 @@ import argparse
 import numpy as np
 
 from envs.specs import spec_path
+from envs.traffic_jam import scene
 from stlmarl.stl import STLSyntaxError, load_spec, parse
 
 DT = 0.5  # seconds per step
@@ -53,32 +55,31 @@ def scripted_episode() -> dict[str, np.ndarray]:
 
 
 def signals_at(ep: dict[str, np.ndarray], t: int, wait: np.ndarray) -> dict[str, np.ndarray]:
-    """The Traffic-jam spec's signals for every agent at step ``t`` (a sketch of the env's)."""
+    """The spec's signals for every agent at step ``t``, by the env's own definitions
+    (:func:`envs.traffic_jam.scene.stl_signals` on a snapshot of the scripted scene)."""
     x, lane, v = ep["x"][:, t], ep["lane"][:, t], ep["speed"][:, t]
-    # everyone on the road: the agents, then one stopped car in each blocked lane
-    all_x = np.concatenate([x, np.full(3, OBSTACLE_X)])
-    all_lane = np.concatenate([lane, [0, 1, 2]])
-    all_v = np.concatenate([v, np.zeros(3)])
-    out = {name: np.zeros(3) for name in ("dist_front", "dist_left_front", "dist_right_front")}
-    out.update({f"speed{s}": np.zeros(3) for s in ("_front", "_left_front", "_right_front")})
-    for i in range(3):
-        for offset, key in ((0, "front"), (-1, "left_front"), (1, "right_front")):
-            ahead = (all_lane == lane[i] + offset) & (all_x > x[i])
-            ahead[i] = False
-            if ahead.any():
-                j = np.flatnonzero(ahead)[np.argmin(all_x[ahead])]
-                lateral = abs(offset) * LANE_WIDTH - (2.0 if offset else 0.0)  # outline gap across lanes
-                out[f"dist_{key}"][i] = np.hypot(max(all_x[j] - x[i] - LENGTH, 0.0), lateral)
-                out[f"speed_{key}"][i] = all_v[j]
-            else:
-                out[f"dist_{key}"][i] = np.inf
-    p_road = np.array([OBSTACLE_X, OPEN_LANE * LANE_WIDTH])
-    pos = np.stack([x, lane * LANE_WIDTH], axis=-1)
-    out["dist_road"] = np.linalg.norm(pos - p_road, axis=-1)
-    out["dist_dest"] = np.linalg.norm(pos - np.array([DEST_X, OPEN_LANE * LANE_WIDTH]), axis=-1)
-    out["speed"] = v
-    out["wait"] = wait.astype(float)
-    return out
+    blocked = np.array([0, 1, 2])
+    lanes = np.concatenate([lane, blocked])
+    snap = scene.Snapshot(
+        position=np.stack([np.concatenate([x, np.full(3, OBSTACLE_X)]), lanes * LANE_WIDTH], axis=-1),
+        speed=np.concatenate([v, np.zeros(3)]),
+        heading=np.zeros(6),
+        acceleration=np.zeros(6),
+        lane=lanes,
+        length=np.full(6, LENGTH),
+        width=np.full(6, 2.0),
+        is_agent=np.arange(6) < 3,
+        active=np.ones(6, dtype=bool),
+        crashed=np.zeros(6, dtype=bool),
+        target_speed=np.concatenate([v, np.zeros(3)]),
+        target_lane=lanes,
+        destination=np.tile([DEST_X, OPEN_LANE * LANE_WIDTH], (3, 1)),
+        wait=wait,
+        p_road=np.array([OBSTACLE_X, OPEN_LANE * LANE_WIDTH]),
+        lanes_count=4,
+        lane_width=LANE_WIDTH,
+    )
+    return scene.stl_signals(snap)
 
 
 def main(argv: list[str] | None = None) -> None:
