@@ -37,14 +37,14 @@ class Formula:
 
     def robustness_signal(self, signals: Mapping[str, ArrayLike] | semantics.Trace) -> np.ndarray:
         """Robustness at every time step: shape ``[..., T]``, float64."""
-        trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
+        trace = signals.fresh() if isinstance(signals, semantics.Trace) else self.trace(signals)
         with np.errstate(all="ignore"):
             # results are fresh arrays, except read-only broadcasts of constants: copy those
             return np.require(semantics.in_chunks(self._signal_fn, trace, True), np.float64, ["W"])
 
     def robustness(self, signals: Mapping[str, ArrayLike] | semantics.Trace, t: int = 0) -> np.ndarray:
         """Robustness at time step ``t`` (``0 <= t < T``): shape ``[...]``, float64."""
-        trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
+        trace = signals.fresh() if isinstance(signals, semantics.Trace) else self.trace(signals)
         if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
             raise STLError(f"time index t must be an integer, got {t!r}")
         if not 0 <= t < trace.length:

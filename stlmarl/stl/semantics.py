@@ -29,8 +29,10 @@ over the ``b + 1`` offsets of the window. Nothing loops over samples or batch en
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from contextvars import ContextVar
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
@@ -43,10 +45,18 @@ INF = float("inf")
 
 @dataclass(frozen=True)
 class Trace:
-    """Validated input signals: float64 arrays that broadcast to ``shape`` (``[..., T]``)."""
+    """Validated input signals: float64 arrays that broadcast to ``shape`` (``[..., T]``).
+
+    ``cache`` holds the values of sub-expressions a formula uses more than once, for one
+    evaluation (:meth:`fresh` gives an empty one).
+    """
 
     arrays: Mapping[str, np.ndarray]
     shape: tuple[int, ...]
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def fresh(self) -> Trace:
+        return Trace(self.arrays, self.shape)
 
     @property
     def length(self) -> int:
@@ -148,8 +158,35 @@ _BINARY = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "**"
 _CALLS = {"abs": np.abs, "sqrt": np.sqrt}
 
 
+#: while a formula compiles: its repeated sub-expressions -> cache keys (see compile_formula)
+_SHARED: ContextVar[dict] = ContextVar("stl_shared_subexpressions", default={})
+
+
+def repeated_subexpressions(node: s.Node) -> dict[s.Expr, int]:
+    """Arithmetic sub-expressions that read signals and occur more than once (e.g. ``speed ** 2``
+    in three conjuncts): each is computed once per evaluation."""
+    counts = Counter(n for n in s.walk(node) if isinstance(n, (s.BinOp, s.Call, s.Neg)) and s.signal_names(n))
+    return {n: i for i, n in enumerate(k for k, c in counts.items() if c > 1)}
+
+
 def compile_expr(expr: s.Expr) -> ExprFn:
-    """A function of the trace computing ``expr``; constant sub-expressions are folded."""
+    """A function of the trace computing ``expr``; constant sub-expressions are folded, repeated
+    ones computed once per evaluation."""
+    fn = _compile_expr(expr)
+    key = _SHARED.get().get(expr)
+    if key is None:
+        return fn
+
+    def shared(trace: Trace):
+        cache = trace.cache
+        if key not in cache:
+            cache[key] = fn(trace)
+        return cache[key]
+
+    return shared
+
+
+def _compile_expr(expr: s.Expr) -> ExprFn:
     match expr:
         case s.Number(value=v) | s.Constant(value=v):
             return lambda trace, v=float(v): v
@@ -348,6 +385,15 @@ def _predicate_fn(node: s.Predicate) -> FormulaFn:
 
 def compile_formula(node: s.Node) -> FormulaFn:
     """A function of the trace returning the robustness signal, shape ``trace.shape``."""
+    token = _SHARED.set(repeated_subexpressions(node)) if not _SHARED.get() else None
+    try:
+        return _compile_formula(node)
+    finally:
+        if token is not None:
+            _SHARED.reset(token)
+
+
+def _compile_formula(node: s.Node) -> FormulaFn:
     match node:
         case s.Predicate():
             return _predicate_fn(node)
@@ -383,6 +429,15 @@ def compile_at(node: s.Node) -> AtFn:
     Temporal operators at the top reduce only the window they need instead of computing the
     whole robustness signal (the common case of a reward evaluated at ``t = 0``).
     """
+    token = _SHARED.set(repeated_subexpressions(node)) if not _SHARED.get() else None
+    try:
+        return _compile_at(node)
+    finally:
+        if token is not None:
+            _SHARED.reset(token)
+
+
+def _compile_at(node: s.Node) -> AtFn:
     match node:
         case s.Not(operand=f):
             fn = compile_at(f)

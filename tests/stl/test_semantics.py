@@ -186,3 +186,17 @@ def test_nan_in_any_used_signal_is_named_whatever_the_arithmetic(text):
     for call in (lambda: f.robustness_signal(signals), lambda: f.robustness(signals, 2)):
         with pytest.raises(STLError, match=r"signal 'x' contains NaN \(first at index \(1, 1\)\)"):
             call()
+
+
+def test_repeated_subexpressions_are_shared_within_one_evaluation_only():
+    from stlmarl.stl.semantics import repeated_subexpressions
+
+    f = parse("G (x**2 - y >= 0 and x**2 - z >= 1 and x**2 + y**2 <= 100)")
+    shared = repeated_subexpressions(f.node)
+    assert len(shared) == 1  # x**2 (y**2 occurs once)
+    signals = {"x": np.array([[1.0, 5.0]]), "y": np.array([[0.5, 3.0]]), "z": np.array([[0.0, 1.0]])}
+    trace = f.trace(signals)
+    first = f.robustness(trace)
+    trace.arrays["x"][...] = 0.0  # the same Trace, new values: nothing stale is reused
+    np.testing.assert_allclose(first, [-0.0])
+    np.testing.assert_allclose(f.robustness(trace), [-3.0])
