@@ -159,7 +159,7 @@ _CALLS = {"abs": np.abs, "sqrt": np.sqrt}
 
 
 #: while a formula compiles: its repeated sub-expressions -> cache keys (see compile_formula)
-_SHARED: ContextVar[dict] = ContextVar("stl_shared_subexpressions", default={})
+_SHARED: ContextVar[dict | None] = ContextVar("stl_shared_subexpressions", default=None)
 
 
 def repeated_subexpressions(node: s.Node) -> dict[s.Expr, int]:
@@ -173,7 +173,7 @@ def compile_expr(expr: s.Expr) -> ExprFn:
     """A function of the trace computing ``expr``; constant sub-expressions are folded, repeated
     ones computed once per evaluation."""
     fn = _compile_expr(expr)
-    key = _SHARED.get().get(expr)
+    key = (_SHARED.get() or {}).get(expr)
     if key is None:
         return fn
 
@@ -385,7 +385,7 @@ def _predicate_fn(node: s.Predicate) -> FormulaFn:
 
 def compile_formula(node: s.Node) -> FormulaFn:
     """A function of the trace returning the robustness signal, shape ``trace.shape``."""
-    token = _SHARED.set(repeated_subexpressions(node)) if not _SHARED.get() else None
+    token = _SHARED.set(repeated_subexpressions(node)) if _SHARED.get() is None else None
     try:
         return _compile_formula(node)
     finally:
@@ -429,7 +429,7 @@ def compile_at(node: s.Node) -> AtFn:
     Temporal operators at the top reduce only the window they need instead of computing the
     whole robustness signal (the common case of a reward evaluated at ``t = 0``).
     """
-    token = _SHARED.set(repeated_subexpressions(node)) if not _SHARED.get() else None
+    token = _SHARED.set(repeated_subexpressions(node)) if _SHARED.get() is None else None
     try:
         return _compile_at(node)
     finally:
