@@ -142,7 +142,7 @@ def test_long_traces_and_big_batches_are_consistent():
 @pytest.mark.parametrize("width", [1, 2, 3, 7, 24, 25, 255, 256, 257, 300, 2000])
 @pytest.mark.parametrize("kind", ["min", "max"])
 def test_sliding_windows_on_both_sides_of_the_doubling_threshold(width, kind):
-    from stlmarl.stl.semantics import sliding
+    from stlmarl.stl.windows import sliding
 
     rng = np.random.default_rng(width)
     x = rng.normal(size=(3, 600))
