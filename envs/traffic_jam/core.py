@@ -283,11 +283,11 @@ class TrafficJamEnv(AbstractEnv):
             target_speed=np.array([v.target_speed for v in agents] + [0.0] * len(obstacles)),
             target_lane=np.array([v.target_lane_index[2] for v in agents] + [v.lane_index[2] for v in obstacles]),
             destination=self.destinations,
-            wait=self.wait.copy() if hasattr(self, "wait") else np.zeros(len(agents), dtype=np.int64),
+            wait=self.wait.copy(),
             p_road=self.p_road,
             lanes_count=self.config["lanes_count"],
             lane_width=StraightLane.DEFAULT_WIDTH,
-            step=getattr(self, "step_count", 0),
+            step=self.step_count,
             duration=self.config["duration"],
             brake_limit=self.config["brake_limit"],
         )
