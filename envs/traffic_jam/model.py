@@ -132,10 +132,10 @@ class TrafficJamModel:
         deciding, target_speed, target_lane = self._targets(snap, actions)
         deciding, target_speed, target_lane = deciding[:, :n], target_speed[:, :n], target_lane[:, :n]
         moving = snap.active[:n]
-        x = np.tile(snap.position[:n, 0], (p, 1))
-        y = np.tile(snap.position[:n, 1], (p, 1))
-        heading = np.tile(snap.heading[:n], (p, 1))
-        speed = np.tile(snap.speed[:n], (p, 1))
+        x = np.repeat(snap.position[None, :n, 0], p, axis=0)
+        y = np.repeat(snap.position[None, :n, 1], p, axis=0)
+        heading = np.repeat(snap.heading[None, :n], p, axis=0)
+        speed = np.repeat(snap.speed[None, :n], p, axis=0)
         crashed = snap.crashed[:n]
         overridden = None
         if controls is not None:
@@ -171,10 +171,9 @@ class TrafficJamModel:
 
         def full(agent_part: np.ndarray, current: np.ndarray) -> np.ndarray:
             """[rows, V]: the agents' predicted values, the other vehicles' as they are."""
-            if include_current:
-                agent_part = np.concatenate([current[None, :n], agent_part])
-            rest = np.broadcast_to(current[n:], (rows, *current[n:].shape))
-            return np.concatenate([agent_part, rest], axis=1)
+            out = np.repeat(current[None], rows, axis=0)
+            out[include_current:, :n] = agent_part
+            return out
 
         return snap.replace(
             position=full(np.stack([x, y], axis=-1), snap.position),
@@ -182,8 +181,8 @@ class TrafficJamModel:
             heading=full(heading, snap.heading),
             acceleration=full(np.where(moving, accel, 0.0), snap.acceleration),
             lane=full(lane, snap.lane),
-            active=np.broadcast_to(snap.active, (rows, len(snap.active))),
-            crashed=np.broadcast_to(snap.crashed, (rows, len(snap.crashed))),
+            active=np.repeat(snap.active[None], rows, axis=0),
+            crashed=np.repeat(snap.crashed[None], rows, axis=0),
             target_speed=full(target_speed, snap.target_speed),
             target_lane=full(target_lane, snap.target_lane),
         )

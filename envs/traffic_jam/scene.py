@@ -15,6 +15,7 @@ import numpy as np
 
 INF = np.inf
 LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
+_OFFSETS = np.array(list(LANE_OFFSETS.values()))[:, None, None]
 _LEADER_SIGNALS = {f"{kind}_{lane}" for kind in ("dist", "speed") for lane in LANE_OFFSETS}
 #: the signals :func:`stl_signals` provides (those of envs/specs/traffic_jam.yaml)
 SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_dest", "dist_road", "wait")
@@ -106,7 +107,7 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     crosses the lane line.
     """
     n, v = snap.n_agents, snap.speed.shape[-1]
-    offsets = np.array(list(LANE_OFFSETS.values()))[:, None, None]  # [3, 1, 1]
+    offsets = _OFFSETS  # [3, 1, 1]
     x = snap.position[..., 0]
     half = half_extents(snap)  # [..., V, 2]
     # not entirely behind the ego: j's front edge beyond the ego's rear edge (ahead or beside)
@@ -126,10 +127,10 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     margin = box - braking_gap  # [..., N, V]
     ranked = np.where(candidate, margin[..., None, :, :], INF)  # [..., 3, N, V]
     binding = np.argmin(ranked, axis=-1)  # [..., 3, N]
-    found = np.isfinite(np.min(ranked, axis=-1))
+    found = np.isfinite(np.minimum.reduce(ranked, axis=-1))
     batch_ndim = snap.speed.ndim - 1
     flat = binding.reshape(*binding.shape[:-2], -1)
-    lead_box = np.take_along_axis(box[..., None, :, :], binding[..., None], axis=-1)[..., 0]
+    lead_box = np.minimum.reduce(np.where(np.arange(v) == binding[..., None], box[..., None, :, :], INF), axis=-1)
     lead_speed = _gather(snap.speed, flat, batch_ndim).reshape(binding.shape)
     return np.where(found, lead_box, INF), np.where(found, lead_speed, 0.0)
 

@@ -138,15 +138,17 @@ class Shield:
         """``[..., N, K]``: every barrier for every agent; ``-inf`` where a signal is NaN (a state
         the shield cannot judge counts as the least safe)."""
         signals = {k: np.asarray(v, dtype=np.float64) for k, v in self.model.signals(state, self._signal_names).items()}
-        unknown = np.zeros(np.shape(signals[self._signal_names[0]]), dtype=bool)
-        for name in self._signal_names:
-            bad = np.isnan(signals[name])
-            if bad.any():
+        unknown = None
+        if np.isnan(np.add.reduce([signals[k] for k in self._signal_names])).any():  # rare: find them
+            unknown = np.zeros(np.shape(signals[self._signal_names[0]]), dtype=bool)
+            for name in self._signal_names:
+                bad = np.isnan(signals[name])
                 unknown |= bad
                 signals[name] = np.where(bad, 0.0, signals[name])
         trace = prepare_trace({k: signals[k][..., None] for k in self._signal_names}, self._signal_names)
         h = np.stack([b.value(trace) for b in self.barriers], axis=-1)
-        h[unknown] = -np.inf
+        if unknown is not None:
+            h[unknown] = -np.inf
         return h
 
     def required(self, h_now: np.ndarray) -> np.ndarray:
@@ -171,14 +173,14 @@ class Shield:
             stats.min_barrier = float(np.min(h_now[active]))
         required = self.required(h_now)
         h_next = h_all[np.arange(n), :, np.arange(n)]  # [N, A, K]: agent i's barriers in its rows
-        margins = np.min(h_next - required[:, None, :], axis=-1)
+        margins = np.minimum.reduce(h_next - required[:, None, :], axis=-1)
         margins = np.where(np.isnan(margins), -np.inf, margins)
         safe = (margins >= -TOLERANCE) & self._harmless_to_others(h_all, required, active)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
             self._correct(state, joint, active, required, margins, safe, stats)
         self.margins = margins
-        self.safety = np.nan_to_num(h_next.min(axis=-1), nan=-np.inf)
+        self.safety = np.minimum.reduce(h_next, axis=-1)  # never NaN: unknown states are -inf
         mask = safe | ~active[:, None]
         self.fell_back = active & ~mask.any(axis=1)
         for i in np.flatnonzero(self.fell_back):
@@ -195,9 +197,9 @@ class Shield:
         interacting = np.asarray(self.model.interacting_actions, dtype=bool)
         reference = h_all[:, self.model.reference_action][:, None]  # [N, 1, N, K]
         floor = np.minimum(required[None, None], reference)
-        ok = np.all((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [N, A, N]
+        ok = np.logical_and.reduce((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [N, A, N]
         others = active[None, None, :] & ~np.eye(n, dtype=bool)[:, None, :]
-        ok = np.all(ok | ~others, axis=-1)
+        ok = np.logical_and.reduce(ok | ~others, axis=-1)
         return ok | ~interacting[None, :]
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
