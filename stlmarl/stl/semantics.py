@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
 
@@ -253,14 +254,21 @@ def _predicate_fn(node: s.Predicate) -> FormulaFn:
     return predicate
 
 
-def compile_formula(node: s.Node) -> FormulaFn:
-    """A function of the trace returning the robustness signal, shape ``trace.shape``."""
+@contextmanager
+def _sharing(node: s.Node):
+    """While the outermost formula compiles, its repeated sub-expressions are known."""
     token = _SHARED.set(repeated_subexpressions(node)) if _SHARED.get() is None else None
     try:
-        return _compile_formula(node)
+        yield
     finally:
         if token is not None:
             _SHARED.reset(token)
+
+
+def compile_formula(node: s.Node) -> FormulaFn:
+    """A function of the trace returning the robustness signal, shape ``trace.shape``."""
+    with _sharing(node):
+        return _compile_formula(node)
 
 
 def _compile_formula(node: s.Node) -> FormulaFn:
@@ -299,12 +307,8 @@ def compile_at(node: s.Node) -> AtFn:
     Temporal operators at the top reduce only the window they need instead of computing the
     whole robustness signal (the common case of a reward evaluated at ``t = 0``).
     """
-    token = _SHARED.set(repeated_subexpressions(node)) if _SHARED.get() is None else None
-    try:
+    with _sharing(node):
         return _compile_at(node)
-    finally:
-        if token is not None:
-            _SHARED.reset(token)
 
 
 def _compile_at(node: s.Node) -> AtFn:
