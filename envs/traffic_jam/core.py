@@ -39,7 +39,6 @@ from . import scene
 from .config import DEFAULTS, validate
 
 KEEP, LANE_LEFT, LANE_RIGHT, BRAKE = 0, 1, 2, 3
-ACTION_NAMES = ("keep", "lane_left", "lane_right", "brake")
 STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still (no reversing)
 
 
@@ -248,8 +247,8 @@ class TrafficJamEnv(AbstractEnv):
         self.crashed |= self.newly_crashed
         self.collision = self.collision or bool(self.newly_crashed.any())
         snap = self.snapshot()
-        signals = scene.stl_signals(snap)
-        arrived = ~was_done & ~self.crashed & (signals["dist_dest"] <= self.config["arrival_radius"])
+        dist_dest = scene.stl_signals(snap, ["dist_dest"])["dist_dest"]
+        arrived = ~was_done & ~self.crashed & (dist_dest <= self.config["arrival_radius"])
         left_road = ~was_done & ~self.crashed & (snap.position[: self.n_agents, 0] > self.road_end)
         self.arrived |= arrived
         self.done = was_done | self.crashed | arrived | left_road
@@ -297,7 +296,7 @@ class TrafficJamEnv(AbstractEnv):
         """The paper's baseline reward terms per agent (before weighting), [N] each."""
         snap = self.snapshot()
         n = self.n_agents
-        dist = np.linalg.norm(snap.position[:n] - self.destinations, axis=1)
+        dist = scene.stl_signals(snap, ["dist_dest"])["dist_dest"]  # |p - p_dest|
         return {
             "speed": np.abs(snap.speed[:n]) / self.config["max_speed"],
             "collision": -self.newly_crashed.astype(np.float64),  # -I_col: 1 on the step of the crash

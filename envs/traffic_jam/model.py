@@ -111,7 +111,7 @@ class TrafficJamModel:
             target_speed[:, :n],
             target_lane[:, :n] * snap.lane_width,
         )
-        return np.stack([accel, np.broadcast_to(steering, accel.shape)], axis=-1)
+        return np.stack([accel, steering], axis=-1)
 
     def predict(
         self,

@@ -68,17 +68,6 @@ class Snapshot:
         return dataclasses.replace(self, **changes)
 
 
-def _gather(values: np.ndarray, index: np.ndarray, batch_ndim: int) -> np.ndarray:
-    """Per batch entry, ``values[b][index[b]]``: values ``[*B, V(, d)]``, index ``[*B, K]``."""
-    if batch_ndim == 0:
-        return values[index]
-    batch = values.shape[:batch_ndim]
-    flat_values = values.reshape(-1, *values.shape[batch_ndim:])
-    rows = np.arange(len(flat_values))[:, None]
-    picked = flat_values[rows, index.reshape(len(flat_values), -1)]
-    return picked.reshape(*batch, *index.shape[batch_ndim:], *values.shape[batch_ndim + 1 :])
-
-
 def half_extents(snap: Snapshot) -> np.ndarray:
     """``[..., V, 2]``: half width along x and y of each vehicle's bounding box, heading included
     (a rotated rectangle lies inside it, so box distances never overstate the real gap)."""
@@ -128,10 +117,9 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     ranked = np.where(candidate, margin[..., None, :, :], INF)  # [..., 3, N, V]
     binding = np.argmin(ranked, axis=-1)  # [..., 3, N]
     found = np.isfinite(np.minimum.reduce(ranked, axis=-1))
-    batch_ndim = snap.speed.ndim - 1
-    flat = binding.reshape(*binding.shape[:-2], -1)
-    lead_box = np.minimum.reduce(np.where(np.arange(v) == binding[..., None], box[..., None, :, :], INF), axis=-1)
-    lead_speed = _gather(snap.speed, flat, batch_ndim).reshape(binding.shape)
+    pick = np.arange(v) == binding[..., None]  # [..., 3, N, V]: one-hot of the binding leader
+    lead_box = np.minimum.reduce(np.where(pick, box[..., None, :, :], INF), axis=-1)
+    lead_speed = np.minimum.reduce(np.where(pick, snap.speed[..., None, None, :], INF), axis=-1)
     return np.where(found, lead_box, INF), np.where(found, lead_speed, 0.0)
 
 

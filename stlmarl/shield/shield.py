@@ -212,15 +212,16 @@ class Shield:
         nominal = self.model.nominal_controls(state, joint[flat])  # [R, N, m]
         for (i, a), actions, u_all in zip(rows, joint[flat], nominal, strict=True):
             u = u_all[i]
+            probes = self._barriers_with_control(state, actions, i, self._probes(u))  # [1 + m, K]
             for _ in range(self.qp_iterations):  # re-linearize where the last correction landed
                 stats.qp_solves += 1
-                u = self._qp_step(state, actions, i, u, required[i])
+                u = self._qp_solve(u, probes, required[i])
                 if u is None:
                     break
-                check = self._barriers_with_control(state, actions, i, u[None])[0]
-                if np.all(check >= required[i] - TOLERANCE):
+                probes = self._barriers_with_control(state, actions, i, self._probes(u))
+                if np.all(probes[0] >= required[i] - TOLERANCE):  # the exact check of u itself
                     safe[i, a] = True
-                    margins[i, a] = float(np.min(check - required[i]))
+                    margins[i, a] = float(np.min(probes[0] - required[i]))
                     self.corrections[i, a] = u
                     stats.corrected += 1
                     break
@@ -229,17 +230,18 @@ class Shield:
             if u is None:
                 stats.qp_infeasible += 1
 
-    def _qp_step(self, state, actions: np.ndarray, agent: int, u: np.ndarray, required: np.ndarray):
-        """One CBF-QP around control ``u``: the barriers and their finite-difference gradient."""
-        m = len(u)
-        probes = np.vstack([u, u + self.fd_step * np.eye(m)])
-        h = self._barriers_with_control(state, actions, agent, probes)  # [1 + m, K]
+    def _probes(self, u: np.ndarray) -> np.ndarray:
+        """[1 + m, m]: ``u``, then ``u`` with one control moved by the finite-difference step."""
+        return np.vstack([u, u + self.fd_step * np.eye(len(u))])
+
+    def _qp_solve(self, u: np.ndarray, probes: np.ndarray, required: np.ndarray):
+        """One CBF-QP around control ``u`` from the barriers at the probes (``h[0]`` at ``u``)."""
         with np.errstate(invalid="ignore"):
-            grad = ((h[1:] - h[0]) / self.fd_step).T  # [K, m]
+            grad = ((probes[1:] - probes[0]) / self.fd_step).T  # [K, m]
         # a barrier at +inf (nothing in that lane) constrains nothing here: the exact check of
         # the corrected control still sees anything that comes into range
-        free = ~(np.isfinite(h[0]) & np.isfinite(grad).all(axis=1) & np.isfinite(required))
-        h0 = np.where(free, 1.0, h[0])
+        free = ~(np.isfinite(probes[0]) & np.isfinite(grad).all(axis=1) & np.isfinite(required))
+        h0 = np.where(free, 1.0, probes[0])
         grad = np.where(free[:, None], 0.0, grad)
         bound = np.where(free, 0.0, required + self.qp_margin)  # aim a little inside: h is not linear
         return self.qp.solve(u, h0, grad, bound)
