@@ -7,7 +7,7 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONUNBUFFERED=1
 
-RUN useradd --create-home --uid 1000 --shell /bin/bash ray
+RUN useradd --create-home --uid 1000 --user-group --shell /bin/bash ray
 WORKDIR /home/ray/app
 
 # Dependencies first (cached while only the sources change).
@@ -21,5 +21,5 @@ COPY --chown=ray:ray jobs ./jobs
 COPY --chown=ray:ray platform ./platform
 RUN pip install --extra-index-url "${TORCH_INDEX_URL}" .
 
-USER ray
+USER 1000:1000
 CMD ["python", "-m", "jobs.stl_demo"]

@@ -22,6 +22,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from .core import TrafficJamEnv
+from .model import TrafficJamModel
 
 
 class TrafficJamParallelEnv(ParallelEnv):
@@ -88,6 +89,11 @@ class TrafficJamParallelEnv(ParallelEnv):
     def snapshot(self):
         """The scene as numpy arrays (:class:`envs.traffic_jam.scene.Snapshot`)."""
         return self.core.snapshot()
+
+    def scenario_model(self) -> TrafficJamModel:
+        """The shield's model of this env (:class:`envs.traffic_jam.model.TrafficJamModel`), for
+        :class:`stlmarl.shield.Shield`; it predicts from :meth:`snapshot`."""
+        return TrafficJamModel(self.core.config)
 
     def render(self):
         return self.core.render()

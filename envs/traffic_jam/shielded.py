@@ -22,7 +22,6 @@ from envs.specs import spec_path
 from stlmarl.shield import Shield
 from stlmarl.stl import Spec, load_spec
 
-from .model import TrafficJamModel
 from .parallel import TrafficJamParallelEnv
 
 
@@ -39,7 +38,7 @@ class ShieldedParallelEnv(ParallelEnv):
     ):
         self.env = env
         spec = spec if isinstance(spec, Spec) else load_spec(spec or spec_path("traffic_jam"))
-        self.shield = Shield(spec, TrafficJamModel(env.core.config), correction=correction, gamma=gamma)
+        self.shield = Shield(spec, env.scenario_model(), correction=correction, gamma=gamma)
         self.possible_agents = list(env.possible_agents)
         self.agents: list[str] = []
         self.render_mode = env.render_mode

@@ -111,14 +111,19 @@ class Spec:
 
     def reward(self, signals: Mapping[str, ArrayLike] | Trace) -> np.ndarray:
         """``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` over the last-``window`` steps: ``[...]``."""
+        return self.score(signals)[0]
+
+    def score(self, signals: Mapping[str, ArrayLike] | Trace) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The reward and the unclipped robustness of every formula, from one evaluation."""
         trace = self.trace(signals)
         total = np.full(trace.shape[:-1], self.bias, dtype=np.float64)
+        robustness = {}
         for f in self.formulas:
-            rho = f.formula.robustness(trace, 0)
+            rho = robustness[f.name] = f.formula.robustness(trace, 0)
             if f.clip != math.inf:
-                np.clip(rho, -f.clip, f.clip, out=rho)
+                rho = np.clip(rho, -f.clip, f.clip)
             total += f.weight * rho
-        return total
+        return total, robustness
 
     def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
         """An incremental window of this spec's signals for ``batch_shape`` traces."""
@@ -174,6 +179,17 @@ class SignalWindow:
 
     def reward(self) -> np.ndarray:
         return self.spec.reward(self.signals())
+
+    def score(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """:meth:`Spec.score` of the kept steps: the reward and each formula's robustness."""
+        return self.spec.score(self.signals())
+
+    def __deepcopy__(self, memo: dict) -> SignalWindow:
+        """A copy of the buffers that shares the (immutable) spec."""
+        twin = SignalWindow.__new__(SignalWindow)
+        twin.spec, twin.batch_shape, twin._names, twin.count = self.spec, self.batch_shape, self._names, self.count
+        twin._buffers = {n: b.copy() for n, b in self._buffers.items()}
+        return twin
 
     def robustness(self) -> dict[str, np.ndarray]:
         return self.spec.robustness(self.signals())

@@ -1,0 +1,59 @@
+"""The platform's scenarios by name: how to build each env and which STL spec scores it.
+
+>>> from envs.scenarios import get_scenario
+>>> scenario = get_scenario("traffic_jam")
+>>> env = scenario.make_env(n_agents=3)        # unshielded PettingZoo ParallelEnv
+>>> scenario.spec_path                           # envs/specs/traffic_jam.yaml
+
+A scenario env is a PettingZoo ``ParallelEnv`` with ``state()`` (the critic's global state) and
+infos carrying ``stl_signals`` (name -> value, per agent and step). A shieldable one also has
+``snapshot()`` and ``scenario_model()`` (the :class:`stlmarl.shield.ScenarioModel` that predicts
+from a snapshot). The MPE scenarios join this table with their issue.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from pettingzoo import ParallelEnv
+
+from envs import traffic_jam
+from envs.specs import spec_path
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named scenario: ``make_env(**config)`` builds it; ``spec`` names its STL spec file."""
+
+    name: str
+    make_env: Callable[..., ParallelEnv]
+    spec: str
+    shieldable: bool = True
+
+    @property
+    def spec_path(self) -> Path:
+        return spec_path(self.spec)
+
+
+def _traffic_jam(**config) -> ParallelEnv:
+    return traffic_jam.parallel_env(**config)
+
+
+def _traffic_jam_expansion(**config) -> ParallelEnv:
+    return traffic_jam.expansion_parallel_env(**config)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "traffic_jam": Scenario("traffic_jam", _traffic_jam, "traffic_jam"),
+    "traffic_jam_expansion": Scenario("traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam"),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario called ``name``; an unknown name is an error listing the known ones."""
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}") from None

@@ -1,0 +1,214 @@
+"""Train one method on one scenario and seed: MAPPO with the STL reward and the shield, on Ray.
+
+How to run::
+
+    python -m jobs.train --scenario traffic_jam --reward stl --shield on --seed 0 --env-steps 20000
+    ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
+
+With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; otherwise it starts
+Ray here with 2 CPUs. It logs to MLflow (:mod:`stlmarl.tracking`: ``$MLFLOW_TRACKING_URI`` or
+``sqlite:///mlflow.db`` here): experiment = scenario, one run with the resolved config as params,
+``train/...`` metrics per iteration at step = env steps, checkpoints every ``--checkpoint-every``
+iterations and at the end (the last one as an artifact), then an evaluation (``eval/...`` and a
+GIF of one episode, see :mod:`jobs.evaluate`).
+
+Results to expect (Traffic-jam, 3 agents, shield on): ``train/safety_rate`` 1.0 from the first
+iteration (the shield), and ``train/stl_return`` rising from the random policy's level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from callbacks.stl import stl_callbacks
+from envs.scenarios import SCENARIOS, get_scenario
+from jobs.evaluate import evaluate_run_checkpoint
+from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib.results import env_steps, flat_metrics
+from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
+
+REWARDS = ("stl", "baseline")
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Env steps count joint steps (all agents of one step are one)."""
+
+    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
+    algorithm: str = "mappo"  # mappo (maa2c comes with its issue)
+    reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
+    shield: bool = True  # mask the actions the STL safety shield does not certify
+    seed: int = 0
+    env_steps: int = 20_000  # stop once this many env steps were sampled
+    env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
+    envs_per_runner: int = 2
+    shared_policy: bool = True  # one module for all agents (else one per agent)
+    checkpoint_every: int = 10  # iterations; 0: only at the end
+    eval_episodes: int = 5  # greedy episodes on held-out seeds after training; 0: none
+    output: str = "runs"  # checkpoints go to <output>/<run name>/
+    experiment: str = ""  # MLflow experiment; default: the scenario name
+    env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
+    ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields
+
+    def validate(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
+        if self.algorithm != "mappo":
+            raise ValueError(f"algorithm: only 'mappo' so far, got {self.algorithm!r}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
+        for key in ("env_steps", "env_runners", "envs_per_runner"):
+            value = getattr(self, key)
+            if value < (0 if key == "env_runners" else 1):
+                raise ValueError(f"{key}: must be positive, got {value}")
+
+    @property
+    def method(self) -> str:
+        return f"{self.algorithm}-{self.reward}-{'shield' if self.shield else 'noshield'}"
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    parser = argparse.ArgumentParser(prog="python -m jobs.train", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="traffic_jam", choices=sorted(SCENARIOS))
+    parser.add_argument("--algorithm", default="mappo", choices=["mappo"])
+    parser.add_argument("--reward", default="stl", choices=REWARDS)
+    parser.add_argument("--shield", default="on", choices=["on", "off"])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--env-steps", type=int, default=20_000)
+    parser.add_argument("--env-runners", type=int, default=2)
+    parser.add_argument("--envs-per-runner", type=int, default=2)
+    parser.add_argument("--per-agent-policies", action="store_true", help="one module per agent")
+    parser.add_argument("--checkpoint-every", type=int, default=10)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--output", default="runs")
+    parser.add_argument("--experiment", default="")
+    parser.add_argument("--train-batch-size", type=int, default=1024, help="env steps per iteration")
+    parser.add_argument("--lr", type=float, default=3e-4)
+    args = parser.parse_args(argv)
+    config = TrainConfig(
+        scenario=args.scenario,
+        algorithm=args.algorithm,
+        reward=args.reward,
+        shield=args.shield == "on",
+        seed=args.seed,
+        env_steps=args.env_steps,
+        env_runners=args.env_runners,
+        envs_per_runner=args.envs_per_runner,
+        shared_policy=not args.per_agent_policies,
+        checkpoint_every=args.checkpoint_every,
+        eval_episodes=args.eval_episodes,
+        output=args.output,
+        experiment=args.experiment,
+        ppo={"train_batch_size": args.train_batch_size, "lr": args.lr},
+    )
+    try:
+        config.validate()
+    except ValueError as exc:
+        parser.error(str(exc))
+    return config
+
+
+def init_ray() -> None:
+    """Join the cluster in ``$RAY_ADDRESS`` (``ray job submit``), else start a new local Ray on
+    2 CPUs (``address="local"``: a bare ``ray.init()`` would join whatever head ``ray start``
+    last started on this machine)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init()
+    else:
+        ray.init(address="local", num_cpus=2, include_dashboard=False)
+
+
+def train(config: TrainConfig) -> str:
+    """Run ``config``; returns the MLflow run id."""
+    config.validate()
+    scenario = get_scenario(config.scenario)
+    uri = tracking_uri()
+    prepare_store(uri)  # before any worker starts
+    init_ray()
+    register_scenario_env(scenario.name, scenario.make_env)
+    agents = list(scenario.make_env(**config.env_config).possible_agents)
+    settings = PPOSettings(**config.ppo)
+    algo_config = mappo_config(
+        env=scenario.name,
+        env_config={**config.env_config, "run_seed": config.seed},
+        agents=agents,
+        callbacks=stl_callbacks(scenario.spec_path, reward=config.reward),
+        shield_spec=scenario.spec_path if config.shield else None,
+        shared_policy=config.shared_policy,
+        seed=config.seed * 1000,
+        env_runners=config.env_runners,
+        envs_per_runner=config.envs_per_runner,
+        settings=settings,
+    )
+    resolved = {**dataclasses.asdict(config), "ppo": dataclasses.asdict(settings), "agents": agents}
+    run_name = f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    out_dir = Path(config.output) / run_name
+    tags = {"scenario": config.scenario, "method": config.method, "seed": str(config.seed)}
+    with start_run(config.experiment or config.scenario, run_name, params=resolved, tags=tags, uri=uri) as run:
+        print(f"MLflow run {run.run_id} in {uri} (experiment {config.experiment or config.scenario})", flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "config.yaml"
+            path.write_text(yaml.safe_dump(resolved, sort_keys=False))
+            run.log_artifact(path)
+        algo = algo_config.build_algo()
+        try:
+            checkpoint, steps = _train_loop(algo, config, run, out_dir)
+        finally:
+            algo.stop()
+        run.log_artifact(checkpoint, "checkpoint")
+        if config.eval_episodes > 0:
+            evaluate_run_checkpoint(run, checkpoint, config, step=steps)
+    print(f"done: run {run.run_id}; look at it with: mlflow ui --backend-store-uri {uri}", flush=True)
+    return run.run_id
+
+
+def _train_loop(algo, config: TrainConfig, run: TrackedRun, out_dir: Path) -> tuple[Path, int]:
+    iteration, steps, start = 0, 0, time.perf_counter()
+    checkpoint = out_dir / "checkpoint_final"
+    while steps < config.env_steps:
+        tic = time.perf_counter()
+        result = algo.train()
+        seconds = time.perf_counter() - tic
+        iteration += 1
+        new_steps = env_steps(result)
+        metrics = flat_metrics(result)
+        metrics["time/iteration_s"] = seconds
+        metrics["time/env_steps_per_s"] = (new_steps - steps) / seconds
+        steps = new_steps
+        run.log_metrics(metrics, step=steps)
+        print(_progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start), flush=True)
+        if config.checkpoint_every and iteration % config.checkpoint_every == 0:
+            algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
+    algo.save_to_path(str(checkpoint.resolve()))
+    return checkpoint, steps
+
+
+def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float) -> str:
+    def show(key: str, fmt: str = ".1f") -> str:
+        return format(metrics[key], fmt) if key in metrics else "-"
+
+    return (
+        f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
+        f"safety {show('train/safety_rate', '.2f')}  arrivals {show('train/arrivals', '.2f')}  "
+        f"{show('time/env_steps_per_s', '.0f')} steps/s  {elapsed:.0f} s"
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    train(parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""Episode scores shared by training callbacks and evaluation: STL return, safety, shield counts.
+
+The infos convention (each agent's info dict, at reset and at every step it takes part in):
+
+| key | meaning |
+| --- | --- |
+| ``stl_signals`` | required: ``{signal name: value}`` at this step |
+| ``crashed`` | optional bool: the agent has crashed |
+| ``arrived`` | optional bool: the agent reached its destination |
+| ``wait`` | optional number: steps the agent has waited so far |
+
+Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
+over its signals up to and including ``t`` (step 0 is the reset). An agent that has left the
+episode keeps its last values in the window and gets no further reward.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from stlmarl.stl import Spec, STLError
+
+
+class EpisodeScore:
+    """The running score of one multi-agent episode: call :meth:`start`, then :meth:`step`."""
+
+    def __init__(self, spec: Spec, agents: Sequence[str]):
+        self.spec = spec
+        self.agents = list(agents)
+        self._index = {a: i for i, a in enumerate(self.agents)}
+        n = len(self.agents)
+        self.window = spec.window_buffer((n,))
+        self._names = sorted(spec.signal_names)
+        self._values = {name: np.zeros(n) for name in self._names}
+        self.stl_return = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)  # rewarded steps per agent
+        self.satisfied = {f.name: np.zeros(n, dtype=np.int64) for f in spec.formulas}
+        self.crashed = np.zeros(n, dtype=bool)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.wait = np.zeros(n)
+        self.shield_interventions = 0  # agent-steps at which the shield removed an action
+        self.shield_fallbacks = 0  # agent-steps with no certified action (given the safest)
+
+    def start(self, infos: Mapping[str, Mapping]) -> None:
+        """The reset step: every agent's first signals."""
+        missing = [a for a in self.agents if a not in infos]
+        if missing:
+            raise STLError(f"reset infos lack agent(s) {missing}; every agent needs its first stl_signals")
+        self._push(infos)
+
+    def step(self, infos: Mapping[str, Mapping]) -> dict[str, float]:
+        """One env step: the STL reward of each agent in ``infos`` (the agents that took part)."""
+        self._push(infos)
+        reward, robustness = self.window.score()
+        rewards = {}
+        for agent in infos:
+            i = self._index[agent]
+            rewards[agent] = float(reward[i])
+            self.stl_return[i] += reward[i]
+            self.steps[i] += 1
+            for name, rho in robustness.items():
+                self.satisfied[name][i] += bool(rho[i] >= 0)
+        return rewards
+
+    def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
+        """The shield's step: actions removed and fallbacks per agent."""
+        self.shield_interventions += sum(1 for r in removed.values() if r > 0)
+        self.shield_fallbacks += sum(1 for f in fallbacks.values() if f)
+
+    def _push(self, infos: Mapping[str, Mapping]) -> None:
+        for agent, info in infos.items():
+            i = self._index.get(agent)
+            if i is None:
+                raise STLError(f"infos for unknown agent {agent!r}; the episode's agents: {self.agents}")
+            signals = info.get("stl_signals")
+            if signals is None:
+                raise STLError(f"agent {agent!r}'s info has no 'stl_signals'; keys: {sorted(info)}")
+            for name in self._names:
+                try:
+                    self._values[name][i] = signals[name]
+                except KeyError:
+                    raise STLError(
+                        f"agent {agent!r}'s stl_signals lack {name!r} (spec {self.spec.name!r} reads "
+                        f"{', '.join(self._names)}); given: {', '.join(sorted(signals))}"
+                    ) from None
+            self.crashed[i] |= bool(info.get("crashed", False))
+            self.arrived[i] |= bool(info.get("arrived", False))
+            self.wait[i] = float(info.get("wait", self.wait[i]))
+        self.window.push(self._values)
+
+    def __deepcopy__(self, memo: dict) -> EpisodeScore:
+        """A copy that shares the immutable spec (RLlib deep-copies ``custom_data`` per chunk)."""
+        twin = EpisodeScore.__new__(EpisodeScore)
+        for key, value in self.__dict__.items():
+            setattr(twin, key, value if key == "spec" else copy.deepcopy(value, memo))
+        return twin
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (shipped with an episode to the learner) without spec and window: the totals
+        travel, the compiled formulas do not; such a copy can report but not step."""
+        return {**self.__dict__, "spec": None, "window": None}
+
+    def summary(self) -> dict[str, float]:
+        """Flat metrics of the episode so far (names without a ``train/`` or ``eval/`` prefix)."""
+        out = {
+            "stl_return": float(self.stl_return.sum()),
+            "safety_rate": float(not self.crashed.any()),  # its mean over episodes is the rate
+            "collisions": int(self.crashed.sum()),
+            "arrivals": int(self.arrived.sum()),
+            "mean_wait": float(self.wait.mean()),
+            "shield/interventions": self.shield_interventions,
+            "shield/fallbacks": self.shield_fallbacks,
+        }
+        for agent, value in zip(self.agents, self.stl_return, strict=True):
+            out[f"stl_return/{agent}"] = float(value)
+        steps = max(int(self.steps.sum()), 1)
+        for name, count in self.satisfied.items():  # the fraction of rewarded steps with rho >= 0
+            out[f"satisfaction/{name}"] = float(count.sum()) / steps
+        return out

@@ -1,0 +1,116 @@
+"""PettingZoo ``ParallelEnv`` -> RLlib ``MultiAgentEnv``, with the critic's global state.
+
+Observations become ``{"observation": <the env's>, "state": <env.state() ++ one-hot agent id>}``
+(``state`` only with ``critic_state=True``), so a centralized critic can read the global state
+and still tell agents apart when parameters are shared. Agent order is the env's
+``possible_agents`` order, fixed (RLlib's own PettingZoo wrapper builds it from a set). An agent
+that terminates or truncates gets its last observation, reward and done flag in that step and
+then leaves the episode; ``__all__`` is set once no agent is left.
+
+>>> from stlmarl.rllib.env import ParallelEnvAdapter
+>>> env = ParallelEnvAdapter(envs.traffic_jam.parallel_env(n_agents=3))
+>>> obs, infos = env.reset(seed=0)       # obs["agent_0"]["observation"], obs["agent_0"]["state"]
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from pettingzoo import ParallelEnv
+from ray.rllib.env.multi_agent_env import MultiAgentEnv
+from ray.tune.registry import register_env
+
+OBSERVATION, STATE = "observation", "state"
+
+
+class ParallelEnvAdapter(MultiAgentEnv):
+    """An RLlib multi-agent env over a PettingZoo parallel env (``self.env``)."""
+
+    def __init__(self, env: ParallelEnv, *, critic_state: bool = True, seed_key: tuple[int, ...] | None = None):
+        super().__init__()
+        self.env = env
+        #: with a key, a seeded reset uses ``SeedSequence([*seed_key, seed])`` instead of RLlib's
+        #: seed (which is ``config.seed + worker index + sub-env index``: two runs one seed apart,
+        #: or two sub-envs of one run, would replay the same episodes)
+        self.seed_key = seed_key
+        self.critic_state = bool(critic_state)
+        self.possible_agents = list(env.possible_agents)
+        self.agents = []
+        n = len(self.possible_agents)
+        self._one_hot = {a: np.eye(n, dtype=np.float32)[i] for i, a in enumerate(self.possible_agents)}
+        spaces = {}
+        for agent in self.possible_agents:
+            parts = {OBSERVATION: env.observation_space(agent)}
+            if self.critic_state:
+                state_space = getattr(env, "state_space", None)
+                if state_space is None:
+                    raise TypeError(f"{type(env).__name__} has no state_space: a centralized critic needs state()")
+                low = np.concatenate([np.broadcast_to(state_space.low, state_space.shape), np.zeros(n)])
+                high = np.concatenate([np.broadcast_to(state_space.high, state_space.shape), np.ones(n)])
+                parts[STATE] = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+            spaces[agent] = gym.spaces.Dict(parts)
+        self.observation_spaces = spaces
+        self.action_spaces = {a: env.action_space(a) for a in self.possible_agents}
+        #: the observations returned last, per agent (read by the shield connector to check that
+        #: the episode it masks is this env's)
+        self.last_observations: dict[str, dict[str, np.ndarray]] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None and self.seed_key is not None:
+            seed = int(np.random.SeedSequence([*self.seed_key, seed]).generate_state(1)[0])
+        observations, infos = self.env.reset(seed=seed, options=options)
+        self.agents = list(self.env.agents)
+        return self._wrap(observations), {a: infos.get(a, {}) for a in observations}
+
+    def step(self, action_dict: dict[str, Any]):
+        observations, rewards, terminations, truncations, infos = self.env.step(
+            {a: action_dict[a] for a in self.agents if a in action_dict}
+        )
+        self.agents = list(self.env.agents)
+        terminateds = {a: bool(v) for a, v in terminations.items()}
+        truncateds = {a: bool(v) for a, v in truncations.items()}
+        terminateds["__all__"] = not self.agents and all(terminateds.get(a, False) for a in observations)
+        truncateds["__all__"] = not self.agents and not terminateds["__all__"]
+        rewards = {a: float(r) for a, r in rewards.items()}
+        return self._wrap(observations), rewards, terminateds, truncateds, {a: infos.get(a, {}) for a in observations}
+
+    def _wrap(self, observations: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+        if self.critic_state:
+            state = np.asarray(self.env.state(), dtype=np.float32)
+            out = {
+                a: {OBSERVATION: np.asarray(o, dtype=np.float32), STATE: np.concatenate([state, self._one_hot[a]])}
+                for a, o in observations.items()
+            }
+        else:
+            out = {a: {OBSERVATION: np.asarray(o, dtype=np.float32)} for a, o in observations.items()}
+        self.last_observations = out
+        return out
+
+    def render(self):
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def register_scenario_env(name: str, make_env: Callable[..., ParallelEnv]) -> None:
+    """Register ``name`` with RLlib. ``env_config`` keys are ``make_env``'s keywords, plus
+    ``critic_state`` (bool, default True) and ``run_seed`` (int): each sub-env then draws its
+    episodes from its own stream ``(run_seed, worker index, sub-env number)``, disjoint across
+    runs, workers and sub-envs."""
+    counter = itertools.count()
+
+    def creator(env_config: dict) -> ParallelEnvAdapter:
+        config = dict(env_config)
+        critic_state = bool(config.pop("critic_state", True))
+        run_seed = config.pop("run_seed", None)
+        seed_key = None
+        if run_seed is not None:
+            seed_key = (int(run_seed), int(getattr(env_config, "worker_index", 0) or 0), next(counter))
+        return ParallelEnvAdapter(make_env(**config), critic_state=critic_state, seed_key=seed_key)
+
+    register_env(name, creator)

@@ -1,0 +1,123 @@
+"""Evaluate a trained checkpoint: greedy (inference-mode) episodes on held-out seeds.
+
+The policy is the checkpoint's RLModules, run in this process (no Ray needed); the shield, when
+on, is the same :class:`stlmarl.shield.Shield` the connector uses; episodes are scored by the
+same :class:`stlmarl.metrics.EpisodeScore` as training, so ``eval/...`` and ``train/...`` metrics
+compare directly. Seeds: training envs draw from ``SeedSequence`` streams
+(:mod:`stlmarl.rllib.env`); evaluation uses ``EVAL_SEED_BASE + k`` for episode ``k``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from pettingzoo import ParallelEnv
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModule
+
+from stlmarl.metrics import EpisodeScore
+from stlmarl.shield import Shield
+from stlmarl.stl import Spec
+
+from .algorithms import SHARED_POLICY
+from .env import ParallelEnvAdapter
+from .shield_connector import ACTION_MASK, agent_masks
+
+EVAL_SEED_BASE = 2**31
+
+
+def module_path(checkpoint: str | Path) -> Path:
+    """Where an Algorithm checkpoint keeps its MultiRLModule."""
+    path = Path(checkpoint) / "learner_group" / "learner" / "rl_module"
+    if not path.is_dir():
+        raise FileNotFoundError(f"{checkpoint} is not an algorithm checkpoint (no {path.relative_to(checkpoint)})")
+    return path
+
+
+def load_modules(checkpoint: str | Path) -> MultiRLModule:
+    """The checkpoint's MultiRLModule, in eval mode."""
+    modules = MultiRLModule.from_checkpoint(str(module_path(checkpoint).resolve()))
+    for module in modules.values():
+        module.eval()
+    return modules
+
+
+@dataclass
+class Evaluation:
+    """Per-episode summaries and their means (:meth:`metrics`), and the recorded frames."""
+
+    episodes: list[dict[str, float]] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+
+    def metrics(self) -> dict[str, float]:
+        keys = sorted(set().union(*self.episodes)) if self.episodes else []
+        return {k: float(np.mean([e[k] for e in self.episodes if k in e])) for k in keys}
+
+
+def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+    """The most likely allowed action of each agent, each agent's module picked by name."""
+    actions = {}
+    shared = SHARED_POLICY in modules
+    by_module: dict[str, list[str]] = {}
+    for agent in observations:
+        by_module.setdefault(SHARED_POLICY if shared else agent, []).append(agent)
+    with torch.no_grad():
+        for module_id, agents in by_module.items():
+            keys = observations[agents[0]].keys()
+            obs = {k: torch.as_tensor(np.stack([observations[a][k] for a in agents])) for k in keys}
+            logits = modules[module_id].forward_inference({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
+            for agent, action in zip(agents, logits.argmax(dim=-1).tolist(), strict=True):
+                actions[agent] = int(action)
+    return actions
+
+
+def evaluate(
+    modules: MultiRLModule,
+    make_env: Callable[..., ParallelEnv],
+    spec: Spec,
+    *,
+    shield_spec: Spec | None = None,
+    episodes: int = 5,
+    seed_base: int = EVAL_SEED_BASE,
+    record_episode: int | None = 0,
+) -> Evaluation:
+    """``episodes`` greedy episodes; ``record_episode`` (an index) is rendered to ``frames``."""
+    result = Evaluation()
+    for k in range(episodes):
+        recording = record_episode == k
+        env = ParallelEnvAdapter(make_env(render_mode="rgb_array") if recording else make_env())
+        shield = Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
+        observations, infos = env.reset(seed=seed_base + k)
+        score = EpisodeScore(spec, env.possible_agents)
+        score.start(infos)
+        while env.agents:
+            live = {a: observations[a] for a in env.agents}
+            if shield is not None:
+                masks, removed, fallbacks = agent_masks(shield, env, list(live))
+                live = {a: {**o, ACTION_MASK: masks[a]} for a, o in live.items()}
+                score.record_shield(removed, fallbacks)
+            if recording:
+                result.frames.append(env.render())
+            observations, _, _, _, infos = env.step(greedy_actions(modules, live))
+            score.step(infos)
+        if recording:
+            result.frames.append(env.render())
+        env.close()
+        result.episodes.append(score.summary())
+    return result
+
+
+def save_gif(frames: list[np.ndarray], path: str | Path, fps: float) -> Path:
+    """Write ``frames`` (H x W x 3 uint8) as an animated GIF."""
+    from PIL import Image
+
+    if not frames:
+        raise ValueError("no frames to save")
+    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    path = Path(path)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path

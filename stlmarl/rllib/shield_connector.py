@@ -1,0 +1,145 @@
+"""The STL safety shield as an RLlib env-to-module connector: an ``action_mask`` per observation.
+
+Each agent's observation dict gets ``action_mask`` (float32 ``[n_actions]``, 1 = allowed), computed
+by :class:`stlmarl.shield.Shield` from its env's current scene, and written back *into the
+episode* (that is what RLlib's :class:`MultiAgentObservationPreprocessor` does), so the learner
+sees the same masks when it recomputes log-probabilities and entropy. The masking module
+(:mod:`stlmarl.rllib.mappo`) adds ``log(mask)`` to the logits. An agent's last observation, after
+it has terminated or been truncated, gets an all-ones mask: no action is taken from it, and an
+all-zero mask would give NaN logits in the learner's batch.
+
+The env runner's sub-env ``i`` steps episode ``i``; the connector checks that the observation it
+masks is the one that env returned, so a change in RLlib's bookkeeping fails loudly, not silently.
+Per episode it counts in ``episode.custom_data``: ``shield_interventions`` (agent-steps with an
+action removed) and ``shield_fallbacks``; to the metrics logger it adds, summed over the
+iteration, ``shield/removed`` (actions removed) and ``shield/fallback_agents``.
+
+How to use::
+
+    config.env_runners(env_to_module_connector=shield_connector(spec_path))
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.connectors.env_to_module.observation_preprocessor import MultiAgentObservationPreprocessor
+from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
+from ray.rllib.utils.annotations import override
+
+from stlmarl.shield import Shield
+from stlmarl.stl import load_spec
+
+from .env import OBSERVATION, ParallelEnvAdapter
+
+ACTION_MASK = "action_mask"
+
+
+class ShieldConnector(MultiAgentObservationPreprocessor):
+    """Adds the shield's ``action_mask`` to every agent's observation (see the module doc)."""
+
+    def __init__(
+        self,
+        input_observation_space: gym.Space | None = None,
+        input_action_space: gym.Space | None = None,
+        *,
+        env: Any = None,
+        spec: str | Path,
+        correction: bool = False,
+        gamma: float | None = None,
+        **kwargs,
+    ):
+        super().__init__(input_observation_space, input_action_space, **kwargs)
+        self._adapters: list[ParallelEnvAdapter] = []
+        self._shields: list[Shield] = []
+        if env is not None:
+            parsed = load_spec(spec)
+            for sub_env in getattr(env, "envs", [env]):
+                adapter = sub_env.unwrapped
+                if not isinstance(adapter, ParallelEnvAdapter) or not hasattr(adapter.env, "scenario_model"):
+                    raise TypeError(
+                        f"the shield connector needs a ParallelEnvAdapter over an env with snapshot() and "
+                        f"scenario_model(); got {type(adapter).__name__}"
+                    )
+                self._adapters.append(adapter)
+                self._shields.append(Shield(parsed, adapter.env.scenario_model(), correction=correction, gamma=gamma))
+        self._episode_env: dict[int, int] = {}
+
+    @override(ConnectorV2)
+    def recompute_output_observation_space(self, input_observation_space, input_action_space) -> gym.Space:
+        spaces = {}
+        for agent, space in input_observation_space.spaces.items():
+            n_actions = input_action_space[agent].n
+            mask = gym.spaces.Box(0.0, 1.0, (n_actions,), dtype=np.float32)
+            spaces[agent] = gym.spaces.Dict({**space.spaces, ACTION_MASK: mask})
+        return gym.spaces.Dict(spaces)
+
+    @override(MultiAgentObservationPreprocessor)
+    def __call__(self, *, episodes: list[MultiAgentEpisode], metrics=None, **kwargs) -> Any:
+        # The runner passes its ongoing episodes in sub-env order (one per sub-env); done episodes
+        # come on their own, and only need all-ones masks.
+        aligned = len(episodes) == len(self._adapters)
+        self._episode_env = {id(ep): i for i, ep in enumerate(episodes)} if aligned else {}
+        self._metrics = metrics
+        return super().__call__(episodes=episodes, metrics=metrics, **kwargs)
+
+    @override(MultiAgentObservationPreprocessor)
+    def preprocess(self, observations: dict[str, dict], episode: MultiAgentEpisode) -> dict[str, dict]:
+        live = [a for a in observations if not episode.agent_episodes[a].is_done]
+        masks = {}
+        if live:
+            masks = self._live_masks(live, observations, episode)
+        out = {}
+        for agent, obs in observations.items():
+            mask = masks.get(agent)
+            if mask is None:
+                mask = np.ones(self.observation_space[agent][ACTION_MASK].shape, dtype=np.float32)
+            out[agent] = {**obs, ACTION_MASK: mask}
+        return out
+
+    def _live_masks(self, live: list[str], observations: dict, episode: MultiAgentEpisode) -> dict[str, np.ndarray]:
+        index = self._episode_env.get(id(episode))
+        if index is None:
+            raise RuntimeError(
+                "shield connector: an ongoing episode did not come in sub-env order; RLlib's env runner "
+                "changed how it calls env-to-module connectors (this code follows Ray 2.61)"
+            )
+        adapter, shield = self._adapters[index], self._shields[index]
+        probe = live[0]
+        if not np.array_equal(observations[probe][OBSERVATION], adapter.last_observations[probe][OBSERVATION]):
+            raise RuntimeError(f"shield connector: episode {episode.id_} is not the episode of sub-env {index}")
+        masks, removed, fallbacks = agent_masks(shield, adapter, live)
+        data = episode.custom_data
+        data["shield_interventions"] = data.get("shield_interventions", 0) + sum(r > 0 for r in removed.values())
+        data["shield_fallbacks"] = data.get("shield_fallbacks", 0) + sum(fallbacks.values())
+        if self._metrics is not None:
+            self._metrics.log_value("shield/removed", shield.last.removed, reduce="sum")
+            self._metrics.log_value("shield/fallback_agents", shield.last.fallbacks, reduce="sum")
+        return masks
+
+
+def agent_masks(
+    shield: Shield, adapter: ParallelEnvAdapter, agents: list[str]
+) -> tuple[dict[str, np.ndarray], dict[str, int], dict[str, bool]]:
+    """The shield's masks (float32, 1 = allowed) for ``agents`` in ``adapter``'s current scene,
+    with the number of actions removed and the fallback flag of each."""
+    mask = shield.mask(adapter.env.snapshot())
+    rows = {a: i for i, a in enumerate(adapter.possible_agents)}
+    masks = {a: mask[rows[a]].astype(np.float32) for a in agents}
+    removed = {a: int((~mask[rows[a]]).sum()) for a in agents}
+    fallbacks = {a: bool(shield.fell_back[rows[a]]) for a in agents}
+    return masks, removed, fallbacks
+
+
+def _make_shield_connector(env, spaces, device, *, spec: str, correction: bool, gamma: float | None):
+    return ShieldConnector(env=env, spec=spec, correction=correction, gamma=gamma)
+
+
+def shield_connector(spec: str | Path, *, correction: bool = False, gamma: float | None = None):
+    """The ``env_to_module_connector`` factory for ``AlgorithmConfig.env_runners`` (picklable)."""
+    return functools.partial(_make_shield_connector, spec=str(spec), correction=correction, gamma=gamma)

@@ -1,0 +1,22 @@
+"""Experiment tracking with MLflow's own client (no RLlib here).
+
+- Store: ``MLFLOW_TRACKING_URI`` if set, else the embedded ``sqlite:///mlflow.db`` in the working
+  directory (:func:`tracking_uri`), created once, under a file lock, before any worker starts
+  (:func:`prepare_store`; concurrent first creation of an SQLite store races).
+- One experiment per scenario; one run per training (:func:`start_run`) with the resolved config
+  as params, metrics with ``step`` = env steps sampled, artifacts (config, checkpoint, video).
+- A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
+  SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit
+  hook (runs are made with the client, not the fluent API).
+"""
+
+from .store import (
+    TrackedRun,
+    experiment_id,
+    flatten_params,
+    prepare_store,
+    start_run,
+    tracking_uri,
+)
+
+__all__ = ["TrackedRun", "experiment_id", "flatten_params", "prepare_store", "start_run", "tracking_uri"]

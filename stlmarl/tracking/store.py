@@ -1,0 +1,155 @@
+"""MLflow store, experiments and runs (see the package doc)."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from mlflow import MlflowClient
+from mlflow.entities import Metric, Param, RunStatus
+
+DEFAULT_DB = "mlflow.db"
+_PARAM_LIMIT = 6000  # MLflow's longest param value
+_BATCH = 900  # MLflow takes at most 1000 metrics per log_batch
+
+
+def tracking_uri() -> str:
+    """``$MLFLOW_TRACKING_URI``, else ``sqlite:///<cwd>/mlflow.db``."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    return uri or f"sqlite:///{Path.cwd() / DEFAULT_DB}"
+
+
+def _sqlite_path(uri: str) -> Path | None:
+    """The database file of an SQLAlchemy SQLite URI (``sqlite:///rel.db``, ``sqlite:////abs.db``)."""
+    prefix = "sqlite:///"
+    return Path(uri[len(prefix) :]) if uri.startswith(prefix) else None
+
+
+def prepare_store(uri: str | None = None) -> MlflowClient:
+    """The client of ``uri`` (default :func:`tracking_uri`), its store created if it is new.
+
+    An SQLite store is opened under an exclusive lock on ``<db>.lock``: opening a new store runs
+    MLflow's schema migrations, and two processes migrating one file at once corrupt it."""
+    uri = uri or tracking_uri()
+    path = _sqlite_path(uri)
+    if path is None:
+        client = MlflowClient(tracking_uri=uri)
+        client.search_experiments(max_results=1)
+        return client
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one creator; the others wait and find it made
+        try:
+            client = MlflowClient(tracking_uri=uri)
+            client.search_experiments(max_results=1)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return client
+
+
+def experiment_id(client: MlflowClient, name: str) -> str:
+    """The id of experiment ``name``, created if missing (artifacts beside an SQLite store)."""
+    found = client.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    path = _sqlite_path(client.tracking_uri)
+    location = (path.parent / "mlartifacts" / name).resolve().as_uri() if path is not None else None
+    try:
+        return client.create_experiment(name, artifact_location=location)
+    except Exception:  # created meanwhile by another driver
+        found = client.get_experiment_by_name(name)
+        if found is None:
+            raise
+        return found.experiment_id
+
+
+def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config -> flat ``{"a.b": "value"}`` (MLflow params are flat strings)."""
+    out: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten_params(value, f"{name}."))
+        else:
+            out[name] = str(value)[:_PARAM_LIMIT]
+    return out
+
+
+class TrackedRun:
+    """One MLflow run: params, metrics per step, artifacts."""
+
+    def __init__(self, client: MlflowClient, run_id: str):
+        self.client = client
+        self.run_id = run_id
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        items = [Param(k, v) for k, v in flatten_params(params).items()]
+        for start in range(0, len(items), 100):  # MLflow takes at most 100 params per batch
+            self.client.log_batch(self.run_id, params=items[start : start + 100])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
+        """Finite numbers only (NaN/inf are skipped: MLflow stores them, its UI then breaks)."""
+        now = int(time.time() * 1000)
+        items = []
+        for key, value in metrics.items():
+            number = float(value)
+            if math.isfinite(number):
+                items.append(Metric(key, number, now, int(step)))
+        for start in range(0, len(items), _BATCH):
+            self.client.log_batch(self.run_id, metrics=items[start : start + _BATCH])
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        path = Path(path)
+        if path.is_dir():
+            self.client.log_artifacts(self.run_id, str(path), artifact_path)
+        else:
+            self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    def set_tag(self, key: str, value: Any) -> None:
+        self.client.set_tag(self.run_id, key, str(value))
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that the run is closed as KILLED."""
+
+
+@contextlib.contextmanager
+def start_run(
+    experiment: str,
+    run_name: str,
+    *,
+    params: Mapping[str, Any] | None = None,
+    tags: Mapping[str, str] | None = None,
+    uri: str | None = None,
+) -> Iterator[TrackedRun]:
+    """A new run in ``experiment``; ends FINISHED, FAILED (exception) or KILLED (Ctrl-C, SIGTERM)."""
+    client = prepare_store(uri)
+    run = client.create_run(experiment_id(client, experiment), run_name=run_name, tags=dict(tags or {}))
+    tracked = TrackedRun(client, run.info.run_id)
+
+    def on_sigterm(signum, frame):
+        raise _Terminated()
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if main_thread else None
+    status = RunStatus.to_string(RunStatus.FAILED)
+    try:
+        if params:
+            tracked.log_params(params)
+        yield tracked
+        status = RunStatus.to_string(RunStatus.FINISHED)
+    except (KeyboardInterrupt, _Terminated):
+        status = RunStatus.to_string(RunStatus.KILLED)
+        raise
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+        client.set_terminated(tracked.run_id, status=status)

@@ -1,0 +1,59 @@
+"""The STL reward callback on a real env runner: rewards written into the episode, metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+
+from callbacks.stl import SCORE_KEY, STLCallbacks, stl_callbacks
+from stlmarl.metrics import EpisodeScore
+from stlmarl.stl import load_spec
+from tests.rllib.tiny import SCENARIO, small_config
+
+
+def offline_rewards(episode, spec) -> dict[str, list[float]]:
+    """The STL rewards recomputed from the episode's own infos, step by step."""
+    agents = sorted(episode.agent_episodes)
+    score = EpisodeScore(spec, agents)
+    score.start(episode.get_infos(0))
+    rewards: dict[str, list[float]] = {a: [] for a in agents}
+    for t in range(1, episode.env_t + 1):
+        for agent, r in score.step(episode.get_infos(t)).items():
+            rewards[agent].append(r)
+    return rewards
+
+
+def sample_one_episode(reward: str):
+    runner = MultiAgentEnvRunner(config=small_config(shield=True, reward=reward, envs_per_runner=1))
+    (episode,) = runner.sample(num_episodes=1)
+    metrics = {k: v.peek() if hasattr(v, "peek") else v for k, v in runner.get_metrics().items()}
+    runner.stop()
+    return episode, metrics
+
+
+@pytest.mark.parametrize("reward", ["stl", "baseline"])
+def test_rewards_and_stl_return(ray_session, reward):
+    episode, metrics = sample_one_episode(reward)
+    spec = load_spec(SCENARIO.spec_path)
+    expected = offline_rewards(episode, spec)
+    for agent, agent_episode in episode.agent_episodes.items():
+        got = np.asarray(agent_episode.get_rewards())
+        if reward == "stl":
+            np.testing.assert_allclose(got, expected[agent], rtol=1e-9)
+        else:  # the env's hand reward is trained on; it is not the STL reward
+            assert not np.allclose(got, expected[agent])
+    stl_return = sum(sum(v) for v in expected.values())
+    assert metrics["stl_return"] == pytest.approx(stl_return)
+    assert metrics["stl_return/agent_0"] == pytest.approx(sum(expected["agent_0"]))
+    assert metrics["safety_rate"] == 1.0  # shield on
+    for key in ("collisions", "arrivals", "mean_wait", "shield/interventions", "satisfaction/safe_distance"):
+        assert key in metrics, key
+    assert isinstance(episode.custom_data[SCORE_KEY], EpisodeScore)
+
+
+def test_bad_reward_mode_is_refused():
+    with pytest.raises(ValueError, match="reward mode"):
+        stl_callbacks(SCENARIO.spec_path, reward="hand")
+    with pytest.raises(ValueError, match="reward mode"):
+        STLCallbacks(SCENARIO.spec_path, reward="")

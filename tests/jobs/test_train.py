@@ -1,0 +1,75 @@
+"""jobs.train and jobs.evaluate in this process, on the shared local Ray and a real MLflow store."""
+
+from __future__ import annotations
+
+import pytest
+from mlflow import MlflowClient
+
+import jobs.train as train_job
+from jobs import evaluate as evaluate_job
+from jobs.train import TrainConfig, parse_args, train
+
+
+def tiny(tmp_path, **overrides) -> TrainConfig:
+    base = {
+        "env_steps": 256,
+        "env_runners": 1,
+        "envs_per_runner": 1,
+        "eval_episodes": 1,
+        "checkpoint_every": 1,
+        "output": str(tmp_path / "runs"),
+        "ppo": {"train_batch_size": 256, "minibatch_size": 128, "num_epochs": 1},
+    }
+    return TrainConfig(**{**base, **overrides})
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch) -> str:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    return uri
+
+
+def test_flags_become_the_config():
+    config = parse_args(["--reward", "baseline", "--shield", "off", "--seed", "4", "--env-steps", "5000"])
+    assert (config.reward, config.shield, config.seed, config.env_steps) == ("baseline", False, 4, 5000)
+    assert config.method == "mappo-baseline-noshield"
+
+
+def test_bad_flags_name_the_key(capsys):
+    with pytest.raises(SystemExit):
+        parse_args(["--env-steps", "0"])
+    assert "env_steps" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="scenario"):
+        TrainConfig(scenario="carla").validate()
+
+
+def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
+    run_id = train(tiny(tmp_path))
+    client = MlflowClient(store)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert client.get_experiment(run.info.experiment_id).name == "traffic_jam"
+    for key in ("train/stl_return", "train/stl_return/agent_2", "train/safety_rate", "eval/stl_return"):
+        assert key in run.data.metrics, key
+    (point,) = client.get_metric_history(run_id, "train/stl_return")
+    assert point.step == 256  # step = env steps sampled
+    assert run.data.params["env_steps"] == "256" and run.data.params["ppo.train_batch_size"] == "256"
+    assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif"}
+    assert (tmp_path / "runs" / run.info.run_name / "checkpoint_00001").is_dir()  # every K iterations
+
+    evaluate_job.main(["--run-id", run_id, "--episodes", "1"])  # evaluation of a finished run, by id
+    assert len(client.get_metric_history(run_id, "eval/stl_return")) == 2
+
+
+def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_path, monkeypatch):
+    def broken_loop(*args, **kwargs):
+        raise RuntimeError("env runner lost")
+
+    monkeypatch.setattr(train_job, "_train_loop", broken_loop)
+    with pytest.raises(RuntimeError, match="env runner lost"):
+        train(tiny(tmp_path))
+    client = MlflowClient(store)
+    (experiment,) = [e for e in client.search_experiments() if e.name == "traffic_jam"]
+    (run,) = client.search_runs([experiment.experiment_id])
+    assert run.info.status == "FAILED"

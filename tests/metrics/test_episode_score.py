@@ -1,0 +1,85 @@
+"""EpisodeScore: the STL reward per step, episode metrics, cheap copies."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+
+import numpy as np
+import pytest
+
+from envs import traffic_jam
+from envs.specs import spec_path
+from stlmarl.metrics import EpisodeScore
+from stlmarl.stl import STLError, load_spec
+
+SPEC = load_spec(spec_path("traffic_jam"))
+
+
+def random_episode(seed: int):
+    env = traffic_jam.parallel_env(n_agents=3)
+    rng = np.random.default_rng(seed)
+    _, reset_infos = env.reset(seed=seed)
+    steps = []
+    while env.agents:
+        steps.append(env.step({a: int(rng.integers(8)) for a in env.agents})[4])
+    return env.possible_agents, reset_infos, steps
+
+
+def test_rewards_are_the_specs_reward_over_the_partial_trajectory():
+    agents, reset_infos, steps = random_episode(seed=2)
+    score = EpisodeScore(SPEC, agents)
+    score.start(reset_infos)
+    history = {a: [reset_infos[a]["stl_signals"]] for a in agents}
+    for infos in steps:
+        rewards = score.step(infos)
+        assert set(rewards) == set(infos)
+        for agent, info in infos.items():
+            history[agent].append(info["stl_signals"])
+            window = history[agent][-SPEC.window :]
+            signals = {n: np.array([s[n] for s in window]) for n in SPEC.signal_names}
+            assert rewards[agent] == pytest.approx(float(SPEC.reward(signals)), rel=1e-9)
+
+
+def test_summary_counts_crashes_arrivals_and_returns():
+    agents, reset_infos, steps = random_episode(seed=0)
+    score = EpisodeScore(SPEC, agents)
+    score.start(reset_infos)
+    total = dict.fromkeys(agents, 0.0)
+    for infos in steps:
+        for agent, r in score.step(infos).items():
+            total[agent] += r
+    crashed = {a for infos in steps for a, i in infos.items() if i["crashed"]}
+    summary = score.summary()
+    assert summary["collisions"] == len(crashed)
+    assert summary["safety_rate"] == float(not crashed)
+    assert summary["stl_return"] == pytest.approx(sum(total.values()))
+    for agent in agents:
+        assert summary[f"stl_return/{agent}"] == pytest.approx(total[agent])
+    for f in SPEC.formulas:
+        assert 0.0 <= summary[f"satisfaction/{f.name}"] <= 1.0
+
+
+def test_copies_share_the_spec_and_pickles_leave_it_behind():
+    agents, reset_infos, steps = random_episode(seed=1)
+    score = EpisodeScore(SPEC, agents)
+    score.start(reset_infos)
+    twin = copy.deepcopy(score)
+    assert twin.spec is SPEC and twin.window.spec is SPEC
+    score.step(steps[0])
+    assert twin.steps.sum() == 0  # the copy's arrays are its own
+    shipped = pickle.loads(pickle.dumps(score))
+    assert shipped.spec is None
+    assert shipped.summary()["stl_return"] == pytest.approx(score.summary()["stl_return"])
+
+
+def test_bad_infos_are_named():
+    score = EpisodeScore(SPEC, ["a", "b"])
+    with pytest.raises(STLError, match=r"lack agent\(s\) \['b'\]"):
+        score.start({"a": {"stl_signals": {}}})
+    with pytest.raises(STLError, match="no 'stl_signals'"):
+        score.start({"a": {}, "b": {}})
+    with pytest.raises(STLError, match="lack 'dist_dest'"):
+        score.start({a: {"stl_signals": {"speed": 1.0}} for a in ("a", "b")})
+    with pytest.raises(STLError, match="unknown agent 'c'"):
+        score.step({"c": {"stl_signals": {}}})

@@ -1,0 +1,193 @@
+"""A real Ray head from platform/start_ray_head.sh, a real `ray job submit`, a real MLflow store.
+
+The head runs as a subprocess with its own ports and token file, and is stopped by its PID
+(never `ray stop`, which would kill every Ray process on the machine).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+from mlflow import MlflowClient
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, process: subprocess.Popen, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the head exited early with code {process.returncode}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.5)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def head(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("head")
+    env = {
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",  # jobs run on the head's Python
+        "RAY_AUTH_TOKEN_PATH": str(tmp / "auth_token"),
+        "RAY_HEAD_PORT": str(free_port()),
+        "RAY_DASHBOARD_PORT": str(free_port()),
+        "RAY_CLIENT_SERVER_PORT": str(free_port()),
+        "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),  # the test session's own Ray holds 52365
+        "RAY_NUM_CPUS": "2",
+    }
+    env.pop("RAY_ADDRESS", None)
+    log = open(tmp / "head.log", "w")
+    process = subprocess.Popen(
+        ["bash", str(ROOT / "platform" / "start_ray_head.sh")],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    try:
+        wait_for_port(int(env["RAY_DASHBOARD_PORT"]), process, timeout=120)
+        yield env, tmp
+    finally:
+        process.send_signal(signal.SIGTERM)  # `ray start --block` tears its node down on SIGTERM
+        try:
+            process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        log.close()
+
+
+def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    address = f"http://127.0.0.1:{env['RAY_DASHBOARD_PORT']}"
+    return subprocess.run(
+        [str(BIN / "ray"), "job", *args[:1], "--address", address, *args[1:]],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def submit(env: dict, *args: str) -> subprocess.CompletedProcess:
+    """``ray job submit``, retried while the head's job agent is still starting (the dashboard
+    answers before the agent registers: "No available agent to submit job")."""
+    for _ in range(20):
+        result = ray_cli(env, "submit", *args)
+        if "No available agent" not in result.stdout + result.stderr:
+            return result
+        time.sleep(3)
+    return result
+
+
+def test_the_dashboard_binds_to_localhost_and_the_gcs_wants_the_token(head):
+    env, tmp = head
+    port = int(env["RAY_DASHBOARD_PORT"])
+    listening = [c.laddr for c in psutil.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN]
+    ours = [addr for addr in listening if addr.port == port]
+    assert ours and all(addr.ip == "127.0.0.1" for addr in ours), ours
+    # Ray 2.61's GCS gRPC server has no bind-address option (it listens on every interface);
+    # the head advertises 127.0.0.1 and token auth guards every call.
+    wrong = tmp / "wrong_token_gcs"
+    wrong.write_text("1" * 64)
+    status = subprocess.run(
+        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
+        env={**env, "RAY_AUTH_TOKEN_PATH": str(wrong)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert status.returncode != 0
+    good = subprocess.run(
+        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert good.returncode == 0, good.stdout + good.stderr
+
+
+def test_a_submitted_training_job_succeeds_and_is_tracked(head):
+    env, tmp = head
+    db = tmp / "mlflow.db"
+    runtime_env = f'{{"env_vars": {{"MLFLOW_TRACKING_URI": "sqlite:///{db}"}}}}'
+    submitted = submit(
+        env,
+        "--submission-id",
+        "stlmarl-test-train",
+        "--working-dir",
+        ".",
+        "--runtime-env-json",
+        runtime_env,
+        "--",
+        "python",
+        "-m",
+        "jobs.train",
+        "--env-steps",
+        "256",
+        "--train-batch-size",
+        "256",
+        "--env-runners",
+        "1",
+        "--envs-per-runner",
+        "1",
+        "--eval-episodes",
+        "1",
+        "--output",
+        str(tmp / "runs"),
+    )
+    status = ray_cli(env, "status", "stlmarl-test-train")
+    assert "job 'stlmarl-test-train' succeeded" in (status.stdout + status.stderr).lower(), (
+        submitted.stdout[-3000:] + submitted.stderr[-3000:]
+    )
+    client = MlflowClient(f"sqlite:///{db}")
+    (experiment,) = [e for e in client.search_experiments() if e.name == "traffic_jam"]
+    (run,) = client.search_runs([experiment.experiment_id])
+    assert run.info.status == "FINISHED"
+    for key in (
+        "train/stl_return",
+        "train/stl_return/agent_0",
+        "train/safety_rate",
+        "train/collisions",
+        "train/shield/interventions",
+        "eval/stl_return",
+        "eval/safety_rate",
+    ):
+        assert key in run.data.metrics, key
+    assert run.data.params["reward"] == "stl" and run.data.params["shield"] == "True"
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "checkpoint", "eval"} <= artifacts
+    assert run.info.run_id in submitted.stdout  # the job printed its run id
+
+
+def test_a_submission_without_the_token_is_refused(head):
+    env, tmp = head
+    wrong = tmp / "wrong_token"
+    wrong.write_text("0" * 32)
+    refused = ray_cli({**env, "RAY_AUTH_TOKEN_PATH": str(wrong)}, "submit", "--no-wait", "--", "echo", "hi")
+    assert refused.returncode != 0
+    assert "token" in (refused.stdout + refused.stderr).lower()
+    listed = ray_cli({**env, "RAY_AUTH_TOKEN_PATH": str(tmp / "missing")}, "list")
+    assert listed.returncode != 0

@@ -1,0 +1,28 @@
+"""Tiny RLlib configurations on Traffic-jam for tests."""
+
+from __future__ import annotations
+
+from callbacks.stl import stl_callbacks
+from envs.scenarios import get_scenario
+from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
+
+SCENARIO = get_scenario("traffic_jam")
+AGENTS = [f"agent_{i}" for i in range(3)]
+ENV_NAME = "traffic_jam_test"
+
+
+def small_config(*, shield: bool = True, reward: str = "stl", env_runners: int = 0, envs_per_runner: int = 2, **kw):
+    """A tiny MAPPO config on Traffic-jam (batch 256, 2 epochs) for fast tests."""
+    register_scenario_env(ENV_NAME, SCENARIO.make_env)
+    settings = PPOSettings(train_batch_size=256, minibatch_size=128, num_epochs=2)
+    return mappo_config(
+        env=ENV_NAME,
+        env_config={"run_seed": kw.pop("run_seed", 0)},
+        agents=AGENTS,
+        callbacks=stl_callbacks(SCENARIO.spec_path, reward=reward),
+        shield_spec=SCENARIO.spec_path if shield else None,
+        env_runners=env_runners,
+        envs_per_runner=envs_per_runner,
+        settings=settings,
+        **kw,
+    )
