@@ -8,8 +8,8 @@ hand-engineered reward. Both log the STL return, so methods compare on one scale
 
 Per finished episode it logs (mean over the iteration's episodes): ``stl_return``,
 ``stl_return/<agent>``, ``safety_rate``, ``collisions``, ``arrivals``, ``mean_wait``,
-``satisfaction/<formula>`` and, from the shield connector, ``shield/interventions`` and
-``shield/fallbacks``. RLlib reports them under ``result["env_runners"]``.
+``satisfaction/<formula>`` and, from the shield connector, ``shield/interventions``,
+``shield/fallbacks`` and ``shield/removed``. RLlib reports them under ``result["env_runners"]``.
 
 How to use::
 
@@ -57,7 +57,8 @@ class STLCallbacks(RLlibCallback):
         score.shield_interventions = episode.custom_data.get("shield_interventions", 0)
         score.shield_fallbacks = episode.custom_data.get("shield_fallbacks", 0)
         if metrics_logger is not None:
-            for key, value in score.summary().items():
+            summary = {**score.summary(), "shield/removed": episode.custom_data.get("shield_removed", 0)}
+            for key, value in summary.items():
                 metrics_logger.log_value(key, value, reduce="mean")
 
 

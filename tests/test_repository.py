@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import ast
+import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from mlflow import MlflowClient
 
 ROOT = Path(__file__).resolve().parent.parent
 LAYERS = ["stlmarl", "envs", "callbacks", "jobs"]  # each may import only those before it
@@ -85,7 +87,24 @@ def test_ruff_lint_and_format_are_clean():
         assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_the_main_job_runs():
+def test_the_quick_start_main_job_trains_and_evaluates(tmp_path):
+    """The README's first command, after its install steps, in a fresh directory."""
+    command = quick_start_commands()[0].split("&&")[-1].split()
+    assert command[:3] == [".venv/bin/python", "-m", "jobs.train"]
+    env = {k: v for k, v in os.environ.items() if k not in {"RAY_ADDRESS", "MLFLOW_TRACKING_URI"}}
+    result = subprocess.run(
+        [sys.executable, *command[1:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900, check=False
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "evaluation: stl_return" in result.stdout
+    run_id = re.search(r"MLflow run (\w+)", result.stdout).group(1)
+    run = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert "eval/stl_return" in run.data.metrics
+    assert "mlflow ui --backend-store-uri" in result.stdout
+
+
+def test_the_stl_demo_runs():
     result = subprocess.run(
         [sys.executable, "-m", "jobs.stl_demo", "--every", "50"],
         cwd=ROOT,

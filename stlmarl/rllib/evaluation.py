@@ -9,6 +9,7 @@ compare directly. Seeds: training envs draw from ``SeedSequence`` streams
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,8 +76,26 @@ def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.
     return actions
 
 
+Policy = Callable[[dict[str, dict[str, np.ndarray]]], dict[str, int]]
+
+
+def random_policy(n_actions: int, seed: int = 0) -> Policy:
+    """Uniform over each agent's allowed actions (all actions without a mask): the baseline."""
+    rng = np.random.default_rng(seed)
+
+    def act(observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+        actions = {}
+        for agent, obs in observations.items():
+            mask = obs.get(ACTION_MASK)
+            allowed = np.flatnonzero(mask) if mask is not None else np.arange(n_actions)
+            actions[agent] = int(rng.choice(allowed))
+        return actions
+
+    return act
+
+
 def evaluate(
-    modules: MultiRLModule,
+    policy: Policy | MultiRLModule,
     make_env: Callable[..., ParallelEnv],
     spec: Spec,
     *,
@@ -85,7 +104,10 @@ def evaluate(
     seed_base: int = EVAL_SEED_BASE,
     record_episode: int | None = 0,
 ) -> Evaluation:
-    """``episodes`` greedy episodes; ``record_episode`` (an index) is rendered to ``frames``."""
+    """``episodes`` episodes of ``policy`` (modules act greedily); ``record_episode`` (an index)
+    is rendered to ``frames``."""
+    if isinstance(policy, MultiRLModule):
+        policy = functools.partial(greedy_actions, policy)
     result = Evaluation()
     for k in range(episodes):
         recording = record_episode == k
@@ -102,7 +124,7 @@ def evaluate(
                 score.record_shield(removed, fallbacks)
             if recording:
                 result.frames.append(env.render())
-            observations, _, _, _, infos = env.step(greedy_actions(modules, live))
+            observations, _, _, _, infos = env.step(policy(live))
             score.step(infos)
         if recording:
             result.frames.append(env.render())

@@ -5,7 +5,6 @@
 | ``train/<key>`` | the STL callback's episode metrics (:mod:`callbacks.stl`), e.g. |
 | | ``train/stl_return``, ``train/stl_return/agent_0``, ``train/safety_rate`` |
 | ``train/return``, ``train/episode_length`` | RLlib's episode return (the reward trained on) and length |
-| ``train/shield/removed``, ``train/shield/fallback_agents`` | the shield connector's sums over the iteration |
 | ``learner/<module>/<key>`` | PPO's losses, entropy, KL, gradient norm |
 """
 
@@ -26,7 +25,6 @@ EPISODE_KEYS = (
     "shield/interventions",
     "shield/fallbacks",
     "shield/removed",
-    "shield/fallback_agents",
 )
 EPISODE_PREFIXES = ("stl_return/", "satisfaction/")
 LEARNER_KEYS = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "gradients_default_optimizer_global_norm")

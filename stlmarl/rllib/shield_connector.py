@@ -11,8 +11,8 @@ all-zero mask would give NaN logits in the learner's batch.
 The env runner's sub-env ``i`` steps episode ``i``; the connector checks that the observation it
 masks is the one that env returned, so a change in RLlib's bookkeeping fails loudly, not silently.
 Per episode it counts in ``episode.custom_data``: ``shield_interventions`` (agent-steps with an
-action removed) and ``shield_fallbacks``; to the metrics logger it adds, summed over the
-iteration, ``shield/removed`` (actions removed) and ``shield/fallback_agents``.
+action removed), ``shield_fallbacks`` (agent-steps with no certified action) and
+``shield_removed`` (actions removed); the STL callback logs them when the episode ends.
 
 How to use::
 
@@ -80,13 +80,12 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         return gym.spaces.Dict(spaces)
 
     @override(MultiAgentObservationPreprocessor)
-    def __call__(self, *, episodes: list[MultiAgentEpisode], metrics=None, **kwargs) -> Any:
+    def __call__(self, *, episodes: list[MultiAgentEpisode], **kwargs) -> Any:
         # The runner passes its ongoing episodes in sub-env order (one per sub-env); done episodes
         # come on their own, and only need all-ones masks.
         aligned = len(episodes) == len(self._adapters)
         self._episode_env = {id(ep): i for i, ep in enumerate(episodes)} if aligned else {}
-        self._metrics = metrics
-        return super().__call__(episodes=episodes, metrics=metrics, **kwargs)
+        return super().__call__(episodes=episodes, **kwargs)
 
     @override(MultiAgentObservationPreprocessor)
     def preprocess(self, observations: dict[str, dict], episode: MultiAgentEpisode) -> dict[str, dict]:
@@ -117,9 +116,7 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         data = episode.custom_data
         data["shield_interventions"] = data.get("shield_interventions", 0) + sum(r > 0 for r in removed.values())
         data["shield_fallbacks"] = data.get("shield_fallbacks", 0) + sum(fallbacks.values())
-        if self._metrics is not None:
-            self._metrics.log_value("shield/removed", shield.last.removed, reduce="sum")
-            self._metrics.log_value("shield/fallback_agents", shield.last.fallbacks, reduce="sum")
+        data["shield_removed"] = data.get("shield_removed", 0) + sum(removed.values())
         return masks
 
 

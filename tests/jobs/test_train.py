@@ -54,7 +54,8 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
         assert key in run.data.metrics, key
     (point,) = client.get_metric_history(run_id, "train/stl_return")
     assert point.step == 256  # step = env steps sampled
-    assert run.data.params["env_steps"] == "256" and run.data.params["ppo.train_batch_size"] == "256"
+    assert run.data.params["env_steps"] == "256"
+    assert run.data.params["ppo.train_batch_size"] == "256"
     assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif"}
     assert (tmp_path / "runs" / run.info.run_name / "checkpoint_00001").is_dir()  # every K iterations
 

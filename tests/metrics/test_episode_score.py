@@ -65,7 +65,8 @@ def test_copies_share_the_spec_and_pickles_leave_it_behind():
     score = EpisodeScore(SPEC, agents)
     score.start(reset_infos)
     twin = copy.deepcopy(score)
-    assert twin.spec is SPEC and twin.window.spec is SPEC
+    assert twin.spec is SPEC
+    assert twin.window.spec is SPEC
     score.step(steps[0])
     assert twin.steps.sum() == 0  # the copy's arrays are its own
     shipped = pickle.loads(pickle.dumps(score))

@@ -54,14 +54,14 @@ def head(tmp_path_factory):
         "RAY_NUM_CPUS": "2",
     }
     env.pop("RAY_ADDRESS", None)
-    log = open(tmp / "head.log", "w")
-    process = subprocess.Popen(
-        ["bash", str(ROOT / "platform" / "start_ray_head.sh")],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
+    with open(tmp / "head.log", "w") as log:
+        process = subprocess.Popen(
+            ["bash", str(ROOT / "platform" / "start_ray_head.sh")],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
         wait_for_port(int(env["RAY_DASHBOARD_PORT"]), process, timeout=120)
         yield env, tmp
@@ -72,7 +72,6 @@ def head(tmp_path_factory):
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
-        log.close()
 
 
 def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -104,7 +103,8 @@ def test_the_dashboard_binds_to_localhost_and_the_gcs_wants_the_token(head):
     port = int(env["RAY_DASHBOARD_PORT"])
     listening = [c.laddr for c in psutil.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN]
     ours = [addr for addr in listening if addr.port == port]
-    assert ours and all(addr.ip == "127.0.0.1" for addr in ours), ours
+    assert ours
+    assert all(addr.ip == "127.0.0.1" for addr in ours), ours
     # Ray 2.61's GCS gRPC server has no bind-address option (it listens on every interface);
     # the head advertises 127.0.0.1 and token auth guards every call.
     wrong = tmp / "wrong_token_gcs"
@@ -176,7 +176,8 @@ def test_a_submitted_training_job_succeeds_and_is_tracked(head):
         "eval/safety_rate",
     ):
         assert key in run.data.metrics, key
-    assert run.data.params["reward"] == "stl" and run.data.params["shield"] == "True"
+    assert run.data.params["reward"] == "stl"
+    assert run.data.params["shield"] == "True"
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"config.yaml", "checkpoint", "eval"} <= artifacts
     assert run.info.run_id in submitted.stdout  # the job printed its run id

@@ -18,8 +18,8 @@ def runner_weights(algo) -> list[dict]:
 
 def assert_same(a: dict, b: dict) -> None:
     assert a.keys() == b.keys()
-    for key in a:
-        assert torch.equal(torch.as_tensor(a[key]), torch.as_tensor(b[key])), key
+    for key, value in a.items():
+        assert torch.equal(torch.as_tensor(value), torch.as_tensor(b[key])), key
 
 
 def test_restore_then_train_samples_with_the_restored_weights(ray_session, tmp_path):

@@ -82,7 +82,7 @@ def test_seed_streams_differ_across_runs_workers_and_sub_envs():
 
 def test_an_env_without_state_cannot_feed_a_central_critic():
     class NoState:
-        possible_agents = ["a"]
+        possible_agents = ("a",)
 
         def observation_space(self, agent):
             return traffic_jam.parallel_env().observation_space("agent_0")
