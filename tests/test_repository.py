@@ -28,7 +28,7 @@ def quick_start_commands() -> list[str]:
 def test_quick_start_is_exactly_two_commands():
     commands = quick_start_commands()
     assert len(commands) == 2
-    assert commands[0].endswith("-m jobs.stl_demo")
+    assert " -m jobs.train " in commands[0]  # the main job: a short training with evaluation
     assert commands[1].endswith("-m pytest")
 
 

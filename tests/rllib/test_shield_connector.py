@@ -91,3 +91,13 @@ def test_the_learner_recomputes_the_samplers_log_probs(ray_session):
         assert float(probs[masked].max()) == 0.0, "a masked action has probability > 0 in the learner"
     finally:
         algo.stop()
+
+
+def test_per_agent_policies_give_each_agent_its_own_module(ray_session):
+    runner = MultiAgentEnvRunner(config=small_config(shield=True, shared_policy=False))
+    episodes = runner.sample(num_timesteps=40)
+    assert sorted(runner.module.keys()) == ["agent_0", "agent_1", "agent_2"]
+    runner.stop()
+    for episode in episodes:
+        for agent, agent_episode in episode.agent_episodes.items():
+            assert agent_episode.module_id == agent
