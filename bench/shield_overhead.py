@@ -6,8 +6,9 @@ Runs Traffic-jam (3 agents) and Traffic-jam Expansion (6 agents) with a random p
 allowed actions; on the same steps it times the env step (``TrafficJamParallelEnv.step``:
 simulation, observations, STL signals, rewards) and the shield (``Shield.mask`` on the new
 snapshot: predictions of every agent's every action, barriers, CBF check), without and with
-CBF-QP corrections. Prints microseconds per step and the shield's share of the env step.
-Target: <= 25%.
+CBF-QP corrections, and batched: ``--batch`` envs masked in one ``Shield.mask_batch`` pass, as
+the RLlib shield connector does for the envs of one env runner (times per env step). Prints
+microseconds per step and the shield's share of the env step. Target: <= 25%.
 """
 
 from __future__ import annotations
@@ -45,18 +46,54 @@ def measure(factory, steps: int, correction: bool) -> tuple[float, float]:
     return env_time / steps, shield_time / steps
 
 
+def measure_batched(factory, steps: int, n_envs: int) -> tuple[float, float]:
+    """Like :func:`measure`, with ``n_envs`` envs masked in one ``Shield.mask_batch`` pass (as
+    the RLlib shield connector does on an env runner); times are per env step."""
+    envs = [factory(shield=True) for _ in range(n_envs)]
+    shield = envs[0].shield
+    rng = np.random.default_rng(0)
+    observations = [env.reset(seed=i)[0] for i, env in enumerate(envs)]
+    seed = n_envs
+    env_time = shield_time = 0.0
+    for _ in range(steps // n_envs):
+        start = time.perf_counter()
+        for i, env in enumerate(envs):
+            inner = env.env
+            if not inner.agents:
+                inner.reset(seed=seed)
+                seed += 1
+                continue
+            mask = env._mask
+            actions = {a: int(rng.choice(np.flatnonzero(mask[inner.agent_index[a]]))) for a in inner.agents}
+            observations[i], *_ = inner.step(actions)
+        middle = time.perf_counter()
+        masks, _ = shield.mask_batch([env.env.snapshot() for env in envs])
+        end = time.perf_counter()
+        for env, mask in zip(envs, masks, strict=True):
+            env._mask = mask
+        env_time, shield_time = env_time + middle - start, shield_time + end - middle
+    done = (steps // n_envs) * n_envs
+    return env_time / done, shield_time / done
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--batch", type=int, default=8, help="envs per batched shield pass")
     args = parser.parse_args()
-    print(f"{'agents':>6s} {'QP':>4s} {'env step':>10s} {'shield':>10s} {'share':>7s}")
+    print(f"{'agents':>6s} {'QP':>4s} {'envs':>5s} {'env step':>10s} {'shield':>10s} {'share':>7s}")
     for n_agents, factory in ((3, traffic_jam.parallel_env), (6, traffic_jam.expansion_parallel_env)):
         for correction in (False, True):
             env_t, shield_t = measure(factory, args.steps, correction)
             print(
-                f"{n_agents:6d} {'on' if correction else 'off':>4s} {env_t * 1e6:8.0f}us {shield_t * 1e6:8.0f}us "
-                f"{shield_t / env_t:6.0%}"
+                f"{n_agents:6d} {'on' if correction else 'off':>4s} {1:5d} {env_t * 1e6:8.0f}us "
+                f"{shield_t * 1e6:8.0f}us {shield_t / env_t:6.0%}"
             )
+        env_t, shield_t = measure_batched(factory, args.steps, args.batch)
+        print(
+            f"{n_agents:6d} {'off':>4s} {args.batch:5d} {env_t * 1e6:8.0f}us {shield_t * 1e6:8.0f}us "
+            f"{shield_t / env_t:6.0%}   (one mask_batch pass for {args.batch} envs, per env step)"
+        )
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ class TrainConfig:
     seed: int = 0
     env_steps: int = 20_000  # stop once this many env steps were sampled
     env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
-    envs_per_runner: int = 2
+    envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
     shared_policy: bool = True  # one module for all agents (else one per agent)
     checkpoint_every: int = 10  # iterations; 0: only at the end
     eval_episodes: int = 5  # greedy episodes on held-out seeds after training; 0: none
@@ -84,7 +84,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--env-steps", type=int, default=20_000)
     parser.add_argument("--env-runners", type=int, default=2)
-    parser.add_argument("--envs-per-runner", type=int, default=2)
+    parser.add_argument("--envs-per-runner", type=int, default=8)
     parser.add_argument("--per-agent-policies", action="store_true", help="one module per agent")
     parser.add_argument("--checkpoint-every", type=int, default=10)
     parser.add_argument("--eval-episodes", type=int, default=5)

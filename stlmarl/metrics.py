@@ -54,43 +54,47 @@ class EpisodeScore:
 
     def step(self, infos: Mapping[str, Mapping]) -> dict[str, float]:
         """One env step: the STL reward of each agent in ``infos`` (the agents that took part)."""
-        self._push(infos)
+        present = self._push(infos)
         reward, robustness = self.window.score()
-        rewards = {}
-        for agent in infos:
-            i = self._index[agent]
-            rewards[agent] = float(reward[i])
-            self.stl_return[i] += reward[i]
-            self.steps[i] += 1
-            for name, rho in robustness.items():
-                self.satisfied[name][i] += bool(rho[i] >= 0)
-        return rewards
+        self.stl_return += np.where(present, reward, 0.0)
+        self.steps += present
+        for name, rho in robustness.items():
+            self.satisfied[name] += present & (rho >= 0)
+        return {agent: float(reward[self._index[agent]]) for agent in infos}
 
     def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
         """The shield's step: actions removed and fallbacks per agent."""
         self.shield_interventions += sum(1 for r in removed.values() if r > 0)
         self.shield_fallbacks += sum(1 for f in fallbacks.values() if f)
 
-    def _push(self, infos: Mapping[str, Mapping]) -> None:
+    def _push(self, infos: Mapping[str, Mapping]) -> np.ndarray:
+        """Record the step's infos; returns ``[n]`` bool: the agents present in them."""
+        present = np.zeros(len(self.agents), dtype=bool)
+        values = self._values
         for agent, info in infos.items():
             i = self._index.get(agent)
             if i is None:
                 raise STLError(f"infos for unknown agent {agent!r}; the episode's agents: {self.agents}")
+            present[i] = True
             signals = info.get("stl_signals")
             if signals is None:
                 raise STLError(f"agent {agent!r}'s info has no 'stl_signals'; keys: {sorted(info)}")
-            for name in self._names:
-                try:
-                    self._values[name][i] = signals[name]
-                except KeyError:
-                    raise STLError(
-                        f"agent {agent!r}'s stl_signals lack {name!r} (spec {self.spec.name!r} reads "
-                        f"{', '.join(self._names)}); given: {', '.join(sorted(signals))}"
-                    ) from None
-            self.crashed[i] |= bool(info.get("crashed", False))
-            self.arrived[i] |= bool(info.get("arrived", False))
-            self.wait[i] = float(info.get("wait", self.wait[i]))
-        self.window.push(self._values)
+            try:
+                for name in self._names:
+                    values[name][i] = signals[name]
+            except KeyError as exc:
+                raise STLError(
+                    f"agent {agent!r}'s stl_signals lack {exc.args[0]!r} (spec {self.spec.name!r} reads "
+                    f"{', '.join(self._names)}); given: {', '.join(sorted(signals))}"
+                ) from None
+            if info.get("crashed"):
+                self.crashed[i] = True
+            if info.get("arrived"):
+                self.arrived[i] = True
+            if "wait" in info:
+                self.wait[i] = info["wait"]
+        self.window.push(values)
+        return present
 
     def __deepcopy__(self, memo: dict) -> EpisodeScore:
         """A copy that shares the immutable spec (RLlib deep-copies ``custom_data`` per chunk)."""

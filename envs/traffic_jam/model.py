@@ -11,6 +11,8 @@ collisions are not modelled: the shield's job is that there are none.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -65,7 +67,7 @@ class TrafficJamModel:
     def active_agents(self, snap: scene.Snapshot) -> np.ndarray:
         """[N] bool: agents still deciding (on the road, not crashed)."""
         n = self.n_agents
-        return snap.active[:n] & ~snap.crashed[:n]
+        return snap.active[..., :n] & ~snap.crashed[..., :n]
 
     def _controls(self, y, heading, speed, target_speed, lane_y):
         """One frame of highway-env's controllers: (acceleration, steering), elementwise.
@@ -86,19 +88,26 @@ class TrafficJamModel:
         return np.where(target_speed <= 0.0, full_stop, accel), steering
 
     def _targets(self, snap: scene.Snapshot, actions: np.ndarray):
-        """AgentVehicle.apply, vectorized: the targets after ``actions`` ([P, N]) -> [P, V] each."""
+        """AgentVehicle.apply, vectorized: the targets after ``actions`` ([P, N]) -> [..., P, V]
+        each (``...``: the snapshot's env-batch dims, see :meth:`stack`)."""
         p, n = actions.shape
+        lead = snap.speed.shape[:-1]
         v = snap.speed.shape[-1]
-        deciding = np.zeros((p, v), dtype=bool)
-        deciding[:, :n] = self.active_agents(snap)
+        deciding = np.zeros((*lead, p, v), dtype=bool)
+        deciding[..., :n] = self.active_agents(snap)[..., None, :]
         a = np.zeros((p, v), dtype=np.int64)
         a[:, :n] = actions
+        target_lane, speed, target_speed = (
+            snap.target_lane[..., None, :],
+            snap.speed[..., None, :],
+            snap.target_speed[..., None, :],
+        )
         step_lane = np.where(a == LANE_LEFT, -1, np.where(a == LANE_RIGHT, 1, 0))
-        lane = np.where(deciding, np.clip(snap.target_lane + step_lane, 0, self.lanes_count - 1), snap.target_lane)
+        lane = np.where(deciding, np.clip(target_lane + step_lane, 0, self.lanes_count - 1), target_lane)
         throttle = np.where(a > BRAKE, a - BRAKE - 1, 0)
-        faster = np.clip(snap.speed + self.throttle_levels[throttle], 0.0, self.max_speed)
-        new_speed = np.where(a == BRAKE, 0.0, np.where(a > BRAKE, faster, snap.target_speed))
-        return deciding, np.where(deciding, new_speed, snap.target_speed), lane
+        faster = np.clip(speed + self.throttle_levels[throttle], 0.0, self.max_speed)
+        new_speed = np.where(a == BRAKE, 0.0, np.where(a > BRAKE, faster, target_speed))
+        return deciding, np.where(deciding, new_speed, target_speed), lane
 
     def nominal_controls(self, snap: scene.Snapshot, actions: np.ndarray) -> np.ndarray:
         """[P, N, 2]: the (acceleration, steering) the controllers apply in the step's first frame."""
@@ -129,27 +138,28 @@ class TrafficJamModel:
         """
         actions = np.asarray(actions)
         p, n = actions.shape
+        lead = snap.speed.shape[:-1]  # env-batch dims of a stacked snapshot, or ()
         deciding, target_speed, target_lane = self._targets(snap, actions)
-        deciding, target_speed, target_lane = deciding[:, :n], target_speed[:, :n], target_lane[:, :n]
-        moving = snap.active[:n]
-        x = np.repeat(snap.position[None, :n, 0], p, axis=0)
-        y = np.repeat(snap.position[None, :n, 1], p, axis=0)
-        heading = np.repeat(snap.heading[None, :n], p, axis=0)
-        speed = np.repeat(snap.speed[None, :n], p, axis=0)
-        crashed = snap.crashed[:n]
+        deciding, target_speed, target_lane = deciding[..., :n], target_speed[..., :n], target_lane[..., :n]
+        moving = snap.active[..., None, :n]
+        x = np.broadcast_to(snap.position[..., None, :n, 0], (*lead, p, n))
+        y = np.broadcast_to(snap.position[..., None, :n, 1], (*lead, p, n))
+        heading = np.broadcast_to(snap.heading[..., None, :n], (*lead, p, n))
+        speed = np.broadcast_to(snap.speed[..., None, :n], (*lead, p, n))
+        crashed = snap.crashed[..., None, :n]
         overridden = None
         if controls is not None:
             overridden = deciding & ~np.isnan(controls[..., 0])
         lane_y = target_lane * snap.lane_width
         half_length = Vehicle.LENGTH / 2
         hold = moving & (target_speed <= 0)
-        any_hold, all_moving = bool(hold.any()), bool(moving.all())
+        any_hold, all_moving, any_crashed = bool(hold.any()), bool(moving.all()), bool(crashed.any())
         for _ in range(self.frames):
             accel, steering = self._controls(y, heading, speed, target_speed, lane_y)
             if overridden is not None:
                 steering = np.where(overridden, controls[..., 1], steering)
                 accel = np.where(overridden, controls[..., 0], accel)
-            if crashed.any():  # Vehicle.clip_actions: a crashed vehicle brakes to a stop, straight
+            if any_crashed:  # Vehicle.clip_actions: a crashed vehicle brakes to a stop, straight
                 steering = np.where(crashed, 0.0, steering)
                 accel = np.where(crashed, -speed, accel)
             if (speed > Vehicle.MAX_SPEED).any():
@@ -166,14 +176,19 @@ class TrafficJamModel:
                 speed = np.where(hold & (speed < STOP_HOLD_SPEED), 0.0, speed)
 
         lanes_y = np.arange(self.lanes_count) * snap.lane_width
-        lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane[:n])
+        lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane[..., None, :n])
         rows = p + include_current
+        axis = len(lead)
+        agent_rows = (slice(None),) * axis + (slice(int(include_current), None), slice(None, n))
 
         def full(agent_part: np.ndarray, current: np.ndarray) -> np.ndarray:
-            """[rows, V]: the agents' predicted values, the other vehicles' as they are."""
-            out = np.repeat(current[None], rows, axis=0)
-            out[include_current:, :n] = agent_part
+            """[..., rows, V]: the agents' predicted values, the other vehicles' as they are."""
+            out = np.repeat(np.expand_dims(current, axis), rows, axis=axis)
+            out[agent_rows] = agent_part
             return out
+
+        def same(current: np.ndarray) -> np.ndarray:
+            return np.repeat(np.expand_dims(current, axis), rows, axis=axis)
 
         return snap.replace(
             position=full(np.stack([x, y], axis=-1), snap.position),
@@ -181,8 +196,36 @@ class TrafficJamModel:
             heading=full(heading, snap.heading),
             acceleration=full(np.where(moving, accel, 0.0), snap.acceleration),
             lane=full(lane, snap.lane),
-            active=np.repeat(snap.active[None], rows, axis=0),
-            crashed=np.repeat(snap.crashed[None], rows, axis=0),
+            active=same(snap.active),
+            crashed=same(snap.crashed),
             target_speed=full(target_speed, snap.target_speed),
             target_lane=full(target_lane, snap.target_lane),
+            wait=snap.wait if not lead else np.expand_dims(snap.wait, axis),
         )
+
+    #: the Snapshot fields that differ between the envs of one batch (stacked by :meth:`stack`)
+    STACKED = (
+        "position",
+        "speed",
+        "heading",
+        "acceleration",
+        "lane",
+        "active",
+        "crashed",
+        "target_speed",
+        "target_lane",
+        "wait",
+    )
+
+    def stack(self, snaps: list[scene.Snapshot]) -> scene.Snapshot:
+        """The snapshots of several envs of one configuration as one, with a leading env axis on
+        the fields of :data:`STACKED` (``[E, V]``...): :meth:`predict` then predicts every env
+        at once (``[E, rows, V]``). Raises ValueError if the envs' fixed scenes differ."""
+        first = snaps[0]
+        for other in snaps[1:]:
+            for f in dataclasses.fields(first):
+                if f.name not in self.STACKED and f.name != "step":
+                    a, b = getattr(first, f.name), getattr(other, f.name)
+                    if np.shape(a) != np.shape(b) or not np.array_equal(a, b):
+                        raise ValueError(f"cannot stack snapshots whose {f.name!r} differ")
+        return first.replace(**{name: np.stack([getattr(s, name) for s in snaps]) for name in self.STACKED})

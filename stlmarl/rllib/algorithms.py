@@ -60,7 +60,7 @@ def mappo_config(
     shared_policy: bool = True,
     seed: int = 0,
     env_runners: int = 2,
-    envs_per_runner: int = 2,
+    envs_per_runner: int = 8,
     settings: PPOSettings | None = None,
 ) -> PPOConfig:
     """MAPPO on the registered env ``env``; the shield is on when ``shield_spec`` is given."""

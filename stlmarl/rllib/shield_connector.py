@@ -69,6 +69,7 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
                 self._adapters.append(adapter)
                 self._shields.append(Shield(parsed, adapter.env.scenario_model(), correction=correction, gamma=gamma))
         self._episode_env: dict[int, int] = {}
+        self._step_masks: tuple[np.ndarray, np.ndarray] | None = None  # this call's [E, N, A], [E, N]
 
     @override(ConnectorV2)
     def recompute_output_observation_space(self, input_observation_space, input_action_space) -> gym.Space:
@@ -85,7 +86,20 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         # come on their own, and only need all-ones masks.
         aligned = len(episodes) == len(self._adapters)
         self._episode_env = {id(ep): i for i, ep in enumerate(episodes)} if aligned else {}
+        self._step_masks = None  # computed for all sub-envs at once when the first is needed
         return super().__call__(episodes=episodes, **kwargs)
+
+    def _all_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every sub-env's mask and fallback flags, in one batched shield pass when the
+        scenario model can stack scenes (else one pass per sub-env)."""
+        if self._step_masks is None:
+            snapshots = [adapter.env.snapshot() for adapter in self._adapters]
+            try:
+                self._step_masks = self._shields[0].mask_batch(snapshots)
+            except (AttributeError, ValueError):  # no model.stack, or sub-envs of different scenes
+                masks = [shield.mask(snap) for shield, snap in zip(self._shields, snapshots, strict=True)]
+                self._step_masks = np.stack(masks), np.stack([shield.fell_back for shield in self._shields])
+        return self._step_masks
 
     @override(MultiAgentObservationPreprocessor)
     def preprocess(self, observations: dict[str, dict], episode: MultiAgentEpisode) -> dict[str, dict]:
@@ -108,11 +122,12 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
                 "shield connector: an ongoing episode did not come in sub-env order; RLlib's env runner "
                 "changed how it calls env-to-module connectors (this code follows Ray 2.61)"
             )
-        adapter, shield = self._adapters[index], self._shields[index]
+        adapter = self._adapters[index]
         probe = live[0]
         if not np.array_equal(observations[probe][OBSERVATION], adapter.last_observations[probe][OBSERVATION]):
             raise RuntimeError(f"shield connector: episode {episode.id_} is not the episode of sub-env {index}")
-        masks, removed, fallbacks = agent_masks(shield, adapter, live)
+        mask, fell_back = self._all_masks()
+        masks, removed, fallbacks = agent_rows(mask[index], fell_back[index], adapter.possible_agents, live)
         data = episode.custom_data
         data["shield_interventions"] = data.get("shield_interventions", 0) + sum(r > 0 for r in removed.values())
         data["shield_fallbacks"] = data.get("shield_fallbacks", 0) + sum(fallbacks.values())
@@ -126,10 +141,18 @@ def agent_masks(
     """The shield's masks (float32, 1 = allowed) for ``agents`` in ``adapter``'s current scene,
     with the number of actions removed and the fallback flag of each."""
     mask = shield.mask(adapter.env.snapshot())
-    rows = {a: i for i, a in enumerate(adapter.possible_agents)}
+    return agent_rows(mask, shield.fell_back, adapter.possible_agents, agents)
+
+
+def agent_rows(
+    mask: np.ndarray, fell_back: np.ndarray, possible_agents: list[str], agents: list[str]
+) -> tuple[dict[str, np.ndarray], dict[str, int], dict[str, bool]]:
+    """Per agent of ``agents``: its row of ``mask`` ``[N, A]`` (float32), the actions removed and
+    its fallback flag (rows in ``possible_agents`` order)."""
+    rows = {a: i for i, a in enumerate(possible_agents)}
     masks = {a: mask[rows[a]].astype(np.float32) for a in agents}
     removed = {a: int((~mask[rows[a]]).sum()) for a in agents}
-    fallbacks = {a: bool(shield.fell_back[rows[a]]) for a in agents}
+    fallbacks = {a: bool(fell_back[rows[a]]) for a in agents}
     return masks, removed, fallbacks
 
 

@@ -72,6 +72,10 @@ class ScenarioModel(Protocol):
     def nominal_controls(self, state: Any, actions: np.ndarray) -> np.ndarray:
         """[P, N, m]: the low-level controls the scenario's controllers apply for ``actions``."""
 
+    # Optional, for Shield.mask_batch: ``stack(states)`` -> one state with a leading env axis that
+    # ``active_agents``, ``predict`` and ``signals`` accept (``[E, ...]`` results); ValueError if
+    # the states cannot share a batch.
+
 
 @dataclass
 class ShieldStats:
@@ -94,6 +98,13 @@ class ShieldStats:
 
     def as_dict(self) -> dict[str, float]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def _merged(stats: list[ShieldStats]) -> ShieldStats:
+    total = ShieldStats()
+    for st in stats:
+        total.add(st)
+    return total
 
 
 class Shield:
@@ -164,43 +175,74 @@ class Shield:
     def mask(self, state: Any) -> np.ndarray:
         """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
         model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
-        stats = ShieldStats(steps=1)
         active = np.asarray(model.active_agents(state), dtype=bool)
         joint = np.asarray(model.candidate_actions(state)).reshape(n * n_actions, n)
         h = self.barrier_values(model.predict(state, joint, include_current=True))
-        h_now, h_all = h[0], h[1:].reshape(n, n_actions, n, -1)  # [N, K], [N, A, N, K]
-        if active.any():
-            stats.min_barrier = float(np.min(h_now[active]))
-        required = self.required(h_now)
-        h_next = h_all[np.arange(n), :, np.arange(n)]  # [N, A, K]: agent i's barriers in its rows
-        margins = np.minimum.reduce(h_next - required[:, None, :], axis=-1)
-        margins = np.where(np.isnan(margins), -np.inf, margins)
-        safe = (margins >= -TOLERANCE) & self._harmless_to_others(h_all, required, active)
+        required, margins, safe, h_next, (stats,) = self._check(h[None], active[None])
+        required, margins, safe = required[0], margins[0], safe[0]
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
             self._correct(state, joint, active, required, margins, safe, stats)
+        (mask,), (self.fell_back,), (self.safety,) = self._finish(safe[None], active[None], h_next, [stats])
         self.margins = margins
-        self.safety = np.minimum.reduce(h_next, axis=-1)  # never NaN: unknown states are -inf
-        mask = safe | ~active[:, None]
-        self.fell_back = active & ~mask.any(axis=1)
-        for i in np.flatnonzero(self.fell_back):
-            mask[i, int(np.argmax(self.safety[i]))] = True
-            stats.fallbacks += 1
-        stats.removed = int((~mask[active]).sum())
-        self.last = stats
-        self.total.add(stats)
         return mask
 
+    def mask_batch(self, states: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+        """The masks of several envs of one configuration in one pass: ``bool [E, N, A]`` and the
+        fallback flags ``bool [E, N]``. The model must stack states (``model.stack``); CBF-QP
+        corrections are not made here (use :meth:`mask` per env for those). Much cheaper per env
+        than :meth:`mask` each: the work is numpy calls on small arrays, shared by the batch."""
+        model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
+        stacked = model.stack(list(states))
+        active = np.asarray(model.active_agents(stacked), dtype=bool)  # [E, N]
+        joint = np.asarray(model.candidate_actions(states[0])).reshape(n * n_actions, n)
+        h = self.barrier_values(model.predict(stacked, joint, include_current=True))  # [E, 1 + P, N, K]
+        _, _, safe, h_next, stats = self._check(h, active)
+        masks, fell_back, _ = self._finish(safe, active, h_next, stats)
+        return masks, fell_back
+
+    def _check(self, h: np.ndarray, active: np.ndarray):
+        """The CBF check of every candidate of ``E`` envs: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 the
+        current scene), ``active`` ``[E, N]`` -> required ``[E, N, K]``, margins and safe
+        ``[E, N, A]``, each agent's own barriers after each of its actions ``[E, N, A, K]``, and
+        one :class:`ShieldStats` per env."""
+        e, n, n_actions = h.shape[0], self.model.n_agents, self.model.n_actions
+        h_now, h_all = h[:, 0], h[:, 1:].reshape(e, n, n_actions, n, -1)  # [E, N, K], [E, N, A, N, K]
+        stats = [ShieldStats(steps=1) for _ in range(e)]
+        for env, st in enumerate(stats):
+            if active[env].any():
+                st.min_barrier = float(np.min(h_now[env][active[env]]))
+        required = self.required(h_now)
+        h_next = h_all[:, np.arange(n), :, np.arange(n)].swapaxes(0, 1)  # [E, N, A, K]: i's own rows
+        margins = np.minimum.reduce(h_next - required[:, :, None, :], axis=-1)
+        margins = np.where(np.isnan(margins), -np.inf, margins)
+        safe = (margins >= -TOLERANCE) & self._harmless_to_others(h_all, required, active)
+        return required, margins, safe, h_next, stats
+
+    def _finish(self, safe: np.ndarray, active: np.ndarray, h_next: np.ndarray, stats: list[ShieldStats]):
+        """Masks ``[E, N, A]`` from the safe actions, a fallback where none is; stats counted."""
+        safety = np.minimum.reduce(h_next, axis=-1)  # [E, N, A]; never NaN: unknown states are -inf
+        mask = safe | ~active[..., None]
+        fell_back = active & ~mask.any(axis=-1)
+        for env, i in np.argwhere(fell_back):
+            mask[env, i, int(np.argmax(safety[env, i]))] = True
+            stats[env].fallbacks += 1
+        for env, st in enumerate(stats):
+            st.removed = int((~mask[env][active[env]]).sum())
+            self.total.add(st)
+        self.last = stats[0] if len(stats) == 1 else _merged(stats)
+        return mask, fell_back, safety
+
     def _harmless_to_others(self, h_all: np.ndarray, required: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """[N, A] bool: interacting actions keep the other agents' barriers (see the module doc)."""
+        """[E, N, A] bool: interacting actions keep the other agents' barriers (see the module doc)."""
         n = self.model.n_agents
         interacting = np.asarray(self.model.interacting_actions, dtype=bool)
-        reference = h_all[:, self.model.reference_action][:, None]  # [N, 1, N, K]
-        floor = np.minimum(required[None, None], reference)
-        ok = np.logical_and.reduce((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [N, A, N]
-        others = active[None, None, :] & ~np.eye(n, dtype=bool)[:, None, :]
+        reference = h_all[:, :, self.model.reference_action][:, :, None]  # [E, N, 1, N, K]
+        floor = np.minimum(required[:, None, None], reference)
+        ok = np.logical_and.reduce((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [E, N, A, N]
+        others = active[:, None, None, :] & ~np.eye(n, dtype=bool)[None, :, None, :]
         ok = np.logical_and.reduce(ok | ~others, axis=-1)
-        return ok | ~interacting[None, :]
+        return ok | ~interacting
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
         """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place."""

@@ -141,14 +141,17 @@ class SignalWindow:
         self.spec = spec
         self.batch_shape = tuple(batch_shape)
         self._names = sorted(spec.signal_names)
-        self._buffers = {n: np.zeros((*self.batch_shape, spec.window)) for n in self._names}
+        # a ring of 2 * window columns: the last ``window`` steps are always one contiguous slice
+        self._buffers = {n: np.zeros((*self.batch_shape, 2 * spec.window)) for n in self._names}
         self.count = 0
+        self._end = 0  # the column after the newest step
 
     def __len__(self) -> int:
         return min(self.count, self.spec.window)
 
     def reset(self) -> None:
         self.count = 0
+        self._end = 0
 
     def push(self, step: Mapping[str, ArrayLike]) -> None:
         missing = [n for n in self._names if n not in step]
@@ -157,25 +160,31 @@ class SignalWindow:
                 f"step is missing signal(s) {', '.join(map(repr, missing))} of spec {self.spec.name!r}; "
                 f"the spec reads {', '.join(self._names)}; given: {', '.join(sorted(step)) or 'none'}"
             )
+        window = self.spec.window
+        if self._end == 2 * window:  # full ring: move the last window - 1 steps to the front
+            for buffer in self._buffers.values():
+                buffer[..., : window - 1] = buffer[..., window + 1 :]
+            self._end = window - 1
+        column = self._end
         for name in self._names:
             try:
-                value = np.broadcast_to(np.asarray(step[name], dtype=np.float64), self.batch_shape)
+                self._buffers[name][..., column] = np.broadcast_to(
+                    np.asarray(step[name], dtype=np.float64), self.batch_shape
+                )
             except (TypeError, ValueError):
                 raise STLError(
                     f"signal {name!r} has shape {list(np.shape(step[name]))}, the window holds "
                     f"{list(self.batch_shape)} traces"
                 ) from None
-            buffer = self._buffers[name]
-            buffer[..., :-1] = buffer[..., 1:]
-            buffer[..., -1] = value
+        self._end += 1
         self.count += 1
 
     def signals(self) -> dict[str, np.ndarray]:
         """The kept steps, oldest first: name -> ``[*batch_shape, len(self)]`` (a copy)."""
         if self.count == 0:
             raise STLError("the signal window is empty: push a step first")
-        kept = len(self)
-        return {n: b[..., -kept:].copy() for n, b in self._buffers.items()}
+        start = self._end - len(self)
+        return {n: b[..., start : self._end].copy() for n, b in self._buffers.items()}
 
     def reward(self) -> np.ndarray:
         return self.spec.reward(self.signals())
@@ -188,6 +197,7 @@ class SignalWindow:
         """A copy of the buffers that shares the (immutable) spec."""
         twin = SignalWindow.__new__(SignalWindow)
         twin.spec, twin.batch_shape, twin._names, twin.count = self.spec, self.batch_shape, self._names, self.count
+        twin._end = self._end
         twin._buffers = {n: b.copy() for n, b in self._buffers.items()}
         return twin
 

@@ -163,3 +163,37 @@ def test_shield_uses_the_spec_gamma():
     shield = Shield(load_spec(spec_path("traffic_jam")), TrafficJamModel(env.env.core.config), gamma=1.0)
     assert shield.gamma == 1.0
     assert shield.model.reference_action == KEEP
+
+
+def test_a_batched_mask_equals_the_masks_one_env_at_a_time():
+    """Shield.mask_batch (one pass for several envs, as the RLlib connector uses it) gives the
+    same masks and fallbacks as Shield.mask per env, on scenes reached by random shielded play."""
+    envs = [traffic_jam.parallel_env(shield=True) for _ in range(3)]
+    batch_shield = envs[0].shield
+    rng = np.random.default_rng(4)
+    observations = [env.reset(seed=10 + i)[0] for i, env in enumerate(envs)]
+    compared = 0
+    for _ in range(60):
+        if not all(env.agents for env in envs):
+            break
+        snapshots = [env.env.snapshot() for env in envs]
+        singles = [traffic_jam.parallel_env(shield=True).shield for _ in envs]
+        expected = [shield.mask(snap) for shield, snap in zip(singles, snapshots, strict=True)]
+        masks, fell_back = batch_shield.mask_batch(snapshots)
+        np.testing.assert_array_equal(masks, np.stack(expected))
+        np.testing.assert_array_equal(fell_back, np.stack([s.fell_back for s in singles]))
+        compared += int((~masks).sum())
+        for i, env in enumerate(envs):
+            observations[i], *_ = env.step(
+                {a: int(rng.choice(np.flatnonzero(observations[i][a]["action_mask"]))) for a in env.agents}
+            )
+    assert compared > 0  # some actions were masked: the comparison is not all-True against all-True
+
+
+def test_scenes_of_different_configurations_do_not_stack():
+    a = traffic_jam.parallel_env()
+    b = traffic_jam.parallel_env(blockage_position=150.0)
+    a.reset(seed=0)
+    b.reset(seed=0)
+    with pytest.raises(ValueError, match="cannot stack"):
+        a.scenario_model().stack([a.snapshot(), b.snapshot()])
