@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import tempfile
 import time
@@ -196,8 +197,9 @@ def _train_loop(algo, config: TrainConfig, run: TrackedRun, out_dir: Path) -> tu
 
 
 def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float) -> str:
-    def show(key: str, fmt: str = ".1f") -> str:
-        return format(metrics[key], fmt) if key in metrics else "-"
+    def show(key: str, fmt: str = ".1f") -> str:  # "-": no episode ended in this iteration
+        value = metrics.get(key, math.nan)
+        return format(value, fmt) if math.isfinite(value) else "-"
 
     return (
         f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
