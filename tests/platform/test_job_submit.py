@@ -7,8 +7,6 @@ The head runs as a subprocess with its own ports and token file, and is stopped 
 from __future__ import annotations
 
 import os
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,26 +16,9 @@ import psutil
 import pytest
 from mlflow import MlflowClient
 
-ROOT = Path(__file__).resolve().parents[2]
+from .servers import ROOT, free_port, serving
+
 BIN = Path(sys.executable).parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for_port(port: int, process: subprocess.Popen, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the head exited early with code {process.returncode}")
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.5)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
 
 
 @pytest.fixture(scope="module")
@@ -54,24 +35,8 @@ def head(tmp_path_factory):
         "RAY_NUM_CPUS": "2",
     }
     env.pop("RAY_ADDRESS", None)
-    with open(tmp / "head.log", "w") as log:
-        process = subprocess.Popen(
-            ["bash", str(ROOT / "platform" / "start_ray_head.sh")],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    try:
-        wait_for_port(int(env["RAY_DASHBOARD_PORT"]), process, timeout=120)
+    with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log"):
         yield env, tmp
-    finally:
-        process.send_signal(signal.SIGTERM)  # `ray start --block` tears its node down on SIGTERM
-        try:
-            process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
 
 
 def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:

@@ -4,8 +4,6 @@ stlmarl.tracking exactly as jobs do with MLFLOW_TRACKING_URI set; stopped by its
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 
@@ -15,9 +13,7 @@ from mlflow import MlflowClient
 
 from stlmarl.tracking import start_run
 
-from .test_job_submit import free_port, wait_for_port
-
-ROOT = Path(__file__).resolve().parents[2]
+from .servers import free_port, serving
 
 
 @pytest.fixture
@@ -30,24 +26,8 @@ def server(tmp_path):
         "MLFLOW_BACKEND_STORE_URI": f"sqlite:///{tmp_path / 'server.db'}",
         "MLFLOW_ARTIFACTS_DESTINATION": str(tmp_path / "artifacts"),
     }
-    with open(tmp_path / "server.log", "w") as log:
-        process = subprocess.Popen(
-            ["bash", str(ROOT / "platform" / "start_mlflow_server.sh")],
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    try:
-        wait_for_port(port, process, timeout=120)
+    with serving("start_mlflow_server.sh", env, port, tmp_path / "server.log"):
         yield f"http://127.0.0.1:{port}", port, tmp_path
-    finally:
-        os.killpg(process.pid, signal.SIGTERM)
-        try:
-            process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
 
 
 def test_jobs_log_to_the_server(server, monkeypatch):
