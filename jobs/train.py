@@ -12,8 +12,11 @@ Ray here with 2 CPUs. It logs to MLflow (:mod:`stlmarl.tracking`: ``$MLFLOW_TRAC
 iterations and at the end (the last one as an artifact), then an evaluation (``eval/...`` and a
 GIF of one episode, see :mod:`jobs.evaluate`).
 
-Results to expect (Traffic-jam, 3 agents, shield on): ``train/safety_rate`` 1.0 from the first
-iteration (the shield), and ``train/stl_return`` rising from the random policy's level.
+Results to expect (Traffic-jam, 3 agents, shield on, 2 runners x 8 envs on 2 cores): about 500
+env steps/s; ``train/safety_rate`` 1.0 and ``train/collisions`` 0 from the first iteration (the
+shield); ``train/stl_return`` rising from the random policy's level (about 370) to about 1,000
+after 40,000 env steps; nobody arrives yet at that budget. Iterations in which no episode ends
+show ``-``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Slow: STL-guided MAPPO learns. Budget: 40,960 env steps (40 iterations of 1,024) on 2 env
-runners x 2 envs, about 2-3 minutes on 2 cores.
+runners x 8 envs (the defaults), about 2-3 minutes on 2 cores.
 
 The STL return of one Traffic-jam episode varies by thousands between start configurations
 (clipped robustness terms saturate over 150 steps x 3 agents), so the comparison uses many
