@@ -24,7 +24,7 @@ from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from stlmarl.metrics import EpisodeScore
+from stlmarl.metrics import SHIELD_KEY, EpisodeScore, ShieldTally
 from stlmarl.stl import load_spec
 
 REWARD_MODES = ("stl", "baseline")
@@ -54,11 +54,9 @@ class STLCallbacks(RLlibCallback):
 
     def on_episode_end(self, *, episode, metrics_logger=None, **kwargs) -> None:
         score: EpisodeScore = episode.custom_data[SCORE_KEY]
-        score.shield_interventions = episode.custom_data.get("shield_interventions", 0)
-        score.shield_fallbacks = episode.custom_data.get("shield_fallbacks", 0)
+        score.shield = episode.custom_data.get(SHIELD_KEY, ShieldTally())
         if metrics_logger is not None:
-            summary = {**score.summary(), "shield/removed": episode.custom_data.get("shield_removed", 0)}
-            for key, value in summary.items():
+            for key, value in score.summary().items():
                 metrics_logger.log_value(key, value, reduce="mean")
 
 

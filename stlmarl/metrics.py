@@ -18,11 +18,31 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from stlmarl.stl import Spec, STLError
+
+
+@dataclass
+class ShieldTally:
+    """The shield's interventions over one episode (kept by the RLlib shield connector in
+    ``episode.custom_data[SHIELD_KEY]``, or by :meth:`EpisodeScore.record_shield`)."""
+
+    interventions: int = 0  # agent-steps at which the shield removed an action
+    fallbacks: int = 0  # agent-steps with no certified action (given the safest)
+    removed: int = 0  # actions removed, summed over agent-steps
+
+    def add(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
+        """One shield step: actions removed and the fallback flag, per agent."""
+        self.interventions += sum(1 for r in removed.values() if r > 0)
+        self.fallbacks += sum(1 for f in fallbacks.values() if f)
+        self.removed += sum(removed.values())
+
+
+SHIELD_KEY = "shield"
 
 
 class EpisodeScore:
@@ -42,8 +62,7 @@ class EpisodeScore:
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
         self.wait = np.zeros(n)
-        self.shield_interventions = 0  # agent-steps at which the shield removed an action
-        self.shield_fallbacks = 0  # agent-steps with no certified action (given the safest)
+        self.shield = ShieldTally()
 
     def start(self, infos: Mapping[str, Mapping]) -> None:
         """The reset step: every agent's first signals."""
@@ -64,8 +83,7 @@ class EpisodeScore:
 
     def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
         """The shield's step: actions removed and fallbacks per agent."""
-        self.shield_interventions += sum(1 for r in removed.values() if r > 0)
-        self.shield_fallbacks += sum(1 for f in fallbacks.values() if f)
+        self.shield.add(removed, fallbacks)
 
     def _push(self, infos: Mapping[str, Mapping]) -> np.ndarray:
         """Record the step's infos; returns ``[n]`` bool: the agents present in them."""
@@ -116,8 +134,9 @@ class EpisodeScore:
             "collisions": int(self.crashed.sum()),
             "arrivals": int(self.arrived.sum()),
             "mean_wait": float(self.wait.mean()),
-            "shield/interventions": self.shield_interventions,
-            "shield/fallbacks": self.shield_fallbacks,
+            "shield/interventions": self.shield.interventions,
+            "shield/fallbacks": self.shield.fallbacks,
+            "shield/removed": self.shield.removed,
         }
         for agent, value in zip(self.agents, self.stl_return, strict=True):
             out[f"stl_return/{agent}"] = float(value)

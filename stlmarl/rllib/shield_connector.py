@@ -10,9 +10,10 @@ all-zero mask would give NaN logits in the learner's batch.
 
 The env runner's sub-env ``i`` steps episode ``i``; the connector checks that the observation it
 masks is the one that env returned, so a change in RLlib's bookkeeping fails loudly, not silently.
-Per episode it counts in ``episode.custom_data``: ``shield_interventions`` (agent-steps with an
-action removed), ``shield_fallbacks`` (agent-steps with no certified action) and
-``shield_removed`` (actions removed); the STL callback logs them when the episode ends.
+Per episode it counts interventions, fallbacks and removed actions in a
+:class:`stlmarl.metrics.ShieldTally` in ``episode.custom_data[SHIELD_KEY]`` (the connector runs
+before ``on_episode_start`` at a reset, so the episode's score cannot hold it yet); the STL
+callback logs them when the episode ends.
 
 How to use::
 
@@ -32,6 +33,7 @@ from ray.rllib.connectors.env_to_module.observation_preprocessor import MultiAge
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.utils.annotations import override
 
+from stlmarl.metrics import SHIELD_KEY, ShieldTally
 from stlmarl.shield import Shield
 from stlmarl.stl import load_spec
 
@@ -68,6 +70,7 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
                     )
                 self._adapters.append(adapter)
                 self._shields.append(Shield(parsed, adapter.env.scenario_model(), correction=correction, gamma=gamma))
+        self._batched = bool(self._shields) and hasattr(self._shields[0].model, "stack")
         self._episode_env: dict[int, int] = {}
         self._step_masks: tuple[np.ndarray, np.ndarray] | None = None  # this call's [E, N, A], [E, N]
 
@@ -94,11 +97,14 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         scenario model can stack scenes (else one pass per sub-env)."""
         if self._step_masks is None:
             snapshots = [adapter.env.snapshot() for adapter in self._adapters]
-            try:
-                self._step_masks = self._shields[0].mask_batch(snapshots)
-            except (AttributeError, ValueError):  # no model.stack, or sub-envs of different scenes
-                masks = [shield.mask(snap) for shield, snap in zip(self._shields, snapshots, strict=True)]
-                self._step_masks = np.stack(masks), np.stack([shield.fell_back for shield in self._shields])
+            if self._batched:
+                try:
+                    self._step_masks = self._shields[0].mask_batch(snapshots)
+                    return self._step_masks
+                except ValueError:  # sub-envs of different scenes do not stack: one pass each
+                    pass
+            masks = [shield.mask(snap) for shield, snap in zip(self._shields, snapshots, strict=True)]
+            self._step_masks = np.stack(masks), np.stack([shield.fell_back for shield in self._shields])
         return self._step_masks
 
     @override(MultiAgentObservationPreprocessor)
@@ -128,10 +134,7 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
             raise RuntimeError(f"shield connector: episode {episode.id_} is not the episode of sub-env {index}")
         mask, fell_back = self._all_masks()
         masks, removed, fallbacks = agent_rows(mask[index], fell_back[index], adapter.possible_agents, live)
-        data = episode.custom_data
-        data["shield_interventions"] = data.get("shield_interventions", 0) + sum(r > 0 for r in removed.values())
-        data["shield_fallbacks"] = data.get("shield_fallbacks", 0) + sum(fallbacks.values())
-        data["shield_removed"] = data.get("shield_removed", 0) + sum(removed.values())
+        episode.custom_data.setdefault(SHIELD_KEY, ShieldTally()).add(removed, fallbacks)
         return masks
 
 

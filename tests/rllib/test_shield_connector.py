@@ -9,6 +9,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
+from stlmarl.metrics import SHIELD_KEY
 from stlmarl.rllib import ACTION_MASK, OBSERVATION
 
 from .tiny import small_config
@@ -54,7 +55,7 @@ def test_final_observations_of_finished_agents_allow_every_action(shielded_episo
 
 
 def test_the_shield_is_counted_per_episode(shielded_episodes):
-    counted = [ep.custom_data.get("shield_interventions", 0) for ep in shielded_episodes]
+    counted = [ep.custom_data[SHIELD_KEY].interventions for ep in shielded_episodes if SHIELD_KEY in ep.custom_data]
     assert sum(counted) > 0
 
 
