@@ -181,14 +181,15 @@ class TrafficJamModel:
         axis = len(lead)
         agent_rows = (slice(None),) * axis + (slice(int(include_current), None), slice(None, n))
 
+        def same(current: np.ndarray) -> np.ndarray:
+            """[..., rows, V]: ``current`` in every row."""
+            return np.repeat(np.expand_dims(current, axis), rows, axis=axis)
+
         def full(agent_part: np.ndarray, current: np.ndarray) -> np.ndarray:
             """[..., rows, V]: the agents' predicted values, the other vehicles' as they are."""
-            out = np.repeat(np.expand_dims(current, axis), rows, axis=axis)
+            out = same(current)
             out[agent_rows] = agent_part
             return out
-
-        def same(current: np.ndarray) -> np.ndarray:
-            return np.repeat(np.expand_dims(current, axis), rows, axis=axis)
 
         return snap.replace(
             position=full(np.stack([x, y], axis=-1), snap.position),
@@ -222,10 +223,19 @@ class TrafficJamModel:
         the fields of :data:`STACKED` (``[E, V]``...): :meth:`predict` then predicts every env
         at once (``[E, rows, V]``). Raises ValueError if the envs' fixed scenes differ."""
         first = snaps[0]
-        for other in snaps[1:]:
-            for f in dataclasses.fields(first):
-                if f.name not in self.STACKED and f.name != "step":
-                    a, b = getattr(first, f.name), getattr(other, f.name)
+        fixed = [f.name for f in dataclasses.fields(first) if f.name not in self.STACKED and f.name != "step"]
+        shapes, values = _fixed_part(first, fixed)
+        for other in snaps[1:]:  # one comparison per snapshot; field by field only to name a mismatch
+            other_shapes, other_values = _fixed_part(other, fixed)
+            if other_shapes != shapes or not np.array_equal(other_values, values):
+                for name in fixed:
+                    a, b = getattr(first, name), getattr(other, name)
                     if np.shape(a) != np.shape(b) or not np.array_equal(a, b):
-                        raise ValueError(f"cannot stack snapshots whose {f.name!r} differ")
+                        raise ValueError(f"cannot stack snapshots whose {name!r} differ")
         return first.replace(**{name: np.stack([getattr(s, name) for s in snaps]) for name in self.STACKED})
+
+
+def _fixed_part(snap: scene.Snapshot, names: list[str]) -> tuple[list[tuple[int, ...]], np.ndarray]:
+    """The shapes of the fields ``names`` and all their values in one flat array."""
+    parts = [getattr(snap, name) for name in names]
+    return [np.shape(p) for p in parts], np.concatenate([np.ravel(p) for p in parts])
