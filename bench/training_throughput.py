@@ -30,22 +30,23 @@ from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
 ENV = "traffic_jam_bench"
 
 
-def build(*, ours: bool, batch: int, envs_per_runner: int):
+def bench_config(*, ours: bool, batch: int, envs_per_runner: int, env_runners: int = 1, run_seed: int = 0):
+    """The PPO config of one variant: ours (STL reward + shield) or plain."""
     scenario = get_scenario("traffic_jam")
     register_scenario_env(ENV, scenario.make_env)
     return mappo_config(
         env=ENV,
-        env_config={"run_seed": 0},
+        env_config={"run_seed": run_seed},
         agents=[f"agent_{i}" for i in range(3)],
         callbacks=stl_callbacks(scenario.spec_path, reward="stl") if ours else RLlibCallback,
         shield_spec=scenario.spec_path if ours else None,
-        env_runners=1,
+        env_runners=env_runners,
         envs_per_runner=envs_per_runner,
         settings=PPOSettings(train_batch_size=batch, minibatch_size=256, num_epochs=5),
-    ).build_algo()
+    )
 
 
-def own_cost_per_env_step(envs_per_runner: int, steps: int = 2000) -> dict[str, float]:
+def own_cost_per_env_step(envs_per_runner: int, batch: int, steps: int = 2000) -> dict[str, float]:
     """Seconds per env step spent in the shield connector and in the STL callback, timed around
     those pieces on a local env runner sampling with ours."""
     from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
@@ -70,16 +71,7 @@ def own_cost_per_env_step(envs_per_runner: int, steps: int = 2000) -> dict[str, 
     timed(ShieldConnector, "__call__", "shield connector")
     for hook in ("on_episode_start", "on_episode_step", "on_episode_end"):
         timed(STLCallbacks, hook, "STL reward callback")
-    scenario = get_scenario("traffic_jam")
-    config = mappo_config(
-        env=ENV,
-        env_config={"run_seed": 1},
-        agents=[f"agent_{i}" for i in range(3)],
-        callbacks=stl_callbacks(scenario.spec_path, reward="stl"),
-        shield_spec=scenario.spec_path,
-        env_runners=0,
-        envs_per_runner=envs_per_runner,
-    )
+    config = bench_config(ours=True, batch=batch, envs_per_runner=envs_per_runner, env_runners=0, run_seed=1)
     runner = MultiAgentEnvRunner(config=config)
     runner.sample(num_timesteps=200)
     for key in spent:
@@ -97,8 +89,8 @@ def main() -> None:
     args = parser.parse_args()
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     algos = {
-        "ours (STL reward + shield)": build(ours=True, batch=args.batch, envs_per_runner=args.envs_per_runner),
-        "plain PPO": build(ours=False, batch=args.batch, envs_per_runner=args.envs_per_runner),
+        name: bench_config(ours=ours, batch=args.batch, envs_per_runner=args.envs_per_runner).build_algo()
+        for name, ours in (("ours (STL reward + shield)", True), ("plain PPO", False))
     }
     seconds = dict.fromkeys(algos, 0.0)
     steps = dict.fromkeys(algos, 0)
@@ -134,8 +126,7 @@ def main() -> None:
         "leave, so plain PPO's env steps carry fewer agent steps: the learner and RLlib work per agent step)"
     )
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    register_scenario_env(ENV, get_scenario("traffic_jam").make_env)
-    own = own_cost_per_env_step(args.envs_per_runner)
+    own = own_cost_per_env_step(args.envs_per_runner, args.batch)
     ray.shutdown()
     plain_step = 1.0 / plain
     for key, value in own.items():

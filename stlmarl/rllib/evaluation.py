@@ -109,10 +109,13 @@ def evaluate(
     if isinstance(policy, MultiRLModule):
         policy = functools.partial(greedy_actions, policy)
     result = Evaluation()
+    envs: dict[bool, tuple[ParallelEnvAdapter, Shield | None]] = {}  # one plain, one rendering
     for k in range(episodes):
         recording = record_episode == k
-        env = ParallelEnvAdapter(make_env(render_mode="rgb_array") if recording else make_env())
-        shield = Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
+        if recording not in envs:
+            env = ParallelEnvAdapter(make_env(render_mode="rgb_array") if recording else make_env())
+            envs[recording] = env, Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
+        env, shield = envs[recording]
         observations, infos = env.reset(seed=seed_base + k)
         score = EpisodeScore(spec, env.possible_agents)
         score.start(infos)
@@ -128,8 +131,9 @@ def evaluate(
             score.step(infos)
         if recording:
             result.frames.append(env.render())
-        env.close()
         result.episodes.append(score.summary())
+    for env, _ in envs.values():
+        env.close()
     return result
 
 

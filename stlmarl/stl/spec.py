@@ -23,6 +23,7 @@ arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Mapping
@@ -81,10 +82,15 @@ class Spec:
         """The safety formulas (``role: safety``): what the shield enforces."""
         return tuple(f for f in self.formulas if f.role == "safety")
 
-    @property
+    @functools.cached_property
     def signal_names(self) -> frozenset[str]:
         """The signals the formulas read."""
         return frozenset().union(*(f.formula.signals for f in self.formulas))
+
+    @functools.cached_property
+    def _nan_check(self) -> frozenset[str]:
+        """The signals any formula needs scanned for NaN on input."""
+        return frozenset().union(*(f.formula.nan_check for f in self.formulas))
 
     def __getitem__(self, name: str) -> SpecFormula:
         for f in self.formulas:
@@ -94,10 +100,7 @@ class Spec:
 
     def trace(self, signals: Mapping[str, ArrayLike] | Trace) -> Trace:
         """The last ``window`` steps of ``signals`` (arrays ``[..., steps]``), validated."""
-        if not isinstance(signals, Trace):
-            nan_check = frozenset().union(*(f.formula.nan_check for f in self.formulas))
-            signals = prepare_trace(signals, self.signal_names, nan_check)
-        trace = signals
+        trace = signals if isinstance(signals, Trace) else prepare_trace(signals, self.signal_names, self._nan_check)
         steps = trace.length
         if steps <= self.window:
             return trace
