@@ -72,14 +72,26 @@ class EpisodeScore:
         self._push(infos)
 
     def step(self, infos: Mapping[str, Mapping]) -> dict[str, float]:
-        """One env step: the STL reward of each agent in ``infos`` (the agents that took part)."""
-        present = self._push(infos)
-        reward, robustness = self.window.score()
+        """One env step: the STL reward of each agent in ``infos`` (the agents that took part).
+        The same as :meth:`push`, then :meth:`apply` of ``self.window.score()``."""
+        return self.apply(self.push(infos), *self.window.score())
+
+    def push(self, infos: Mapping[str, Mapping]) -> np.ndarray:
+        """The first half of :meth:`step`: record the step's infos (the window grows by one step).
+        Returns ``[n]`` bool, the agents present; score the window (alone, or batched with other
+        episodes' by :func:`stlmarl.stl.score_windows`) and :meth:`apply` the result before the
+        next push."""
+        return self._push(infos)
+
+    def apply(self, present: np.ndarray, reward: np.ndarray, robustness: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """The second half of :meth:`step`: count the window's score (``reward`` ``[n]``, each
+        formula's robustness ``[n]``) for the ``present`` agents; returns their rewards."""
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
         for name, rho in robustness.items():
             self.satisfied[name] += present & (rho >= 0)
-        return {agent: float(reward[self._index[agent]]) for agent in infos}
+        values = reward.tolist()
+        return {agent: values[i] for i, agent in enumerate(self.agents) if present[i]}
 
     def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
         """The shield's step: actions removed and fallbacks per agent."""

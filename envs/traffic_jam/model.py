@@ -1,12 +1,13 @@
 """The shield's model of Traffic-jam: highway-env's own controllers and kinematic bicycle step,
-vectorized over a batch of candidate joint actions.
+over a batch of candidate joint actions.
 
 For a discrete action, :class:`AgentVehicle` sets the controllers' targets; at every simulation
 frame highway-env's ``ControlledVehicle`` then computes steering (lateral position -> heading ->
 steering cascade) and acceleration (speed P-controller, bounded here), and ``Vehicle.step``
-integrates the bicycle model. :meth:`TrafficJamModel.predict` does exactly that with numpy for
-many scenes at once (``tests/envs/test_traffic_jam_model.py`` checks it against the simulator);
-collisions are not modelled: the shield's job is that there are none.
+integrates the bicycle model. :meth:`TrafficJamModel.predict` does exactly that for many scenes
+and candidate actions at once, in compiled loops (:mod:`.kernels`);
+``tests/envs/test_traffic_jam_model.py`` checks it against the simulator. Collisions are not
+modelled: the shield's job is that there are none.
 """
 
 from __future__ import annotations
@@ -14,19 +15,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from highway_env.vehicle.controller import ControlledVehicle
-from highway_env.vehicle.kinematics import Vehicle
 
-from . import scene
+from . import kernels, scene
 from .core import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED
-
-_KP_A, _KP_HEADING, _KP_LATERAL = ControlledVehicle.KP_A, ControlledVehicle.KP_HEADING, ControlledVehicle.KP_LATERAL
-_MAX_STEERING = ControlledVehicle.MAX_STEERING_ANGLE
-
-
-def _not_zero(x: np.ndarray, eps: float = 1e-2) -> np.ndarray:
-    """highway_env.utils.not_zero, elementwise."""
-    return np.where(np.abs(x) > eps, x, np.where(x >= 0, eps, -eps))
 
 
 class TrafficJamModel:
@@ -47,12 +38,25 @@ class TrafficJamModel:
         self.dt = 1.0 / config["simulation_frequency"]
         self.accel_limit, self.brake_limit = float(config["accel_limit"]), float(config["brake_limit"])
         self.max_speed = float(config["max_speed"])
-        self.control_low = np.array([-self.brake_limit, -_MAX_STEERING])
-        self.control_high = np.array([self.accel_limit, _MAX_STEERING])
+        self.control_low = np.array([-self.brake_limit, -kernels.MAX_STEERING])
+        self.control_high = np.array([self.accel_limit, kernels.MAX_STEERING])
         self.worst_action = BRAKE
         self.interacting_actions = np.zeros(self.n_actions, dtype=bool)
         self.interacting_actions[[LANE_LEFT, LANE_RIGHT]] = True
         self.reference_action = KEEP
+        self.params = kernels.Params(
+            frames=self.frames,
+            dt=self.dt,
+            brake_limit=self.brake_limit,
+            accel_limit=self.accel_limit,
+            max_speed=self.max_speed,
+            lanes_count=self.lanes_count,
+            stop_hold_speed=STOP_HOLD_SPEED,
+            lane_left=LANE_LEFT,
+            lane_right=LANE_RIGHT,
+            brake=BRAKE,
+            throttle_levels=self.throttle_levels,
+        )
 
     def signals(self, snap: scene.Snapshot, names=None) -> dict[str, np.ndarray]:
         return scene.stl_signals(snap, names)
@@ -69,58 +73,18 @@ class TrafficJamModel:
         n = self.n_agents
         return snap.active[..., :n] & ~snap.crashed[..., :n]
 
-    def _controls(self, y, heading, speed, target_speed, lane_y):
-        """One frame of highway-env's controllers: (acceleration, steering), elementwise.
-
-        The same arithmetic as ``ControlledVehicle.steering_control`` on a straight lane
-        (heading 0) and ``AgentVehicle.speed_control``, with ``np.clip`` spelled as
-        minimum/maximum (its Python overhead dominates on these small arrays).
-        """
-        speed_nz = np.maximum(speed, 1e-2) if (speed >= 0).all() else _not_zero(speed)
-        lateral_speed = -_KP_LATERAL * (y - lane_y)
-        heading_command = np.arcsin(np.minimum(np.maximum(lateral_speed / speed_nz, -1.0), 1.0))
-        heading_ref = np.minimum(np.maximum(heading_command, -np.pi / 4), np.pi / 4)
-        heading_rate = _KP_HEADING * (((heading_ref - heading) + np.pi) % (2 * np.pi) - np.pi)
-        slip = np.arcsin(np.minimum(np.maximum(Vehicle.LENGTH / 2 / speed_nz * heading_rate, -1.0), 1.0))
-        steering = np.minimum(np.maximum(np.arctan(2 * np.tan(slip)), -_MAX_STEERING), _MAX_STEERING)
-        accel = np.minimum(np.maximum(_KP_A * (target_speed - speed), -self.brake_limit), self.accel_limit)
-        full_stop = np.where(speed > 0.0, -self.brake_limit, 0.0)  # AgentVehicle: target 0 = full braking
-        return np.where(target_speed <= 0.0, full_stop, accel), steering
-
-    def _targets(self, snap: scene.Snapshot, actions: np.ndarray):
-        """AgentVehicle.apply, vectorized: the targets after ``actions`` ([P, N]) -> [..., P, V]
-        each (``...``: the snapshot's env-batch dims, see :meth:`stack`)."""
-        p, n = actions.shape
-        lead = snap.speed.shape[:-1]
-        v = snap.speed.shape[-1]
-        deciding = np.zeros((*lead, p, v), dtype=bool)
-        deciding[..., :n] = self.active_agents(snap)[..., None, :]
-        a = np.zeros((p, v), dtype=np.int64)
-        a[:, :n] = actions
-        target_lane, speed, target_speed = (
-            snap.target_lane[..., None, :],
-            snap.speed[..., None, :],
-            snap.target_speed[..., None, :],
-        )
-        step_lane = np.where(a == LANE_LEFT, -1, np.where(a == LANE_RIGHT, 1, 0))
-        lane = np.where(deciding, np.clip(target_lane + step_lane, 0, self.lanes_count - 1), target_lane)
-        throttle = np.where(a > BRAKE, a - BRAKE - 1, 0)
-        faster = np.clip(speed + self.throttle_levels[throttle], 0.0, self.max_speed)
-        new_speed = np.where(a == BRAKE, 0.0, np.where(a > BRAKE, faster, target_speed))
-        return deciding, np.where(deciding, new_speed, target_speed), lane
-
     def nominal_controls(self, snap: scene.Snapshot, actions: np.ndarray) -> np.ndarray:
         """[P, N, 2]: the (acceleration, steering) the controllers apply in the step's first frame."""
-        _, target_speed, target_lane = self._targets(snap, np.asarray(actions))
         n = self.n_agents
-        accel, steering = self._controls(
-            snap.position[:n, 1],
-            snap.heading[:n],
-            snap.speed[:n],
-            target_speed[:, :n],
-            target_lane[:, :n] * snap.lane_width,
+        return kernels.nominal_controls(
+            *(np.ascontiguousarray(a[:n]) for a in (snap.position[:, 1], snap.heading, snap.speed)),
+            np.ascontiguousarray(snap.target_lane[:n], dtype=np.int64),
+            np.ascontiguousarray(snap.target_speed[:n], dtype=np.float64),
+            np.ascontiguousarray(self.active_agents(snap)),
+            np.ascontiguousarray(actions, dtype=np.int64),
+            float(snap.lane_width),
+            self.params,
         )
-        return np.stack([accel, steering], axis=-1)
 
     def predict(
         self,
@@ -133,76 +97,42 @@ class TrafficJamModel:
 
         ``controls`` ([P, N, 2], NaN = none) replaces the controllers' output by a constant
         (acceleration, steering) for the whole step, as a CBF-QP correction does. Returns a
-        snapshot whose moving state is batched ``[P, V]`` (``[1 + P, V]`` with the current scene
-        as row 0 when ``include_current``). Only agents on the road move; obstacles stand.
+        snapshot whose moving state is batched ``[..., P, V]`` (``[..., 1 + P, V]`` with the
+        current scene as row 0 when ``include_current``; ``...``: the env axis of a stacked
+        snapshot, see :meth:`stack`). Only agents on the road move; obstacles stand. The loops
+        are compiled (:func:`.kernels.predict`).
         """
-        actions = np.asarray(actions)
-        p, n = actions.shape
-        lead = snap.speed.shape[:-1]  # env-batch dims of a stacked snapshot, or ()
-        deciding, target_speed, target_lane = self._targets(snap, actions)
-        deciding, target_speed, target_lane = deciding[..., :n], target_speed[..., :n], target_lane[..., :n]
-        moving = snap.active[..., None, :n]
-        x = np.broadcast_to(snap.position[..., None, :n, 0], (*lead, p, n))
-        y = np.broadcast_to(snap.position[..., None, :n, 1], (*lead, p, n))
-        heading = np.broadcast_to(snap.heading[..., None, :n], (*lead, p, n))
-        speed = np.broadcast_to(snap.speed[..., None, :n], (*lead, p, n))
-        crashed = snap.crashed[..., None, :n]
-        overridden = None
-        if controls is not None:
-            overridden = deciding & ~np.isnan(controls[..., 0])
-        lane_y = target_lane * snap.lane_width
-        half_length = Vehicle.LENGTH / 2
-        hold = moving & (target_speed <= 0)
-        any_hold, all_moving, any_crashed = bool(hold.any()), bool(moving.all()), bool(crashed.any())
-        for _ in range(self.frames):
-            accel, steering = self._controls(y, heading, speed, target_speed, lane_y)
-            if overridden is not None:
-                steering = np.where(overridden, controls[..., 1], steering)
-                accel = np.where(overridden, controls[..., 0], accel)
-            if any_crashed:  # Vehicle.clip_actions: a crashed vehicle brakes to a stop, straight
-                steering = np.where(crashed, 0.0, steering)
-                accel = np.where(crashed, -speed, accel)
-            if (speed > Vehicle.MAX_SPEED).any():
-                accel = np.where(speed > Vehicle.MAX_SPEED, np.minimum(accel, Vehicle.MAX_SPEED - speed), accel)
-            # Vehicle.step: the kinematic bicycle model
-            beta = np.arctan(0.5 * np.tan(steering))
-            step = speed * self.dt if all_moving else np.where(moving, speed * self.dt, 0.0)
-            direction = heading + beta
-            x = x + step * np.cos(direction)
-            y = y + step * np.sin(direction)
-            heading = heading + step * np.sin(beta) / half_length
-            speed = speed + accel * self.dt if all_moving else np.where(moving, speed + accel * self.dt, speed)
-            if any_hold:  # AgentVehicle.step: the stop hold
-                speed = np.where(hold & (speed < STOP_HOLD_SPEED), 0.0, speed)
+        actions = np.ascontiguousarray(actions, dtype=np.int64)
+        batched = snap.speed.ndim == 2  # a stacked snapshot [E, V]; else one scene [V]
+        if controls is None:
+            controls = np.full((*actions.shape, 2), np.nan)
 
-        lanes_y = np.arange(self.lanes_count) * snap.lane_width
-        lane = np.where(moving, np.argmin(np.abs(y[..., None] - lanes_y), axis=-1), snap.lane[..., None, :n])
-        rows = p + include_current
-        axis = len(lead)
-        agent_rows = (slice(None),) * axis + (slice(int(include_current), None), slice(None, n))
+        def scenes(values: np.ndarray, dtype=np.float64) -> np.ndarray:
+            values = np.ascontiguousarray(values, dtype=dtype)
+            return values if batched else values[None]
 
-        def same(current: np.ndarray) -> np.ndarray:
-            """[..., rows, V]: ``current`` in every row."""
-            return np.repeat(np.expand_dims(current, axis), rows, axis=axis)
-
-        def full(agent_part: np.ndarray, current: np.ndarray) -> np.ndarray:
-            """[..., rows, V]: the agents' predicted values, the other vehicles' as they are."""
-            out = same(current)
-            out[agent_rows] = agent_part
-            return out
-
-        return snap.replace(
-            position=full(np.stack([x, y], axis=-1), snap.position),
-            speed=full(speed, snap.speed),
-            heading=full(heading, snap.heading),
-            acceleration=full(np.where(moving, accel, 0.0), snap.acceleration),
-            lane=full(lane, snap.lane),
-            active=same(snap.active),
-            crashed=same(snap.crashed),
-            target_speed=full(target_speed, snap.target_speed),
-            target_lane=full(target_lane, snap.target_lane),
-            wait=snap.wait if not lead else np.expand_dims(snap.wait, axis),
+        predicted = kernels.predict(
+            scenes(snap.position),
+            scenes(snap.heading),
+            scenes(snap.speed),
+            scenes(snap.acceleration),
+            scenes(snap.lane, np.int64),
+            scenes(snap.target_lane, np.int64),
+            scenes(snap.target_speed),
+            scenes(snap.active, np.bool_),
+            scenes(snap.crashed, np.bool_),
+            scenes(self.active_agents(snap), np.bool_),
+            actions,
+            np.ascontiguousarray(controls, dtype=np.float64),
+            bool(include_current),
+            float(snap.lane_width),
+            self.params,
         )
+        names = ("position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed")
+        fields = dict(
+            zip((*names, "active", "crashed"), predicted if batched else (a[0] for a in predicted), strict=True)
+        )
+        return snap.replace(**fields, wait=snap.wait[:, None] if batched else snap.wait)
 
     #: the Snapshot fields that differ between the envs of one batch (stacked by :meth:`stack`)
     STACKED = (

@@ -13,9 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
+
 INF = np.inf
 LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
-_OFFSETS = np.array(list(LANE_OFFSETS.values()))[:, None, None]
+_OFFSETS = np.array(list(LANE_OFFSETS.values()), dtype=np.int64)
 _LEADER_SIGNALS = {f"{kind}_{lane}" for kind in ("dist", "speed") for lane in LANE_OFFSETS}
 #: the signals :func:`stl_signals` provides (those of envs/specs/traffic_jam.yaml)
 SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_dest", "dist_road", "wait")
@@ -68,21 +70,13 @@ class Snapshot:
         return dataclasses.replace(self, **changes)
 
 
-def half_extents(snap: Snapshot) -> np.ndarray:
-    """``[..., V, 2]``: half width along x and y of each vehicle's bounding box, heading included
-    (a rotated rectangle lies inside it, so box distances never overstate the real gap)."""
-    cos, sin = np.abs(np.cos(snap.heading)), np.abs(np.sin(snap.heading))
-    hx = snap.length / 2 * cos + snap.width / 2 * sin
-    hy = snap.length / 2 * sin + snap.width / 2 * cos
-    return np.stack([hx, hy], axis=-1)
-
-
 def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     """For every agent and each lane of :data:`LANE_OFFSETS` (own, left, right), the leading
     vehicle in that lane: among the active vehicles ahead of or beside the agent (not entirely
     behind: front edge beyond the agent's rear edge), the one that binds the safe-distance rule,
     i.e. with the least ``d - max(v_ego**2 - v**2, 0) / (2 brake_limit)`` where ``d`` is the distance
-    between the two vehicles' bounding boxes (:func:`half_extents`). Returned: that distance
+    between the two vehicles' bounding boxes (each vehicle's heading-rotated rectangle lies inside its
+    axis-aligned box, so box distances never overstate the real gap). Returned: that distance
     (+inf if none or no such lane) and its speed (0 if none). Usually that is the nearest one; a
     stopped car behind a moving one binds first, so the barrier does not jump when the moving
     one leaves the lane. Both ``[..., 3, N]``; batched snapshots (leading dims on the moving state) give
@@ -94,33 +88,34 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     that starts to move into a lane is a leader there at once, while still far away sideways,
     and the barrier shrinks continuously as it comes over, instead of jumping when its centre
     crosses the lane line.
+
+    A candidate whose distance is NaN (a scene that cannot be judged) makes both results NaN.
+    The loops are compiled (:func:`.kernels.leaders`).
     """
-    n, v = snap.n_agents, snap.speed.shape[-1]
-    offsets = _OFFSETS  # [3, 1, 1]
-    x = snap.position[..., 0]
-    half = half_extents(snap)  # [..., V, 2]
-    # not entirely behind the ego: j's front edge beyond the ego's rear edge (ahead or beside)
-    front_edge, rear_edge = x + half[..., 0], x - half[..., 0]
-    ahead = front_edge[..., None, None, :] - rear_edge[..., None, :n, None]  # [..., 1, N, V]
-    low, high = np.minimum(snap.lane, snap.target_lane), np.maximum(snap.lane, snap.target_lane)
-    ego_low = low[..., None, :n, None] + offsets  # [..., 3, N, 1]
-    ego_high = high[..., None, :n, None] + offsets
-    same_lane = (low[..., None, None, :] <= ego_high) & (high[..., None, None, :] >= ego_low)  # [..., 3, N, V]
-    not_self = np.arange(v) != np.arange(n)[:, None]  # [N, V]
-    candidate = same_lane & (ahead > 0) & (snap.active[..., None, None, :] & not_self)
-    d = np.abs(snap.position[..., None, :, :] - snap.position[..., :n, None, :])  # [..., N, V, 2]
-    d = d - half[..., None, :, :] - half[..., :n, None, :]
-    box = np.hypot(np.maximum(d[..., 0], 0.0), np.maximum(d[..., 1], 0.0))  # [..., N, V]
-    speed2 = snap.speed**2
-    braking_gap = np.maximum(speed2[..., :n, None] - speed2[..., None, :], 0.0) / (2 * snap.brake_limit)
-    margin = box - braking_gap  # [..., N, V]
-    ranked = np.where(candidate, margin[..., None, :, :], INF)  # [..., 3, N, V]
-    binding = np.argmin(ranked, axis=-1)  # [..., 3, N]
-    found = np.isfinite(np.minimum.reduce(ranked, axis=-1))
-    pick = np.arange(v) == binding[..., None]  # [..., 3, N, V]: one-hot of the binding leader
-    lead_box = np.minimum.reduce(np.where(pick, box[..., None, :, :], INF), axis=-1)
-    lead_speed = np.minimum.reduce(np.where(pick, snap.speed[..., None, None, :], INF), axis=-1)
-    return np.where(found, lead_box, INF), np.where(found, lead_speed, 0.0)
+    lead, v = snap.speed.shape[:-1], snap.speed.shape[-1]
+    shape = (*lead, v)
+
+    def flat(values: np.ndarray, dtype=np.float64, last: tuple[int, ...] = ()) -> np.ndarray:
+        """[B, V, *last]: contiguous, batch dims flattened (broadcast only where they differ)."""
+        if values.shape != (*shape, *last):
+            values = np.broadcast_to(values, (*shape, *last))
+        return np.ascontiguousarray(values, dtype=dtype).reshape(-1, v, *last)
+
+    dist, speed = kernels.leaders(
+        flat(snap.position, last=(2,)),
+        flat(snap.heading),
+        flat(snap.speed),
+        flat(snap.lane, np.int64),
+        flat(snap.target_lane, np.int64),
+        flat(snap.active, np.bool_),
+        np.ascontiguousarray(snap.length, dtype=np.float64),
+        np.ascontiguousarray(snap.width, dtype=np.float64),
+        snap.n_agents,
+        float(snap.brake_limit),
+        _OFFSETS,
+    )
+    out_shape = (*lead, len(LANE_OFFSETS), snap.n_agents)
+    return dist.reshape(out_shape), speed.reshape(out_shape)
 
 
 def stl_signals(snap: Snapshot, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:

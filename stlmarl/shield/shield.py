@@ -26,9 +26,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from stlmarl.stl import Spec, STLError, prepare_trace
+from stlmarl.stl import Spec, STLError
 
-from .barriers import Barrier, extract_barriers
+from . import kernels
+from .barriers import Barrier, barrier_function, extract_barriers
 from .qp import CbfQp
 
 TOLERANCE = 1e-9
@@ -126,6 +127,8 @@ class Shield:
         self.model = model
         self.barriers: tuple[Barrier, ...] = extract_barriers(spec)
         self._signal_names = sorted(frozenset().union(*(b.formula.signals for b in self.barriers)))
+        self._barrier_fn = barrier_function(self.barriers)
+        self._nan_inputs = sorted(frozenset().union(*(b.formula.nan_check for b in self.barriers)))
         gamma = spec.shield.get("gamma", 0.5) if gamma is None else gamma
         if not 0 < gamma <= 1:
             raise STLError(f"shield gamma must be in (0, 1], got {gamma!r}")
@@ -134,6 +137,7 @@ class Shield:
         self.band, self.fd_step = float(band), float(fd_step)
         self.qp_margin, self.qp_iterations = float(qp_margin), int(qp_iterations)
         self.qp = CbfQp(model.control_low, model.control_high, len(self.barriers))
+        self._interacting = np.ascontiguousarray(model.interacting_actions, dtype=np.bool_)
         self.last = ShieldStats()
         self.total = ShieldStats()
         #: [N, A, m] corrected controls of the last mask (NaN where the controllers drive)
@@ -146,19 +150,25 @@ class Shield:
         self.safety = np.zeros((model.n_agents, model.n_actions))
 
     def barrier_values(self, state: Any) -> np.ndarray:
-        """``[..., N, K]``: every barrier for every agent; ``-inf`` where a signal is NaN (a state
-        the shield cannot judge counts as the least safe)."""
-        signals = {k: np.asarray(v, dtype=np.float64) for k, v in self.model.signals(state, self._signal_names).items()}
-        unknown = None
-        if np.isnan(np.add.reduce([signals[k] for k in self._signal_names])).any():  # rare: find them
-            unknown = np.zeros(np.shape(signals[self._signal_names[0]]), dtype=bool)
-            for name in self._signal_names:
-                bad = np.isnan(signals[name])
-                unknown |= bad
-                signals[name] = np.where(bad, 0.0, signals[name])
-        trace = prepare_trace({k: signals[k][..., None] for k in self._signal_names}, self._signal_names)
-        h = np.stack([b.value(trace) for b in self.barriers], axis=-1)
-        if unknown is not None:
+        """``[..., N, K]``: every barrier for every agent; ``-inf`` where it is NaN (a NaN signal,
+        or arithmetic such as ``inf - inf``): a state the shield cannot judge counts as the least
+        safe."""
+        signals = self.model.signals(state, self._signal_names)
+        try:
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                values = self._barrier_fn(signals)
+        except KeyError as exc:
+            raise STLError(
+                f"the scenario model gives no signal {exc.args[0]!r} for the shield's barriers; "
+                f"it gives: {', '.join(sorted(signals))}"
+            ) from None
+        if len({np.shape(v) for v in values}) > 1:
+            values = np.broadcast_arrays(*values)
+        h = np.stack(values, axis=-1).astype(np.float64, copy=False)
+        unknown = np.isnan(h)
+        for name in self._nan_inputs:  # a NaN under ``**`` can vanish from the value: check it
+            unknown |= np.isnan(np.asarray(signals[name], dtype=np.float64))[..., None]
+        if unknown.any():
             h[unknown] = -np.inf
         return h
 
@@ -167,82 +177,60 @@ class Shield:
         ``h >= 0``; ``h`` itself where ``h < 0`` (outside the safe set an action may not make things
         worse; demanding a recovery, as the plain condition does, can ask the impossible of a car
         standing too close, and would starve it into fallbacks); 0 where ``h = +inf`` (nothing
-        near); +inf where ``h = -inf`` (a state that cannot be judged: nothing is certified)."""
-        finite = np.where(np.isfinite(h_now), h_now, 0.0)
-        bound = np.where(finite >= 0, (1.0 - self.gamma) * finite, finite)
-        return np.where(h_now == -np.inf, np.inf, np.where(np.isfinite(h_now), bound, 0.0))
+        near); +inf where ``h = -inf`` (a state that cannot be judged: nothing is certified).
+        Elementwise (:func:`.kernels.required_bound`; the mask computes it in its own loop)."""
+        return np.vectorize(kernels.required_bound, otypes=[np.float64])(h_now, self.gamma)
 
     def mask(self, state: Any) -> np.ndarray:
         """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
         model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
         active = np.asarray(model.active_agents(state), dtype=bool)
-        joint = np.asarray(model.candidate_actions(state)).reshape(n * n_actions, n)
+        joint = self._joint(state)
         h = self.barrier_values(model.predict(state, joint, include_current=True))
-        required, margins, safe, h_next, (stats,) = self._check(h[None], active[None])
-        required, margins, safe = required[0], margins[0], safe[0]
+        required, margins, safe, safety, min_barrier = kernels.check(h[None], active[None], *self._check_args)
+        (stats,) = self._stats(min_barrier)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
-            self._correct(state, joint, active, required, margins, safe, stats)
-        (mask,), (self.fell_back,), (self.safety,) = self._finish(safe[None], active[None], h_next, [stats])
-        self.margins = margins
+            self._correct(state, joint, active, required[0], margins[0], safe[0], stats)
+        (mask,), (self.fell_back,) = self._finish(safe, active[None], safety, [stats])
+        self.margins, self.safety = margins[0], safety[0]
         return mask
 
     def mask_batch(self, states: list[Any]) -> tuple[np.ndarray, np.ndarray]:
         """The masks of several envs of one configuration in one pass: ``bool [E, N, A]`` and the
         fallback flags ``bool [E, N]``. The model must stack states (``model.stack``); CBF-QP
         corrections are not made here (use :meth:`mask` per env for those). Much cheaper per env
-        than :meth:`mask` each: the work is numpy calls on small arrays, shared by the batch."""
-        model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
+        than :meth:`mask` each: the fixed cost of a pass is shared by the batch."""
+        model = self.model
         stacked = model.stack(list(states))
-        active = np.asarray(model.active_agents(stacked), dtype=bool)  # [E, N]
-        joint = np.asarray(model.candidate_actions(states[0])).reshape(n * n_actions, n)
-        h = self.barrier_values(model.predict(stacked, joint, include_current=True))  # [E, 1 + P, N, K]
-        _, _, safe, h_next, stats = self._check(h, active)
-        masks, fell_back, _ = self._finish(safe, active, h_next, stats)
-        return masks, fell_back
+        active = np.ascontiguousarray(model.active_agents(stacked), dtype=bool)  # [E, N]
+        h = self.barrier_values(model.predict(stacked, self._joint(states[0]), include_current=True))
+        _, _, safe, safety, min_barrier = kernels.check(h, active, *self._check_args)
+        return self._finish(safe, active, safety, self._stats(min_barrier))
 
-    def _check(self, h: np.ndarray, active: np.ndarray):
-        """The CBF check of every candidate of ``E`` envs: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 the
-        current scene), ``active`` ``[E, N]`` -> required ``[E, N, K]``, margins and safe
-        ``[E, N, A]``, each agent's own barriers after each of its actions ``[E, N, A, K]``, and
-        one :class:`ShieldStats` per env."""
-        e, n, n_actions = h.shape[0], self.model.n_agents, self.model.n_actions
-        h_now, h_all = h[:, 0], h[:, 1:].reshape(e, n, n_actions, n, -1)  # [E, N, K], [E, N, A, N, K]
-        stats = [ShieldStats(steps=1) for _ in range(e)]
-        for env, st in enumerate(stats):
-            if active[env].any():
-                st.min_barrier = float(np.min(h_now[env][active[env]]))
-        required = self.required(h_now)
-        h_next = h_all[:, np.arange(n), :, np.arange(n)].swapaxes(0, 1)  # [E, N, A, K]: i's own rows
-        margins = np.minimum.reduce(h_next - required[:, :, None, :], axis=-1)
-        margins = np.where(np.isnan(margins), -np.inf, margins)
-        safe = (margins >= -TOLERANCE) & self._harmless_to_others(h_all, required, active)
-        return required, margins, safe, h_next, stats
+    def _joint(self, state: Any) -> np.ndarray:
+        """[N*A, N]: the candidate joint actions, row ``i*A + a`` agent ``i`` doing ``a``."""
+        n = self.model.n_agents
+        return np.asarray(self.model.candidate_actions(state)).reshape(n * self.model.n_actions, n)
 
-    def _finish(self, safe: np.ndarray, active: np.ndarray, h_next: np.ndarray, stats: list[ShieldStats]):
-        """Masks ``[E, N, A]`` from the safe actions, a fallback where none is; stats counted."""
-        safety = np.minimum.reduce(h_next, axis=-1)  # [E, N, A]; never NaN: unknown states are -inf
-        mask = safe | ~active[..., None]
-        fell_back = active & ~mask.any(axis=-1)
-        for env, i in np.argwhere(fell_back):
-            mask[env, i, int(np.argmax(safety[env, i]))] = True
-            stats[env].fallbacks += 1
-        for env, st in enumerate(stats):
-            st.removed = int((~mask[env][active[env]]).sum())
+    @property
+    def _check_args(self) -> tuple:
+        return self._interacting, int(self.model.reference_action), self.gamma, TOLERANCE
+
+    @staticmethod
+    def _stats(min_barrier: np.ndarray) -> list[ShieldStats]:
+        return [ShieldStats(steps=1, min_barrier=float(m)) for m in min_barrier]
+
+    def _finish(self, safe: np.ndarray, active: np.ndarray, safety: np.ndarray, stats: list[ShieldStats]):
+        """Masks ``[E, N, A]`` and fallback flags ``[E, N]`` from the safe actions (a fallback
+        where none is, :func:`.kernels.finish`); ``stats`` counted and added to the totals."""
+        mask, fell_back, removed = kernels.finish(safe, np.ascontiguousarray(active), safety)
+        for st, fallbacks, count in zip(stats, fell_back.sum(axis=1).tolist(), removed.tolist(), strict=True):
+            st.fallbacks += fallbacks
+            st.removed = count
             self.total.add(st)
         self.last = stats[0] if len(stats) == 1 else _merged(stats)
-        return mask, fell_back, safety
-
-    def _harmless_to_others(self, h_all: np.ndarray, required: np.ndarray, active: np.ndarray) -> np.ndarray:
-        """[E, N, A] bool: interacting actions keep the other agents' barriers (see the module doc)."""
-        n = self.model.n_agents
-        interacting = np.asarray(self.model.interacting_actions, dtype=bool)
-        reference = h_all[:, :, self.model.reference_action][:, :, None]  # [E, N, 1, N, K]
-        floor = np.minimum(required[:, None, None], reference)
-        ok = np.logical_and.reduce((h_all >= floor - TOLERANCE) | np.isnan(floor), axis=-1)  # [E, N, A, N]
-        others = active[:, None, None, :] & ~np.eye(n, dtype=bool)[None, :, None, :]
-        ok = np.logical_and.reduce(ok | ~others, axis=-1)
-        return ok | ~interacting
+        return mask, fell_back
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
         """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place."""

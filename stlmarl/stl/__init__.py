@@ -19,7 +19,7 @@ Semantics and the partial-trace convention: :mod:`stlmarl.stl.semantics`.
 from .errors import STLError, STLSyntaxError
 from .formula import Formula, parse
 from .semantics import Trace, prepare_trace
-from .spec import SignalWindow, Spec, SpecFormula, load_spec
+from .spec import SignalWindow, Spec, SpecFormula, load_spec, score_windows
 
 __all__ = [
     "Formula",
@@ -32,4 +32,5 @@ __all__ = [
     "load_spec",
     "parse",
     "prepare_trace",
+    "score_windows",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -44,14 +45,27 @@ class Formula:
 
     def robustness(self, signals: Mapping[str, ArrayLike] | semantics.Trace, t: int = 0) -> np.ndarray:
         """Robustness at time step ``t`` (``0 <= t < T``): shape ``[...]``, float64."""
-        trace = signals.fresh() if isinstance(signals, semantics.Trace) else self.trace(signals)
+        trace = signals if isinstance(signals, semantics.Trace) else self.trace(signals)
         if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
             raise STLError(f"time index t must be an integer, got {t!r}")
         if not 0 <= t < trace.length:
             raise STLError(f"time index t={t} is outside the trace (T={trace.length})")
         with np.errstate(all="ignore"):
-            at = functools.partial(self._at_fn, t=int(t))
-            return np.require(semantics.in_chunks(at, trace, False), np.float64, ["W"])
+            return self.evaluate_at(trace, int(t))
+
+    def evaluate_at(self, trace: semantics.Trace, t: int) -> np.ndarray:
+        """:meth:`robustness` without its checks, for callers that evaluate many formulas on one
+        validated trace (:meth:`Spec.score`): ``trace`` from :meth:`trace`, ``0 <= t <
+        trace.length``, floating-point warnings silenced by the caller (``np.errstate``)."""
+        trace = trace.fresh()
+        if math.prod(trace.shape[:-1]) * trace.length <= semantics.CHUNK_SAMPLES:
+            value = self._at_fn(trace, t)
+        else:
+            value = semantics.in_chunks(functools.partial(self._at_fn, t=t), trace, False)
+        if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.flags.writeable:
+            return value
+        # fresh arrays, except read-only broadcasts of constants: copy those
+        return np.require(value, np.float64, ["W"])
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Formula) and other.node == self.node

@@ -29,8 +29,9 @@ over the ``b + 1`` offsets of the window. Nothing loops over samples or batch en
 
 from __future__ import annotations
 
+import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -119,7 +120,7 @@ def in_chunks(fn: Callable[[Trace], np.ndarray], trace: Trace, keep_time: bool) 
     from the whole trace, so that its message gives the index in the caller's arrays.
     """
     n = trace.length
-    batch = int(np.prod(trace.shape[:-1], dtype=np.int64))
+    batch = math.prod(trace.shape[:-1])
     rows = max(1, CHUNK_SAMPLES // n)
     if batch <= rows:
         return fn(trace)
@@ -252,6 +253,34 @@ def _predicate_fn(node: s.Predicate) -> FormulaFn:
         return value
 
     return predicate
+
+
+def compile_predicate_values(
+    predicates: Sequence[s.Predicate],
+) -> Callable[[Mapping[str, np.ndarray]], list[np.ndarray]]:
+    """One function computing every predicate's robustness (``lhs - rhs`` or ``rhs - lhs``)
+    elementwise from plain signal arrays of any shape: no time axis, no trace validation, and
+    NaN is *not* checked (it stays NaN). For callers that evaluate predicates many times a
+    second on their own data and decide themselves what NaN means (the shield's barriers).
+    Sub-expressions the predicates share (``speed ** 2``) are computed once per call."""
+    if not predicates:
+        return lambda signals: []
+    conjunction = predicates[0]
+    for predicate in predicates[1:]:
+        conjunction = s.And(conjunction, predicate)
+    with _sharing(conjunction):
+        sides = [
+            (compile_expr(p.lhs), compile_expr(p.rhs))
+            if p.op in (">=", ">")
+            else (compile_expr(p.rhs), compile_expr(p.lhs))
+            for p in predicates
+        ]
+
+    def values(signals: Mapping[str, np.ndarray]) -> list[np.ndarray]:
+        trace = Trace(signals, ())
+        return [np.subtract(high(trace), low(trace)) for high, low in sides]
+
+    return values
 
 
 @contextmanager

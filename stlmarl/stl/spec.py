@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -121,11 +121,12 @@ class Spec:
         trace = self.trace(signals)
         total = np.full(trace.shape[:-1], self.bias, dtype=np.float64)
         robustness = {}
-        for f in self.formulas:
-            rho = robustness[f.name] = f.formula.robustness(trace, 0)
-            if f.clip != math.inf:
-                rho = np.clip(rho, -f.clip, f.clip)
-            total += f.weight * rho
+        with np.errstate(all="ignore"):
+            for f in self.formulas:
+                rho = robustness[f.name] = f.formula.evaluate_at(trace, 0)
+                if f.clip != math.inf:
+                    rho = np.minimum(np.maximum(rho, -f.clip), f.clip)
+                total += f.weight * rho
         return total, robustness
 
     def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
@@ -170,10 +171,8 @@ class SignalWindow:
             self._end = window - 1
         column = self._end
         for name in self._names:
-            try:
-                self._buffers[name][..., column] = np.broadcast_to(
-                    np.asarray(step[name], dtype=np.float64), self.batch_shape
-                )
+            try:  # assignment broadcasts the value to the batch shape
+                self._buffers[name][..., column] = np.asarray(step[name], dtype=np.float64)
             except (TypeError, ValueError):
                 raise STLError(
                     f"signal {name!r} has shape {list(np.shape(step[name]))}, the window holds "
@@ -184,17 +183,21 @@ class SignalWindow:
 
     def signals(self) -> dict[str, np.ndarray]:
         """The kept steps, oldest first: name -> ``[*batch_shape, len(self)]`` (a copy)."""
+        return {n: b.copy() for n, b in self._views().items()}
+
+    def _views(self) -> dict[str, np.ndarray]:
+        """:meth:`signals` as views into the ring (valid until the next push)."""
         if self.count == 0:
             raise STLError("the signal window is empty: push a step first")
         start = self._end - len(self)
-        return {n: b[..., start : self._end].copy() for n, b in self._buffers.items()}
+        return {n: b[..., start : self._end] for n, b in self._buffers.items()}
 
     def reward(self) -> np.ndarray:
-        return self.spec.reward(self.signals())
+        return self.spec.reward(self._views())
 
     def score(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """:meth:`Spec.score` of the kept steps: the reward and each formula's robustness."""
-        return self.spec.score(self.signals())
+        return self.spec.score(self._views())
 
     def __deepcopy__(self, memo: dict) -> SignalWindow:
         """A copy of the buffers that shares the (immutable) spec."""
@@ -205,7 +208,31 @@ class SignalWindow:
         return twin
 
     def robustness(self) -> dict[str, np.ndarray]:
-        return self.spec.robustness(self.signals())
+        return self.spec.robustness(self._views())
+
+
+def score_windows(windows: Sequence[SignalWindow]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """:meth:`SignalWindow.score` of several windows of one spec, in as few evaluations as
+    possible: windows that keep the same number of steps and batch shape are stacked along a new
+    leading axis and scored together (the cost of an evaluation is mostly per numpy call, not
+    per number, so one evaluation of 8 windows costs little more than one of 1). Results come in
+    the order of ``windows``."""
+    results: list = [None] * len(windows)
+    groups: dict[tuple, list[int]] = {}
+    for index, window in enumerate(windows):
+        if window.spec is not windows[0].spec:
+            raise STLError("score_windows needs windows of one spec")
+        groups.setdefault((len(window), window.batch_shape), []).append(index)
+    for members in groups.values():
+        if len(members) == 1:
+            results[members[0]] = windows[members[0]].score()
+            continue
+        views = [windows[i]._views() for i in members]
+        stacked = {name: np.stack([v[name] for v in views]) for name in views[0]}
+        reward, robustness = windows[members[0]].spec.score(stacked)
+        for k, index in enumerate(members):
+            results[index] = (reward[k], {name: rho[k] for name, rho in robustness.items()})
+    return results
 
 
 # ----------------------------------------------------------------------------- loading

@@ -93,8 +93,7 @@ def window_at(x: np.ndarray, interval: s.Interval, kind: str, t: int) -> np.ndar
     stop = n if interval.hi is None else min(t + interval.hi, n - 1) + 1
     if start >= stop:
         return np.full(x.shape[:-1], _fill(kind))
-    part = x[..., start:stop]
-    return part.min(axis=-1) if kind == "min" else part.max(axis=-1)
+    return (np.minimum if kind == "min" else np.maximum).reduce(x[..., start:stop], axis=-1)
 
 
 def until_unbounded(phi: np.ndarray, psi: np.ndarray) -> np.ndarray:

@@ -52,6 +52,26 @@ def test_rewards_and_stl_return(ray_session, reward):
     assert isinstance(episode.custom_data[SCORE_KEY], EpisodeScore)
 
 
+def test_rewards_of_several_envs_scored_together_are_each_episodes_own(ray_session):
+    """Rewards are scored in one batch per vector step: with 3 sub-envs whose episodes are at
+    different steps, every step of every chunk (the last before a chunk is cut included) still
+    carries its own episode's STL reward."""
+    runner = MultiAgentEnvRunner(config=small_config(shield=True, reward="stl", envs_per_runner=3))
+    spec = load_spec(SCENARIO.spec_path)
+    checked = 0
+    chunks = runner.sample(num_timesteps=150) + runner.sample(num_episodes=4)  # ends and cuts
+    runner.stop()
+    for episode in chunks:
+        if episode.env_t_started != 0:
+            continue  # a continuation: its window began in an earlier chunk
+        expected = offline_rewards(episode, spec)
+        for agent, agent_episode in episode.agent_episodes.items():
+            got = np.asarray(agent_episode.get_rewards())
+            np.testing.assert_allclose(got, expected[agent][: len(got)], rtol=1e-9)
+            checked += len(got)
+    assert checked > 300
+
+
 def test_bad_reward_mode_is_refused():
     with pytest.raises(ValueError, match="reward mode"):
         stl_callbacks(SCENARIO.spec_path, reward="hand")

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.specs import SPEC_DIR, spec_path
-from stlmarl.stl import STLError, STLSyntaxError, load_spec
+from stlmarl.stl import STLError, STLSyntaxError, load_spec, score_windows
 
 SPEC_FILES = sorted(SPEC_DIR.glob("*.yaml"))
 
@@ -95,6 +95,35 @@ def test_incremental_window_equals_the_full_trajectory(steps, seed):
         expected = spec.reward({k: v[:, : t + 1] for k, v in traj.items()})
         np.testing.assert_allclose(window.reward(), expected, rtol=0, atol=1e-12)
     assert len(window) == min(steps, spec.window)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(1, 8), min_size=1, max_size=7), st.integers(0, 2**31 - 1))
+def test_windows_scored_together_equal_each_scored_alone(lengths, seed):
+    """score_windows stacks windows of one length and scores them at once: same numbers as
+    each window's own score, in the input order (lengths past the window size coincide)."""
+    spec = load_spec(TOY)
+    rng = np.random.default_rng(seed)
+    windows = []
+    for steps in lengths:
+        window = spec.window_buffer((2,))
+        for _ in range(steps):
+            window.push({"x": rng.normal(size=2), "y": rng.normal(size=2)})
+        windows.append(window)
+    for window, (reward, robustness) in zip(windows, score_windows(windows), strict=True):
+        expected_reward, expected_robustness = window.score()
+        np.testing.assert_array_equal(reward, expected_reward)
+        assert robustness.keys() == expected_robustness.keys()
+        for name, rho in robustness.items():
+            np.testing.assert_array_equal(rho, expected_robustness[name])
+
+
+def test_score_windows_refuses_windows_of_different_specs():
+    first, other = load_spec(TOY).window_buffer(), load_spec(TOY).window_buffer()
+    for window in (first, other):
+        window.push({"x": 1.0, "y": 0.0})
+    with pytest.raises(STLError, match="one spec"):
+        score_windows([first, other])
 
 
 def test_window_errors():

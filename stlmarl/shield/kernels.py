@@ -1,0 +1,98 @@
+"""The shield's CBF check as compiled loops (numba).
+
+The check is a few hundred comparisons on small arrays; as numpy it was some sixty calls whose
+overhead cost ten times the arithmetic (``bench/shield_overhead.py``). The rules are the ones
+:class:`stlmarl.shield.Shield` documents; ``tests/shield`` checks them on hand-built scenes.
+
+Shapes: ``E`` envs, ``N`` agents, ``A`` actions, ``K`` barriers. ``h`` is ``[E, 1 + N*A, N, K]``:
+row 0 the barriers now, row ``1 + i*A + a`` the barriers after agent ``i`` takes action ``a``
+(the others their worst admissible actions). Barrier values are never NaN (the shield maps NaN
+to ``-inf`` before).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def required_bound(h_now: float, gamma: float) -> float:
+    """The least admissible next value of a barrier that is ``h_now`` now (see
+    :meth:`stlmarl.shield.Shield.required`)."""
+    if h_now == np.inf:
+        return 0.0
+    if not h_now > -np.inf:  # -inf: a state that cannot be judged
+        return np.inf
+    return (1.0 - gamma) * h_now if h_now >= 0 else h_now
+
+
+@njit(cache=True)
+def check(h, active, interacting, reference_action, gamma, tolerance):
+    """The CBF check of every candidate.
+
+    Returns ``required`` ``[E, N, K]``; ``margins`` ``[E, N, A]`` (the least ``h' - required``
+    of the agent's own barriers, ``-inf`` if NaN); ``safe`` ``[E, N, A]`` (margin >= -tolerance
+    and, for an interacting action, every other active agent ``j``'s barriers at or above
+    ``min(required_j, h_j after i's reference action)``); ``safety`` ``[E, N, A]`` (the least own
+    barrier after the action: the fallback's ranking); ``min_barrier`` ``[E]`` (the least barrier
+    of an active agent now, +inf if none).
+    """
+    e, _, n, k = h.shape
+    a = interacting.size
+    required = np.empty((e, n, k))
+    margins, safety = np.empty((e, n, a)), np.empty((e, n, a))
+    safe = np.zeros((e, n, a), dtype=np.bool_)
+    min_barrier = np.full(e, np.inf)
+    for env in range(e):
+        for i in range(n):
+            for b in range(k):
+                required[env, i, b] = required_bound(h[env, 0, i, b], gamma)
+                if active[env, i]:
+                    min_barrier[env] = min(min_barrier[env], h[env, 0, i, b])
+        for i in range(n):
+            for action in range(a):
+                row = 1 + i * a + action
+                margin, least = np.inf, np.inf
+                for b in range(k):
+                    least = min(least, h[env, row, i, b])
+                    gap = h[env, row, i, b] - required[env, i, b]
+                    margin = -np.inf if np.isnan(gap) else min(margin, gap)  # -inf stays
+                margins[env, i, action], safety[env, i, action] = margin, least
+                ok = margin >= -tolerance
+                if ok and interacting[action]:
+                    reference = 1 + i * a + reference_action
+                    for j in range(n):
+                        if j == i or not active[env, j]:
+                            continue
+                        for b in range(k):
+                            floor = min(required[env, j, b], h[env, reference, j, b])
+                            if not (h[env, row, j, b] >= floor - tolerance or np.isnan(floor)):
+                                ok = False
+                safe[env, i, action] = ok
+    return required, margins, safe, safety, min_barrier
+
+
+@njit(cache=True)
+def finish(safe, active, safety):
+    """Masks ``[E, N, A]`` from the safe actions: inactive agents may do anything; an active
+    agent with no safe action gets its safest one (largest ``safety``, the first on ties).
+    Returns the masks, ``fell_back`` ``[E, N]`` and the actions removed per env ``[E]``."""
+    e, n, a = safe.shape
+    mask = safe.copy()
+    fell_back = np.zeros((e, n), dtype=np.bool_)
+    removed = np.zeros(e, dtype=np.int64)
+    for env in range(e):
+        for i in range(n):
+            if not active[env, i]:
+                mask[env, i, :] = True
+                continue
+            allowed = 0
+            for action in range(a):
+                allowed += mask[env, i, action]
+            if allowed == 0:
+                mask[env, i, np.argmax(safety[env, i])] = True
+                fell_back[env, i] = True
+                allowed = 1
+            removed[env] += a - allowed
+    return mask, fell_back, removed
