@@ -233,36 +233,51 @@ class Shield:
         return mask, fell_back
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
-        """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place."""
+        """CBF-QP for the actions that fail by at most ``band``; updates ``safe`` in place.
+
+        Each such action gets up to ``qp_iterations`` QPs, each linearized where the last
+        correction landed, until its corrected control passes the exact check. The candidates'
+        finite-difference probes are predicted together, one model call per iteration."""
         n_actions = self.model.n_actions
         rows = np.argwhere(active[:, None] & ~safe & (margins >= -self.band))
         if not len(rows):
             return
-        flat = rows[:, 0] * n_actions + rows[:, 1]
-        nominal = self.model.nominal_controls(state, joint[flat])  # [R, N, m]
-        for (i, a), actions, u_all in zip(rows, joint[flat], nominal, strict=True):
-            u = u_all[i]
-            probes = self._barriers_with_control(state, actions, i, self._probes(u))  # [1 + m, K]
-            for _ in range(self.qp_iterations):  # re-linearize where the last correction landed
+        agents, actions = rows[:, 0], joint[rows[:, 0] * n_actions + rows[:, 1]]  # [R], [R, N]
+        u = self.model.nominal_controls(state, actions)[np.arange(len(rows)), agents]  # [R, m]
+        probes = self._barriers_with_controls(state, actions, agents, u)  # [R, 1 + m, K]
+        live = np.ones(len(rows), dtype=bool)  # still being corrected
+        for _ in range(self.qp_iterations):
+            for r in np.flatnonzero(live):
                 stats.qp_solves += 1
-                u = self._qp_solve(u, probes, required[i])
-                if u is None:
-                    break
-                probes = self._barriers_with_control(state, actions, i, self._probes(u))
-                if np.all(probes[0] >= required[i] - TOLERANCE):  # the exact check of u itself
+                solution = self._qp_solve(u[r], probes[r], required[agents[r]])
+                if solution is None:
+                    live[r] = False
+                else:
+                    u[r] = solution
+            if not live.any():
+                break
+            probes[live] = self._barriers_with_controls(state, actions[live], agents[live], u[live])
+            for r in np.flatnonzero(live):
+                (i, a), h = rows[r], probes[r, 0]
+                if np.all(h >= required[i] - TOLERANCE):  # the exact check of u itself
                     safe[i, a] = True
-                    margins[i, a] = float(np.min(probes[0] - required[i]))
-                    self.corrections[i, a] = u
+                    margins[i, a] = float(np.min(h - required[i]))
+                    self.corrections[i, a] = u[r]
                     stats.corrected += 1
-                    break
-            else:
-                u = None
-            if u is None:
-                stats.qp_infeasible += 1
+                    live[r] = False
+        stats.qp_infeasible += int(np.count_nonzero(~safe[rows[:, 0], rows[:, 1]]))
 
-    def _probes(self, u: np.ndarray) -> np.ndarray:
-        """[1 + m, m]: ``u``, then ``u`` with one control moved by the finite-difference step."""
-        return np.vstack([u, u + self.fd_step * np.eye(len(u))])
+    def _barriers_with_controls(self, state, actions: np.ndarray, agents: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``[R, 1 + m, K]``: agent ``agents[r]``'s barriers after one step of joint action
+        ``actions[r]`` with its control fixed to ``u[r]``, then to ``u[r]`` with one control
+        moved by the finite-difference step (the probes of the QP's linearization)."""
+        r, m, n = len(u), u.shape[1], self.model.n_agents
+        controls = u[:, None, :] + np.vstack([np.zeros(m), self.fd_step * np.eye(m)])  # [R, 1 + m, m]
+        overrides = np.full((r, 1 + m, n, m), np.nan)
+        overrides[np.arange(r), :, agents] = controls
+        predicted = self.model.predict(state, np.repeat(actions, 1 + m, axis=0), overrides.reshape(-1, n, m))
+        h = self.barrier_values(predicted).reshape(r, 1 + m, n, -1)
+        return h[np.arange(r), :, agents]
 
     def _qp_solve(self, u: np.ndarray, probes: np.ndarray, required: np.ndarray):
         """One CBF-QP around control ``u`` from the barriers at the probes (``h[0]`` at ``u``)."""
@@ -275,11 +290,3 @@ class Shield:
         grad = np.where(free[:, None], 0.0, grad)
         bound = np.where(free, 0.0, required + self.qp_margin)  # aim a little inside: h is not linear
         return self.qp.solve(u, h0, grad, bound)
-
-    def _barriers_with_control(self, state, actions: np.ndarray, agent: int, controls: np.ndarray) -> np.ndarray:
-        """Agent ``agent``'s barriers after one step with each control row of ``controls``."""
-        p, n = len(controls), self.model.n_agents
-        overrides = np.full((p, n, len(self.model.control_low)), np.nan)
-        overrides[:, agent] = controls
-        predicted = self.model.predict(state, np.tile(actions, (p, 1)), overrides)
-        return self.barrier_values(predicted)[:, agent]
