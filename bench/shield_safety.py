@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 from envs import traffic_jam
-from envs.traffic_jam.core import BRAKE, KEEP, LANE_RIGHT
+from envs.traffic_jam.config import BRAKE, KEEP, LANE_RIGHT
 
 
 def choose(policy: str, env, agent: str, obs, rng) -> int:

@@ -12,6 +12,12 @@ import numbers
 from collections.abc import Mapping
 from typing import Any
 
+#: the discrete actions below the throttle levels (``4 + k`` is ``throttle_levels[k]``)
+KEEP, LANE_LEFT, LANE_RIGHT, BRAKE = 0, 1, 2, 3
+STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still (no reversing)
+#: how a scene is stepped: compiled kernels over arrays, or highway-env's own Road and Vehicles
+BACKENDS = ("compiled", "highway")
+
 
 class ConfigError(ValueError):
     """A bad Traffic-jam configuration; the message names the key."""
@@ -19,6 +25,10 @@ class ConfigError(ValueError):
 
 #: our keys, with their defaults (highway-env's own rendering/simulation keys are also accepted)
 DEFAULTS: dict[str, Any] = {
+    # simulator: "compiled" steps the scene with envs/traffic_jam/engine.py (highway-env's dynamics,
+    # controllers and collisions as compiled loops; highway-env draws it); "highway" with
+    # highway-env's Road and Vehicle objects (the reference the compiled twin is tested against)
+    "backend": "compiled",
     # scenario
     "n_agents": 3,  # controlled vehicles (the paper: 3; Expansion: 6)
     "lanes_count": 4,
@@ -62,6 +72,11 @@ EXPANSION = {"n_agents": 6, "start_rows": 3}
 _REWARD_TERMS = ("speed", "collision", "destination")
 
 
+def road_length(config: Mapping[str, Any]) -> float:
+    """[m] the road's length: it ends ``road_margin`` beyond the destinations."""
+    return float(config["blockage_position"] + config["destination_offset"] + config["road_margin"])
+
+
 def _fail(key: str, message: str) -> ConfigError:
     return ConfigError(f"traffic_jam config {key!r}: {message}")
 
@@ -90,6 +105,8 @@ def validate(config: Mapping[str, Any], allowed: set[str]) -> dict[str, Any]:
     if unknown:
         raise ConfigError(f"traffic_jam config: unknown key(s) {unknown}; known keys: {sorted(allowed)}")
     out = dict(config)
+    if config["backend"] not in BACKENDS:
+        raise _fail("backend", f"must be one of {list(BACKENDS)}, got {config['backend']!r}")
     lanes = _integer(config, "lanes_count", 2)
     n_agents = _integer(config, "n_agents", 1)
     rows = _integer(config, "start_rows", 1)

@@ -35,12 +35,9 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.objects import Obstacle
 
-from . import scene
-from .config import DEFAULTS, validate
-
-KEEP, LANE_LEFT, LANE_RIGHT, BRAKE = 0, 1, 2, 3
-STOP_HOLD_SPEED = 0.1  # [m/s]: a vehicle braking to a stop below this stands still (no reversing)
-
+from . import kernels, scene
+from .config import BRAKE, DEFAULTS, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED, road_length, validate
+from .engine import CompiledScene
 
 AGENT_COLOR, CRASHED_COLOR = (50, 120, 255), (255, 140, 0)
 
@@ -169,6 +166,9 @@ class TrafficJamEnv(AbstractEnv):
         #: agent index -> (acceleration, steering) replacing its controllers for the next step only
         self.control_overrides: dict[int, tuple[float, float]] = {}
         self._snapshot: scene.Snapshot | None = None
+        self._derived: dict = {}
+        #: the compiled backend's scene (None with ``backend="highway"``)
+        self.engine: CompiledScene | None = None
         super().__init__(config, render_mode)
 
     def configure(self, config: dict | None) -> None:
@@ -190,7 +190,7 @@ class TrafficJamEnv(AbstractEnv):
         cfg = self.config
         self.p_road = np.array([cfg["blockage_position"], cfg["open_lane"] * StraightLane.DEFAULT_WIDTH])
         self.destinations = np.tile(self.p_road + np.array([cfg["destination_offset"], 0.0]), (self.n_agents, 1))
-        self.road_end = cfg["blockage_position"] + cfg["destination_offset"] + cfg["road_margin"]
+        self.road_end = road_length(cfg)
         self._make_road()
         self._make_vehicles()
         n = self.n_agents
@@ -203,6 +203,9 @@ class TrafficJamEnv(AbstractEnv):
         self.newly_done = np.zeros(n, dtype=bool)
         self.collision = False
         self._snapshot = None
+        self.engine = None
+        if cfg["backend"] == "compiled":
+            self.engine = CompiledScene(self.controlled_vehicles, self.road.objects, cfg, StraightLane.DEFAULT_WIDTH)
 
     def _make_road(self) -> None:
         cfg = self.config
@@ -233,38 +236,74 @@ class TrafficJamEnv(AbstractEnv):
 
     # ------------------------------------------------------------------ dynamics and bookkeeping
     def _simulate(self, action=None) -> None:
-        super()._simulate(action)
+        if self.engine is None:
+            super()._simulate(action)
+        else:  # what AbstractEnv._simulate does, on arrays
+            deciding = ~self.done & ~self.engine.crashed[: self.n_agents]
+            self.engine.step(action, self.control_overrides, deciding)
+            self.steps += self.engine.params.frames
+            self.enable_auto_render = False
         self.control_overrides = {}
         self.step_count += 1
         self._snapshot = None
         self._update_agents()
 
     def _update_agents(self) -> None:
-        """Crashes, arrivals, the wait counter; arrived agents leave the road."""
-        was_done = self.done.copy()
-        crashed = np.array([v.crashed for v in self.controlled_vehicles])
-        self.newly_crashed = crashed & ~self.crashed & ~was_done
-        self.crashed |= self.newly_crashed
+        """Crashes, arrivals, the wait counter (:func:`.kernels.update_agents`); arrived agents
+        leave the road."""
+        n, snap, cfg = self.n_agents, self.snapshot(), self.config
+        self.newly_crashed, self.newly_done, leaving = kernels.update_agents(
+            snap.position, snap.speed, snap.crashed, snap.active, self.destinations, self.p_road,
+            self.done, self.crashed, self.arrived, self.wait, cfg["arrival_radius"], self.road_end,
+            cfg["wait_zone"], cfg["wait_speed"],
+        )  # fmt: skip
         self.collision = self.collision or bool(self.newly_crashed.any())
-        snap = self.snapshot()
-        dist_dest = scene.stl_signals(snap, ["dist_dest"])["dist_dest"]
-        arrived = ~was_done & ~self.crashed & (dist_dest <= self.config["arrival_radius"])
-        left_road = ~was_done & ~self.crashed & (snap.position[: self.n_agents, 0] > self.road_end)
-        self.arrived |= arrived
-        self.done = was_done | self.crashed | arrived | left_road
-        self.newly_done = self.done & ~was_done
-        self.wait += scene.waiting(snap, self.config["wait_zone"], self.config["wait_speed"]) & ~self.done
-        for i in np.flatnonzero(arrived | left_road):
-            self.road.vehicles.remove(self.controlled_vehicles[i])
+        for i in np.flatnonzero(leaving):
+            if self.engine is None:
+                self.road.vehicles.remove(self.controlled_vehicles[i])
+            else:
+                self.engine.on_road[i] = False
+        active = snap.active.copy()
+        active[:n] &= ~leaving
+        self._snapshot, self._derived = snap.replace(active=active, wait=self.wait.copy()), {}
+
+    def place_agent(self, i: int, x: float, lane: int, speed: float, *, target_speed: float | None = None) -> None:
+        """Put agent ``i`` at ``x`` [m] on the centre line of ``lane``, along the road, at
+        ``speed`` [m/s] with the controllers' targets that lane and ``target_speed`` (default:
+        ``speed``). For building test and scripted scenes between steps; both backends."""
+        vehicle = self.controlled_vehicles[i]
+        road_lane = self.road.network.get_lane(("0", "1", lane))
+        vehicle.position = road_lane.position(x, 0.0)
+        vehicle.heading = road_lane.heading_at(x)
+        vehicle.speed = speed
+        vehicle.target_speed = speed if target_speed is None else target_speed
+        vehicle.target_lane_index = ("0", "1", lane)
+        vehicle.on_state_update()
+        if self.engine is not None:
+            self.engine.load(i, vehicle)
         self._snapshot = None
 
     def snapshot(self) -> scene.Snapshot:
         """The scene now, as numpy arrays (cached until the next step)."""
         if self._snapshot is None:
             self._snapshot = self._take_snapshot()
+            self._derived = {}
         return self._snapshot
 
+    def _of_snapshot(self, name: str, compute):
+        """A value derived from the current snapshot, computed once per snapshot."""
+        snap = self.snapshot()
+        if name not in self._derived:
+            self._derived[name] = compute(snap)
+        return self._derived[name]
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Every STL signal of the scene now, ``[N]`` each (:func:`scene.stl_signals`)."""
+        return self._of_snapshot("signals", scene.stl_signals)
+
     def _take_snapshot(self) -> scene.Snapshot:
+        if self.engine is not None:
+            return self._snapshot_of_arrays(self.engine)
         agents, obstacles = self.controlled_vehicles, self.road.objects
         everything = [*agents, *obstacles]
         on_road = set(map(id, self.road.vehicles))
@@ -291,12 +330,38 @@ class TrafficJamEnv(AbstractEnv):
             brake_limit=self.config["brake_limit"],
         )
 
+    def _snapshot_of_arrays(self, engine: CompiledScene) -> scene.Snapshot:
+        n = self.n_agents
+        is_agent = np.arange(engine.speed.size) < n
+        return scene.Snapshot(
+            position=engine.position.copy(),
+            speed=engine.speed.copy(),
+            heading=engine.heading.copy(),
+            acceleration=np.where(is_agent, engine.acceleration, 0.0),
+            lane=engine.lane.copy(),
+            length=engine.length,
+            width=engine.width,
+            is_agent=is_agent,
+            active=engine.on_road.copy(),
+            crashed=engine.crashed.copy(),
+            target_speed=engine.target_speed.copy(),
+            target_lane=engine.target_lane.copy(),
+            destination=self.destinations,
+            wait=self.wait.copy(),
+            p_road=self.p_road,
+            lanes_count=self.config["lanes_count"],
+            lane_width=StraightLane.DEFAULT_WIDTH,
+            step=self.step_count,
+            duration=self.config["duration"],
+            brake_limit=self.config["brake_limit"],
+        )
+
     # ------------------------------------------------------------------ rewards, ends, info
     def _rewards(self, action=None) -> dict[str, np.ndarray]:
         """The paper's baseline reward terms per agent (before weighting), [N] each."""
         snap = self.snapshot()
         n = self.n_agents
-        dist = scene.stl_signals(snap, ["dist_dest"])["dist_dest"]  # |p - p_dest|
+        dist = self.signals()["dist_dest"]  # |p - p_dest|
         return {
             "speed": np.abs(snap.speed[:n]) / self.config["max_speed"],
             "collision": -self.newly_crashed.astype(np.float64),  # -I_col: 1 on the step of the crash
@@ -305,6 +370,9 @@ class TrafficJamEnv(AbstractEnv):
 
     def agent_rewards(self) -> np.ndarray:
         """[N]: w1 |v|/v_max + w2 (-I_col) + w3 (-|p - p_dest| + c); 0 for agents done before."""
+        return self._of_snapshot("rewards", self._weighted_rewards).copy()
+
+    def _weighted_rewards(self, snap: scene.Snapshot) -> np.ndarray:
         weights = self.config["reward_weights"]
         total = sum(weights[name] * term for name, term in self._rewards().items())
         live = ~self.done | self.newly_done
@@ -320,7 +388,7 @@ class TrafficJamEnv(AbstractEnv):
         return self.step_count >= self.config["duration"]
 
     def _info(self, obs, action=None) -> dict:
-        signals = scene.stl_signals(self.snapshot())
+        signals = self.signals()
         return {
             "agents_rewards": tuple(float(r) for r in self.agent_rewards()),
             "agents_terminated": tuple(bool(d) for d in self.done),
@@ -337,6 +405,8 @@ class TrafficJamEnv(AbstractEnv):
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
+        if self.engine is not None:  # highway-env draws its vehicle objects: bring them up to date
+            self.engine.sync(self.controlled_vehicles, self.road.objects, self.road)
         if self.viewer is None and self.render_mode is not None:
             self.viewer = AgentsViewer(self)
         return super().render()

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 
 from . import kernels, scene
-from .core import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED
+from .config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 
 
 class TrafficJamModel:
@@ -44,19 +44,7 @@ class TrafficJamModel:
         self.interacting_actions = np.zeros(self.n_actions, dtype=bool)
         self.interacting_actions[[LANE_LEFT, LANE_RIGHT]] = True
         self.reference_action = KEEP
-        self.params = kernels.Params(
-            frames=self.frames,
-            dt=self.dt,
-            brake_limit=self.brake_limit,
-            accel_limit=self.accel_limit,
-            max_speed=self.max_speed,
-            lanes_count=self.lanes_count,
-            stop_hold_speed=STOP_HOLD_SPEED,
-            lane_left=LANE_LEFT,
-            lane_right=LANE_RIGHT,
-            brake=BRAKE,
-            throttle_levels=self.throttle_levels,
-        )
+        self.params = kernels.params(config)
 
     def signals(self, snap: scene.Snapshot, names=None) -> dict[str, np.ndarray]:
         return scene.stl_signals(snap, names)
@@ -77,7 +65,10 @@ class TrafficJamModel:
         """[P, N, 2]: the (acceleration, steering) the controllers apply in the step's first frame."""
         n = self.n_agents
         return kernels.nominal_controls(
-            *(np.ascontiguousarray(a[:n]) for a in (snap.position[:, 1], snap.heading, snap.speed)),
+            *(
+                np.ascontiguousarray(a[:n])
+                for a in (snap.position[:, 0], snap.position[:, 1], snap.heading, snap.speed)
+            ),
             np.ascontiguousarray(snap.target_lane[:n], dtype=np.int64),
             np.ascontiguousarray(snap.target_speed[:n], dtype=np.float64),
             np.ascontiguousarray(self.active_agents(snap)),

@@ -10,7 +10,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 from envs import traffic_jam
 from envs.specs import spec_path
 from envs.traffic_jam import ConfigError, scene
-from envs.traffic_jam.core import BRAKE, KEEP
+from envs.traffic_jam.config import BRAKE, KEEP
 from stlmarl.stl import load_spec
 
 SPEC = load_spec(spec_path(traffic_jam.SPEC))
@@ -133,15 +133,7 @@ def test_safety_formula_on_the_hand_built_scene():
 
 def place(env, i: int, x: float, lane: int, speed: float, *, target_speed: float | None = None) -> None:
     """Move agent ``i`` of a parallel env to (x, lane) with the given speed (a test scene)."""
-    vehicle = env.core.controlled_vehicles[i]
-    road_lane = env.core.road.network.get_lane(("0", "1", lane))
-    vehicle.position = road_lane.position(x, 0.0)
-    vehicle.heading = road_lane.heading_at(x)
-    vehicle.speed = speed
-    vehicle.target_speed = speed if target_speed is None else target_speed
-    vehicle.target_lane_index = ("0", "1", lane)
-    vehicle.on_state_update()
-    env.core._snapshot = None
+    env.core.place_agent(i, x, lane, speed, target_speed=target_speed)
 
 
 def test_a_forced_collision_marks_exactly_the_agents_involved():
@@ -192,7 +184,7 @@ def test_arrival_terminates_only_that_agent_and_it_leaves_the_road():
     assert infos["agent_0"]["arrived"]
     assert not infos["agent_0"]["crashed"]
     assert env.agents == ["agent_1", "agent_2"]
-    assert env.core.controlled_vehicles[0] not in env.core.road.vehicles
+    assert not env.snapshot().active[0]
     assert not any(truncations.values())
     _, rewards, _, _, _ = env.step(dict.fromkeys(env.agents, KEEP))
     assert set(rewards) == {"agent_1", "agent_2"}

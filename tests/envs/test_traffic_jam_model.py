@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from envs import traffic_jam
-from envs.traffic_jam.core import BRAKE
+from envs.traffic_jam.config import BRAKE
 from envs.traffic_jam.model import TrafficJamModel
 
 
 def scenes(n_scenes: int, warmup: int, factory=traffic_jam.parallel_env):
-    """Parallel envs a few random (non-braking-only) steps into an episode."""
+    """Parallel envs on highway-env's own simulation, a few random steps into an episode."""
     rng = np.random.default_rng(0)
     out = []
     for seed in range(n_scenes):
-        env = factory()
+        env = factory(backend="highway")  # the reference: highway-env's own objects
         env.reset(seed=seed)
         for _ in range(warmup):
             if not env.agents:

@@ -9,7 +9,7 @@ from pettingzoo.test import parallel_api_test
 
 from envs import traffic_jam
 from envs.specs import spec_path
-from envs.traffic_jam.core import BRAKE, KEEP, LANE_LEFT
+from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT
 from envs.traffic_jam.model import TrafficJamModel
 from stlmarl.shield import Shield
 from stlmarl.stl import load_spec
@@ -111,7 +111,7 @@ def test_a_masked_action_is_never_executed():
     env = one_agent(200.0 - 33.0, 2, 15.0)
     _, _, _, _, infos = env.step({"agent_0": FASTEST})
     assert infos["agent_0"]["shield"]["overridden"]
-    assert env.env.core.controlled_vehicles[0].target_speed <= 15.0  # not sped up
+    assert env.snapshot().target_speed[0] <= 15.0  # not sped up
     assert infos["agent_0"]["shield"]["removed"] >= 1
 
 
