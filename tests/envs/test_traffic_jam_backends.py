@@ -224,3 +224,33 @@ def test_rendered_frames_are_the_same():
 def test_unknown_backend_is_a_config_error():
     with pytest.raises(traffic_jam.ConfigError, match=r"'backend'.*compiled"):
         traffic_jam.parallel_env(backend="carla")
+
+
+def test_compiled_observations_state_and_bookkeeping_equal_their_numpy_definitions():
+    from envs.traffic_jam import kernels, scene
+    from tests.envs.reference_features import global_state, observations, waiting
+
+    checked = waits = 0
+    for seed in range(6):
+        env = traffic_jam.parallel_env(n_agents=3 + seed % 4, start_rows=3)
+        env.reset(seed=seed)
+        style = ("merge", "reckless")[seed % 2]
+        act = driver(env.action_space("agent_0").n, style, np.random.default_rng(seed))
+        while env.agents:
+            snap = env.snapshot()
+            np.testing.assert_array_equal(scene.observations(snap, 3), observations(snap, 3))
+            np.testing.assert_array_equal(scene.observations(snap, 1), observations(snap, 1))
+            np.testing.assert_array_equal(scene.global_state(snap), global_state(snap))
+            c, n = env.core, env.core.n_agents
+            done, crashed, arrived, wait = c.done.copy(), c.crashed.copy(), c.arrived.copy(), c.wait.copy()
+            kernels.update_agents(
+                snap.position, snap.speed, snap.crashed, snap.active, c.destinations, c.p_road, done, crashed,
+                arrived, wait, c.config["arrival_radius"], c.road_end, c.config["wait_zone"], c.config["wait_speed"],
+            )  # fmt: skip
+            standing = waiting(snap, c.config["wait_zone"], c.config["wait_speed"]) & ~done
+            np.testing.assert_array_equal(wait - c.wait, standing[:n])
+            waits += int(standing.sum())
+            checked += 1
+            env.step(act(env.agents))
+    assert checked > 300
+    assert waits > 0
