@@ -35,7 +35,7 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.objects import Obstacle
 
-from . import kernels, scene
+from . import scene, scene_kernels
 from .config import BRAKE, DEFAULTS, LANE_LEFT, LANE_RIGHT, STOP_HOLD_SPEED, road_length, validate
 from .engine import CompiledScene
 
@@ -249,20 +249,25 @@ class TrafficJamEnv(AbstractEnv):
         self._update_agents()
 
     def _update_agents(self) -> None:
-        """Crashes, arrivals, the wait counter (:func:`.kernels.update_agents`); arrived agents
+        """Crashes, arrivals, the wait counter (:func:`.scene_kernels.update_agents`); arrived agents
         leave the road."""
-        n, snap, cfg = self.n_agents, self.snapshot(), self.config
-        self.newly_crashed, self.newly_done, leaving = kernels.update_agents(
-            snap.position, snap.speed, snap.crashed, snap.active, self.destinations, self.p_road,
-            self.done, self.crashed, self.arrived, self.wait, cfg["arrival_radius"], self.road_end,
-            cfg["wait_zone"], cfg["wait_speed"],
+        n, cfg, engine = self.n_agents, self.config, self.engine
+        if engine is None:
+            snap = self.snapshot()
+            scene_now = (snap.position, snap.speed, snap.crashed, snap.active)
+        else:  # the arrays themselves (no snapshot needed)
+            scene_now = (engine.position, engine.speed, engine.crashed, engine.on_road)
+        self.newly_crashed, self.newly_done, leaving = scene_kernels.update_agents(
+            *scene_now, self.destinations, self.p_road, self.done, self.crashed, self.arrived, self.wait,
+            cfg["arrival_radius"], self.road_end, cfg["wait_zone"], cfg["wait_speed"],
         )  # fmt: skip
         self.collision = self.collision or bool(self.newly_crashed.any())
+        if engine is not None:
+            engine.on_road[:n] &= ~leaving
+            self._snapshot = None
+            return
         for i in np.flatnonzero(leaving):
-            if self.engine is None:
-                self.road.vehicles.remove(self.controlled_vehicles[i])
-            else:
-                self.engine.on_road[i] = False
+            self.road.vehicles.remove(self.controlled_vehicles[i])
         active = snap.active.copy()
         active[:n] &= ~leaving
         self._snapshot, self._derived = snap.replace(active=active, wait=self.wait.copy()), {}
@@ -390,12 +395,12 @@ class TrafficJamEnv(AbstractEnv):
     def _info(self, obs, action=None) -> dict:
         signals = self.signals()
         return {
-            "agents_rewards": tuple(float(r) for r in self.agent_rewards()),
-            "agents_terminated": tuple(bool(d) for d in self.done),
-            "crashed": tuple(bool(c) for c in self.crashed),
-            "arrived": tuple(bool(a) for a in self.arrived),
+            "agents_rewards": tuple(self.agent_rewards().tolist()),  # Python floats, bools and ints
+            "agents_terminated": tuple(self.done.tolist()),
+            "crashed": tuple(self.crashed.tolist()),
+            "arrived": tuple(self.arrived.tolist()),
             "collision": self.collision,
-            "wait": tuple(int(w) for w in self.wait),
+            "wait": tuple(self.wait.tolist()),
             "stl_signals": signals,
         }
 

@@ -1,4 +1,11 @@
-"""The shield's inner loops for Traffic-jam, compiled with numba.
+"""Traffic-jam's vehicle dynamics, compiled with numba: highway-env's controllers, kinematic
+bicycle step, lane changes and collisions, for the shield's prediction (:func:`predict`) and
+the compiled backend's scene step (:func:`simulate`, driven by :mod:`.engine`).
+
+Every numba function that calls another one lives in this file: numba's on-disk cache
+(``cache=True``) is invalidated when a function's own file changes, not when a function it calls
+changes in another file (numba's documented limitation), so a split would let an edit here run
+stale machine code there. Scene features that call nothing compiled are in :mod:`.scene_kernels`.
 
 A shield pass predicts every agent's every action (a few dozen vehicle-steps of highway-env's
 controllers and bicycle model) and finds each agent's leaders in three lanes. That is a few
@@ -261,181 +268,152 @@ def predict(
     )  # fmt: skip
 
 
-@njit(cache=True)
-def leaders(
-    position, heading, speed, lane, target_lane, active, length, width, n_agents, brake_limit, offsets,
-):  # fmt: skip
-    """The binding leader of each agent in each lane offset (see ``scene.leaders`` for the rule).
+# ---------------------------------------------------------------------- the whole scene (engine)
 
-    ``position``: ``[B, V, 2]``, ``heading`` ... ``active``: ``[B, V]``; ``length``, ``width``:
-    ``[V]``; ``offsets``: ``[3]`` lane offsets. Returns the box distance ``[B, 3, N]`` (+inf: no
-    leader) and the leader's speed (0: none); NaN in both where a candidate's distance is NaN (a
-    scene that cannot be judged).
+
+@njit(cache=True)
+def _polygon(x, y, heading, length, width, out):
+    """``RoadObject.polygon``: the rectangle's corners, closed (5 x 2), into ``out``."""
+    c, s = math.cos(heading), math.sin(heading)
+    half_l, half_w = length / 2, width / 2
+    corners = ((-half_l, -half_w), (-half_l, half_w), (half_l, half_w), (half_l, -half_w))
+    for k in range(4):
+        px, py = corners[k]
+        out[k, 0] = c * px + -s * py + x
+        out[k, 1] = s * px + c * py + y
+    out[4, 0], out[4, 1] = out[0, 0], out[0, 1]
+
+
+@njit(cache=True)
+def _interval_distance(min_a, max_a, min_b, max_b):
+    """``utils.interval_distance``: negative when the intervals overlap."""
+    return min_b - max_a if min_a < min_b else min_a - max_b
+
+
+@njit(cache=True)
+def _projection(polygon, nx, ny):
+    """``utils.project_polygon``: (min, max) of the corners projected on the axis."""
+    low = high = polygon[0, 0] * nx + polygon[0, 1] * ny
+    for k in range(1, polygon.shape[0]):
+        projected = polygon[k, 0] * nx + polygon[k, 1] * ny
+        low, high = min(low, projected), max(high, projected)
+    return low, high
+
+
+@njit(cache=True)
+def collide(a, b, displacement_a, displacement_b):
+    """``utils.are_polygons_intersecting`` for two closed polygons ``[5, 2]`` moving by their
+    displacements: (intersecting, will intersect, translation x, translation y)."""
+    intersecting = will_intersect = True
+    min_distance, axis_x, axis_y = np.inf, 0.0, 0.0
+    dvx, dvy = displacement_a[0] - displacement_b[0], displacement_a[1] - displacement_b[1]
+    for polygon in (a, b):
+        for k in range(4):
+            nx, ny = -polygon[k + 1, 1] + polygon[k, 1], polygon[k + 1, 0] - polygon[k, 0]
+            norm = math.sqrt(nx * nx + ny * ny)
+            nx, ny = nx / norm, ny / norm
+            min_a, max_a = _projection(a, nx, ny)
+            min_b, max_b = _projection(b, nx, ny)
+            if _interval_distance(min_a, max_a, min_b, max_b) > 0:
+                intersecting = False
+            velocity_projection = nx * dvx + ny * dvy
+            if velocity_projection < 0:
+                min_a += velocity_projection
+            else:
+                max_a += velocity_projection
+            distance = _interval_distance(min_a, max_a, min_b, max_b)
+            if distance > 0:
+                will_intersect = False
+            if not intersecting and not will_intersect:
+                return False, False, 0.0, 0.0
+            if abs(distance) < min_distance:
+                min_distance = abs(distance)
+                dx = (a[0, 0] + a[1, 0] + a[2, 0] + a[3, 0]) / 4 - (b[0, 0] + b[1, 0] + b[2, 0] + b[3, 0]) / 4
+                dy = (a[0, 1] + a[1, 1] + a[2, 1] + a[3, 1]) / 4 - (b[0, 1] + b[1, 1] + b[2, 1] + b[3, 1]) / 4
+                sign = 1.0 if dx * nx + dy * ny > 0 else -1.0
+                axis_x, axis_y = sign * nx, sign * ny
+    if not will_intersect:
+        return intersecting, False, 0.0, 0.0
+    return intersecting, True, min_distance * axis_x, min_distance * axis_y
+
+
+@njit(cache=True)
+def _handle_collision(i, j, j_is_obstacle, position, heading, speed, length, width, crashed, impact, has_impact, dt):
+    """``RoadObject.handle_collisions(i, j)`` (``i`` an agent on the road)."""
+    diagonal_i = math.sqrt(length[i] ** 2 + width[i] ** 2)
+    diagonal_j = math.sqrt(length[j] ** 2 + width[j] ** 2)
+    dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+    if math.sqrt(dx * dx + dy * dy) > (diagonal_i + diagonal_j) / 2 + speed[i] * dt:
+        return
+    a, b = np.empty((5, 2)), np.empty((5, 2))
+    _polygon(position[i, 0], position[i, 1], heading[i], length[i], width[i], a)
+    _polygon(position[j, 0], position[j, 1], heading[j], length[j], width[j], b)
+    displacement_a = np.array([speed[i] * math.cos(heading[i]) * dt, speed[i] * math.sin(heading[i]) * dt])
+    displacement_b = np.array([speed[j] * math.cos(heading[j]) * dt, speed[j] * math.sin(heading[j]) * dt])
+    intersecting, will_intersect, tx, ty = collide(a, b, displacement_a, displacement_b)
+    if will_intersect:
+        if j_is_obstacle:
+            impact[i, 0], impact[i, 1] = tx, ty
+            has_impact[i] = True
+        else:
+            impact[i, 0], impact[i, 1] = tx / 2, ty / 2
+            impact[j, 0], impact[j, 1] = -tx / 2, -ty / 2
+            has_impact[i] = has_impact[j] = True
+    if intersecting:
+        crashed[i] = crashed[j] = True
+
+
+@njit(cache=True)
+def simulate(
+    position, heading, speed, acceleration, steering, lane, target_lane, target_speed, crashed, on_road,
+    impact, has_impact, length, width, n_agents, actions, overrides, deciding, lane_width, params,
+):  # fmt: skip
+    """One env step of the scene, in place.
+
+    ``actions`` ``[N]`` are applied by the ``deciding`` agents (``[N]`` bool: not done, not
+    crashed); ``overrides`` ``[N, 2]`` (acceleration, steering; NaN: none) replace a deciding
+    agent's controllers for the whole step. Agents not ``on_road`` (arrived) neither move nor
+    collide; broken-down vehicles stand but can be hit (``crashed``). ``acceleration`` and
+    ``steering`` hold each vehicle's last applied controls (after ``clip_actions``), ``impact``
+    ``[V, 2]`` with ``has_impact`` a collision's push still to apply at the next frame.
     """
-    batch, v = speed.shape
-    x, y = position[:, :, 0], position[:, :, 1]
-    dist = np.full((batch, offsets.size, n_agents), np.inf)
-    lead_speed = np.zeros((batch, offsets.size, n_agents))
-    hx, hy = np.empty(v), np.empty(v)
-    for b in range(batch):
-        for j in range(v):  # half extents of the heading-rotated boxes
-            cos, sin = abs(math.cos(heading[b, j])), abs(math.sin(heading[b, j]))
-            hx[j] = length[j] / 2 * cos + width[j] / 2 * sin
-            hy[j] = length[j] / 2 * sin + width[j] / 2 * cos
-        for i in range(n_agents):
-            rear_edge = x[b, i] - hx[i]
-            ego_low, ego_high = min(lane[b, i], target_lane[b, i]), max(lane[b, i], target_lane[b, i])
-            for k in range(offsets.size):
-                best, pick, unknown = np.inf, -1, False
-                for j in range(v):
-                    if j == i or not active[b, j] or x[b, j] + hx[j] - rear_edge <= 0:
-                        continue
-                    low, high = min(lane[b, j], target_lane[b, j]), max(lane[b, j], target_lane[b, j])
-                    if low > ego_high + offsets[k] or high < ego_low + offsets[k]:
-                        continue
-                    dx = max(abs(x[b, j] - x[b, i]) - hx[j] - hx[i], 0.0)
-                    dy = max(abs(y[b, j] - y[b, i]) - hy[j] - hy[i], 0.0)
-                    box = math.hypot(dx, dy)
-                    margin = box - max(speed[b, i] ** 2 - speed[b, j] ** 2, 0.0) / (2 * brake_limit)
-                    if math.isnan(margin):
-                        unknown = True
-                    elif margin < best:
-                        best, pick = margin, j
-                if unknown:
-                    dist[b, k, i], lead_speed[b, k, i] = np.nan, np.nan
-                elif pick >= 0:
-                    dx = max(abs(x[b, pick] - x[b, i]) - hx[pick] - hx[i], 0.0)
-                    dy = max(abs(y[b, pick] - y[b, i]) - hy[pick] - hy[i], 0.0)
-                    dist[b, k, i], lead_speed[b, k, i] = math.hypot(dx, dy), speed[b, pick]
-    return dist, lead_speed
-
-
-# ---------------------------------------------------------------------- observations and state
-# (``scene.observations`` and ``scene.global_state`` document the layouts)
-
-
-@njit(cache=True)
-def _kinematics(position, heading, speed, acceleration, i, p_road, scales, out):
-    """Vehicle ``i``'s x, y relative to p_road, velocity, acceleration, cos/sin heading, scaled,
-    into ``out[:8]``; ``scales``: (position, speed, acceleration)."""
-    c, s = math.cos(heading[i]), math.sin(heading[i])
-    out[0] = (position[i, 0] - p_road[0]) / scales[0]
-    out[1] = (position[i, 1] - p_road[1]) / scales[0]
-    out[2], out[3] = speed[i] * c / scales[1], speed[i] * s / scales[1]
-    out[4], out[5] = acceleration[i] * c / scales[2], acceleration[i] * s / scales[2]
-    out[6], out[7] = c, s
-
-
-@njit(cache=True)
-def observations(
-    position, heading, speed, acceleration, active, is_agent, wait, destination, p_road, duration,
-    obstacles_observed, scales, bound,
-):  # fmt: skip
-    """``[N, obs]`` float32, one row per agent (layout: ``scene.observations``)."""
-    n = destination.shape[0]
-    obstacles = np.flatnonzero(~is_agent)
-    size = 9 + 9 * (n - 1) + 3 * obstacles_observed + 2
-    out = np.zeros((n, size), np.float32)
-    kin = np.empty((n, 8))
-    for i in range(n):
-        _kinematics(position, heading, speed, acceleration, i, p_road, scales, kin[i])
-    row = np.empty(size)
-    distance = np.empty(obstacles.size)
-    for i in range(n):
-        if not active[i]:
-            continue  # a row of zeros
-        row[:] = 0.0
-        row[:8] = kin[i]
-        row[8] = wait[i] / duration
-        col = 9
-        for j in range(n):
-            if j == i:
+    v = speed.size
+    for i in range(n_agents):
+        if deciding[i]:
+            target_speed[i], target_lane[i] = target(
+                actions[i], True, target_lane[i], speed[i], target_speed[i], position[i, 0], position[i, 1],
+                lane_width, params,
+            )  # fmt: skip
+    for _ in range(params.frames):
+        for i in range(n_agents):  # Road.act
+            if not on_road[i]:
                 continue
-            if active[j]:
-                row[col] = 1.0
-                for k in range(4):
-                    row[col + 1 + k] = kin[j, k] - kin[i, k]
-                for k in range(4):
-                    row[col + 5 + k] = kin[j, 4 + k]
-            col += 9
-        for k in range(obstacles.size):
-            dx = (position[obstacles[k], 0] - position[i, 0]) / scales[0]
-            dy = (position[obstacles[k], 1] - position[i, 1]) / scales[0]
-            distance[k] = math.hypot(dx, dy)
-        order = np.argsort(distance, kind="mergesort")  # nearest first; ties by index
-        for k in range(min(obstacles_observed, obstacles.size)):
-            o = obstacles[order[k]]
-            row[col + 3 * k] = 1.0
-            row[col + 3 * k + 1] = (position[o, 0] - position[i, 0]) / scales[0]
-            row[col + 3 * k + 2] = (position[o, 1] - position[i, 1]) / scales[0]
-        col += 3 * obstacles_observed
-        row[col] = (destination[i, 0] - position[i, 0]) / scales[0]
-        row[col + 1] = (destination[i, 1] - position[i, 1]) / scales[0]
-        for k in range(size):
-            out[i, k] = min(max(row[k], -bound), bound)
-    return out
-
-
-@njit(cache=True)
-def global_state(
-    position, heading, speed, acceleration, active, crashed, is_agent, wait, destination, p_road, step, duration,
-    scales, bound,
-):  # fmt: skip
-    """``[state]`` float32 for a centralized critic (layout: ``scene.global_state``)."""
-    n = destination.shape[0]
-    obstacles = np.flatnonzero(~is_agent)
-    out = np.empty(n * 13 + 2 * obstacles.size + 1, np.float32)
-    kin = np.empty(8)
-    for i in range(n):
-        base = 13 * i
-        _kinematics(position, heading, speed, acceleration, i, p_road, scales, kin)
-        for k in range(8):
-            out[base + k] = min(max(kin[k], -bound), bound) if active[i] else 0.0
-        out[base + 8] = 1.0 if active[i] else 0.0
-        out[base + 9] = 1.0 if crashed[i] else 0.0
-        out[base + 10] = min(max(wait[i] / duration, -bound), bound)
-        for k in range(2):
-            out[base + 11 + k] = min(max((destination[i, k] - position[i, k]) / scales[0], -bound), bound)
-    base = 13 * n
-    for k in range(obstacles.size):
-        for d in range(2):
-            out[base + 2 * k + d] = min(max((position[obstacles[k], d] - p_road[d]) / scales[0], -bound), bound)
-    out[-1] = min(max(step / duration, -bound), bound)
-    return out
-
-
-# ---------------------------------------------------------------------- episode bookkeeping
-
-
-@njit(cache=True)
-def update_agents(
-    position, speed, vehicle_crashed, active, destination, p_road, done, crashed, arrived, wait, arrival_radius,
-    road_end, wait_zone, wait_speed,
-):  # fmt: skip
-    """After a step: crashes, arrivals, leaving the road's end, the wait counter, in place on the
-    agents' ``done``, ``crashed``, ``arrived`` (bool ``[N]``) and ``wait`` (int ``[N]``).
-
-    An agent crashes when its vehicle did; one that is not done and not crashed arrives within
-    ``arrival_radius`` [m] of its destination, or leaves past ``road_end`` [m]; every agent not
-    done waits a step more when it stands (slower than ``wait_speed`` [m/s]) on the road within
-    ``wait_zone`` metres behind the narrow road ``p_road``. Returns (newly crashed, newly done,
-    leaving the road) ``[N]``.
-    """
-    n = destination.shape[0]
-    newly_crashed, newly_done, leaving = np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(n, np.bool_)
-    for i in range(n):
-        if done[i]:
-            continue
-        if vehicle_crashed[i] and not crashed[i]:
-            newly_crashed[i] = crashed[i] = True
-        dx, dy = position[i, 0] - destination[i, 0], position[i, 1] - destination[i, 1]
-        here = not crashed[i] and math.sqrt(dx * dx + dy * dy) <= arrival_radius
-        past_end = not crashed[i] and position[i, 0] > road_end
-        arrived[i] = arrived[i] or here
-        leaving[i] = here or past_end
-        newly_done[i] = done[i] = crashed[i] or leaving[i]
-        behind = p_road[0] - position[i, 0]
-        standing = active[i] and not vehicle_crashed[i] and 0 <= behind <= wait_zone and speed[i] < wait_speed
-        if standing and not done[i]:
-            wait[i] += 1
-    return newly_crashed, newly_done, leaving
+            if deciding[i] and not math.isnan(overrides[i, 0]):
+                acceleration[i], steering[i] = overrides[i, 0], overrides[i, 1]
+            else:
+                acceleration[i], steering[i] = control(
+                    position[i, 1], heading[i], speed[i], target_speed[i], target_lane[i] * lane_width,
+                    params.brake_limit, params.accel_limit,
+                )  # fmt: skip
+        for i in range(n_agents):  # Road.step: Vehicle.step
+            if not on_road[i]:
+                continue
+            x, y, h, vk, acceleration[i], steering[i] = frame(
+                position[i, 0], position[i, 1], heading[i], speed[i], acceleration[i], steering[i], crashed[i],
+                target_speed[i] <= 0.0, params,
+            )  # fmt: skip
+            if has_impact[i]:
+                x, y = x + impact[i, 0], y + impact[i, 1]
+                crashed[i], has_impact[i] = True, False
+            position[i, 0], position[i, 1], heading[i], speed[i] = x, y, h, vk
+            lane[i] = closest_lane(x, y, h, lane_width, params)
+        for i in range(n_agents):  # Road.step: collisions, in road order
+            if not on_road[i]:
+                continue
+            for j in range(i + 1, v):
+                if j < n_agents and not on_road[j]:
+                    continue
+                _handle_collision(
+                    i, j, j >= n_agents, position, heading, speed, length, width, crashed, impact, has_impact,
+                    params.dt,
+                )  # fmt: skip

@@ -72,6 +72,7 @@ class TrafficJamParallelEnv(ParallelEnv):
 
     def _infos(self, info: dict, agents: list[str]) -> dict[str, dict]:
         out = {}
+        signals = {name: value.tolist() for name, value in info["stl_signals"].items()}  # Python floats
         for agent in agents:
             i = self.agent_index[agent]
             out[agent] = {
@@ -79,7 +80,7 @@ class TrafficJamParallelEnv(ParallelEnv):
                 "arrived": info["arrived"][i],
                 "collision": info["collision"],
                 "wait": info["wait"][i],
-                "stl_signals": {name: float(value[i]) for name, value in info["stl_signals"].items()},
+                "stl_signals": {name: values[i] for name, values in signals.items()},
             }
         return out
 

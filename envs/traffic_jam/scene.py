@@ -7,13 +7,14 @@ order), then the broken-down vehicles. Units: metres, seconds, m/s, m/s^2, radia
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from . import scene_kernels
 
 INF = np.inf
 LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
@@ -68,7 +69,17 @@ class Snapshot:
         return int(self.destination.shape[0])
 
     def replace(self, **changes) -> Snapshot:
-        return dataclasses.replace(self, **changes)
+        """A copy with ``changes`` (fields not re-validated; ``dataclasses.replace`` costs
+        several microseconds per call, and env steps and the shield call this often)."""
+        unknown = set(changes) - _FIELDS
+        if unknown:
+            raise TypeError(f"Snapshot has no field(s) {sorted(unknown)}")
+        out = copy.copy(self)
+        out.__dict__.update(changes)
+        return out
+
+
+_FIELDS = frozenset(f.name for f in dataclasses.fields(Snapshot))
 
 
 def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +102,7 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     crosses the lane line.
 
     A candidate whose distance is NaN (a scene that cannot be judged) makes both results NaN.
-    The loops are compiled (:func:`.kernels.leaders`).
+    The loops are compiled (:func:`.scene_kernels.leaders`).
     """
     lead, v = snap.speed.shape[:-1], snap.speed.shape[-1]
     shape = (*lead, v)
@@ -102,7 +113,7 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
             values = np.broadcast_to(values, (*shape, *last))
         return np.ascontiguousarray(values, dtype=dtype).reshape(-1, v, *last)
 
-    dist, speed = kernels.leaders(
+    dist, speed = scene_kernels.leaders(
         flat(snap.position, last=(2,)),
         flat(snap.heading),
         flat(snap.speed),
@@ -124,19 +135,27 @@ def stl_signals(snap: Snapshot, names: Iterable[str] | None = None) -> dict[str,
     ``[..., N]``."""
     n = snap.n_agents
     wanted = set(SIGNALS if names is None else names)
-    signals = {"speed": snap.speed[..., :n].astype(np.float64)}
+    signals = {"speed": np.array(snap.speed[..., :n], dtype=np.float64)}
     if wanted & _LEADER_SIGNALS:
         dist, speed = leaders(snap)
         for k, name in enumerate(LANE_OFFSETS):
             signals[f"dist_{name}"], signals[f"speed_{name}"] = dist[..., k, :], speed[..., k, :]
     pos = snap.position[..., :n, :]
     if "dist_dest" in wanted:
-        signals["dist_dest"] = np.linalg.norm(pos - snap.destination, axis=-1)
+        signals["dist_dest"] = _distance(pos, snap.destination)
     if "dist_road" in wanted:
-        signals["dist_road"] = np.linalg.norm(pos - snap.p_road, axis=-1)
+        signals["dist_road"] = _distance(pos, snap.p_road)
     if "wait" in wanted:
-        signals["wait"] = np.broadcast_to(snap.wait.astype(np.float64), signals["speed"].shape)
+        wait = snap.wait.astype(np.float64)
+        shape = signals["speed"].shape
+        signals["wait"] = wait if wait.shape == shape else np.broadcast_to(wait, shape)
     return signals
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance over the last axis (x, y): ``sqrt(dx*dx + dy*dy)``, as numpy's norm."""
+    d = np.subtract(a, b)
+    return scene_kernels.row_norms(d.reshape(-1, 2)).reshape(d.shape[:-1])
 
 
 def observation_size(n_agents: int, obstacles_observed: int) -> int:
@@ -152,9 +171,9 @@ def observations(snap: Snapshot, obstacles_observed: int) -> np.ndarray:
     ``obstacles_observed`` nearest broken-down vehicles: present, dx, dy; the destination dx, dy.
     Positions / 100 m, speeds / 20 m/s, accelerations / 5 m/s^2; absent entries are zeros, and
     so is the whole row of an agent no longer on the road; everything clipped to +-10.
-    The loops are compiled (:func:`.kernels.observations`).
+    The loops are compiled (:func:`.scene_kernels.observations`).
     """
-    return kernels.observations(
+    return scene_kernels.observations(
         *_moving(snap),
         snap.is_agent,
         snap.wait,
@@ -175,7 +194,7 @@ def global_state(snap: Snapshot) -> np.ndarray:
     """[state] float32 for a centralized critic: per agent its kinematics (as in
     :func:`observations`), active, crashed, wait / duration and destination offset; the
     obstacles' positions relative to p_road; the elapsed fraction of the episode."""
-    return kernels.global_state(
+    return scene_kernels.global_state(
         *_moving(snap),
         snap.crashed,
         snap.is_agent,

@@ -227,7 +227,7 @@ def test_unknown_backend_is_a_config_error():
 
 
 def test_compiled_observations_state_and_bookkeeping_equal_their_numpy_definitions():
-    from envs.traffic_jam import kernels, scene
+    from envs.traffic_jam import scene, scene_kernels
     from tests.envs.reference_features import global_state, observations, waiting
 
     checked = waits = 0
@@ -243,7 +243,7 @@ def test_compiled_observations_state_and_bookkeeping_equal_their_numpy_definitio
             np.testing.assert_array_equal(scene.global_state(snap), global_state(snap))
             c, n = env.core, env.core.n_agents
             done, crashed, arrived, wait = c.done.copy(), c.crashed.copy(), c.arrived.copy(), c.wait.copy()
-            kernels.update_agents(
+            scene_kernels.update_agents(
                 snap.position, snap.speed, snap.crashed, snap.active, c.destinations, c.p_road, done, crashed,
                 arrived, wait, c.config["arrival_radius"], c.road_end, c.config["wait_zone"], c.config["wait_speed"],
             )  # fmt: skip
