@@ -1,6 +1,6 @@
 """The shield's guarantee, measured: collisions, fallbacks, barriers and arrivals per policy.
 
-How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200]
+How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200] [--backends compiled highway]
 
 For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, three policies: uniformly
 random over all actions without the shield (the baseline), uniformly random over the actions the
@@ -37,9 +37,9 @@ def choose(policy: str, env, agent: str, obs, rng) -> int:
     return KEEP if KEEP in allowed else int(allowed[0])
 
 
-def run(factory, policy: str, episodes: int) -> dict:
+def run(factory, policy: str, episodes: int, backend: str = "compiled") -> dict:
     shielded = policy != "random"
-    env = factory(shield=shielded)
+    env = factory(shield=shielded, backend=backend)
     collided = arrived = agents = 0
     for seed in range(episodes):
         rng = np.random.default_rng(seed)
@@ -60,19 +60,26 @@ def run(factory, policy: str, episodes: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument(
+        "--backends", nargs="+", choices=("compiled", "highway"), default=["compiled"],
+        help="Traffic-jam backends to run (several: each row once per backend, to compare them)",
+    )  # fmt: skip
     args = parser.parse_args()
     print(
-        f"{'scenario':12s} {'policy':16s} {'collisions':>10s} {'arrivals':>9s} {'fallbacks':>14s} {'min barrier':>11s}"
+        f"{'scenario':12s} {'policy':16s} {'backend':9s} {'collisions':>10s} {'arrivals':>9s} {'fallbacks':>14s} "
+        f"{'min barrier':>11s}"
     )
     for name, factory in (("traffic_jam", traffic_jam.parallel_env), ("expansion", traffic_jam.expansion_parallel_env)):
         for policy in ("random", "random-shielded", "go", "go-open"):
-            r = run(factory, policy, args.episodes)
-            fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"
-            barrier = f"{r['min_barrier']:.3f}" if "min_barrier" in r else "-"
-            print(
-                f"{name:12s} {policy:16s} {r['collision episodes']:10.1%} {r['arrival rate']:9.1%} "
-                f"{fallbacks:>14s} {barrier:>11s}"
-            )
+            for backend in args.backends:
+                r = run(factory, policy, args.episodes, backend)
+                fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"
+                barrier = f"{r['min_barrier']:.3f}" if "min_barrier" in r else "-"
+                print(
+                    f"{name:12s} {policy:16s} {backend:9s} {r['collision episodes']:10.1%} {r['arrival rate']:9.1%} "
+                    f"{fallbacks:>14s} {barrier:>11s}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -1,7 +1,12 @@
-"""Env steps per second of the whole MAPPO training loop: with the STL reward and the shield,
-against the same PPO without them, side by side in one run.
+"""Env steps per second of the whole MAPPO training loop: on Traffic-jam's compiled backend
+against its highway-env backend, and with the STL reward and the shield against the same PPO
+without them, side by side in one run.
 
-How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024]
+How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024] [--compare both]
+
+``--compare backends``: ours (STL reward + shield) on ``backend="compiled"`` and on
+``backend="highway"``, same PPO settings, alternating iterations; target compiled >= 2.5x. Then
+where an iteration's time goes (RLlib's timers of the last iteration). ``--compare overhead``:
 
 Both algorithms are the same RLlib PPO with the same MaskedActorCritic module, env adapter, env
 runners (1 each, with jobs.train's default envs per runner) and batch; "ours" adds the STL reward callback (reward
@@ -30,13 +35,15 @@ from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
 ENV = "traffic_jam_bench"
 
 
-def bench_config(*, ours: bool, batch: int, envs_per_runner: int, env_runners: int = 1, run_seed: int = 0):
-    """The PPO config of one variant: ours (STL reward + shield) or plain."""
+def bench_config(
+    *, ours: bool, batch: int, envs_per_runner: int, env_runners: int = 1, run_seed: int = 0, backend: str = "compiled"
+):
+    """The PPO config of one variant: ours (STL reward + shield) or plain, on one Traffic-jam backend."""
     scenario = get_scenario("traffic_jam")
     register_scenario_env(ENV, scenario.make_env)
     return mappo_config(
         env=ENV,
-        env_config={"run_seed": run_seed},
+        env_config={"run_seed": run_seed, "backend": backend},
         agents=[f"agent_{i}" for i in range(3)],
         callbacks=stl_callbacks(scenario.spec_path, reward="stl") if ours else RLlibCallback,
         shield_spec=scenario.spec_path if ours else None,
@@ -81,23 +88,15 @@ def own_cost_per_env_step(envs_per_runner: int, batch: int, steps: int = 2000) -
     return {key: value / steps for key, value in spent.items()}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--iterations", type=int, default=6, help="timed iterations per variant")
-    parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
-    parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
-    args = parser.parse_args()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    algos = {
-        name: bench_config(ours=ours, batch=args.batch, envs_per_runner=args.envs_per_runner).build_algo()
-        for name, ours in (("ours (STL reward + shield)", True), ("plain PPO", False))
-    }
-    seconds = dict.fromkeys(algos, 0.0)
-    steps = dict.fromkeys(algos, 0)
-    agent_steps = dict.fromkeys(algos, 0)
-    for algo in algos.values():  # warm-up: actor start, first weight sync, torch init
+def timed_rounds(variants: dict, iterations: int) -> tuple[dict, dict, dict, dict]:
+    """Build each variant's algorithm, one warm-up iteration each, then ``iterations`` rounds
+    alternating between them, timed around ``algo.train()``. Returns env steps, agent steps,
+    seconds and the last result per variant."""
+    algos = {name: config.build_algo() for name, config in variants.items()}
+    seconds, steps, agent_steps, last = dict.fromkeys(algos, 0.0), dict.fromkeys(algos, 0), dict.fromkeys(algos, 0), {}
+    for algo in algos.values():  # warm-up: actor start, first weight sync, torch init, numba cache load
         algo.train()
-    for _ in range(args.iterations):
+    for _ in range(iterations):
         for name, algo in algos.items():
             start = time.perf_counter()
             result = algo.train()
@@ -105,35 +104,85 @@ def main() -> None:
             runners = result["env_runners"]
             steps[name] += int(runners["num_env_steps_sampled"])
             agent_steps[name] += int(sum(runners["num_agent_steps_sampled"].values()))
+            last[name] = result
     for algo in algos.values():
         algo.stop()
-    ray.shutdown()
-    rates = {name: steps[name] / seconds[name] for name in algos}
-    agent_rates = {name: agent_steps[name] / seconds[name] for name in algos}
-    print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
+    return steps, agent_steps, seconds, last
+
+
+def print_table(steps: dict, agent_steps: dict, seconds: dict) -> tuple[dict, dict]:
+    rates = {name: steps[name] / seconds[name] for name in steps}
+    agent_rates = {name: agent_steps[name] / seconds[name] for name in steps}
     print(
-        f"{'variant':30s} {'env steps':>10s} {'agent steps':>12s} {'seconds':>9s} {'env st/s':>9s} {'agent st/s':>10s}"
+        f"{'variant':34s} {'env steps':>10s} {'agent steps':>12s} {'seconds':>9s} {'env st/s':>9s} {'agent st/s':>10s}"
     )
-    for name in algos:
+    for name, count in steps.items():
         print(
-            f"{name:30s} {steps[name]:10d} {agent_steps[name]:12d} {seconds[name]:9.2f} "
+            f"{name:34s} {count:10d} {agent_steps[name]:12d} {seconds[name]:9.2f} "
             f"{rates[name]:9.1f} {agent_rates[name]:10.1f}"
         )
-    (ours, plain), (ours_agents, plain_agents) = rates.values(), agent_rates.values()
-    print(f"overhead per env step:   {plain / ours - 1:+.1%} (target <= 25%)")
-    print(
-        f"overhead per agent step: {plain_agents / ours_agents - 1:+.1%} (without the shield agents crash and "
-        "leave, so plain PPO's env steps carry fewer agent steps: the learner and RLlib work per agent step)"
-    )
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    own = own_cost_per_env_step(args.envs_per_runner, args.batch)
-    ray.shutdown()
-    plain_step = 1.0 / plain
-    for key, value in own.items():
-        print(f"  {key:28s} {value * 1e6:7.0f} us per env step = {value / plain_step:6.1%} of plain PPO's env step")
-    total = sum(own.values())
-    share = total / plain_step
-    print(f"our pieces alone: {total * 1e6:.0f} us per env step = {share:+.1%} of plain PPO's (target <= 25%)")
+    return rates, agent_rates
+
+
+def iteration_shares(result: dict, seconds_per_iteration: float) -> None:
+    """Where an iteration's time goes, from RLlib's (smoothed) timers of the last iteration."""
+    timers = result.get("timers", {})
+    runner = result["env_runners"]
+    sampling = timers.get("env_runner_sampling_timer", float("nan"))
+    learning = timers.get("learner_update_timer", float("nan"))
+    print(f"  per iteration {seconds_per_iteration:.2f} s: sampling {sampling:.2f} s, learner update {learning:.2f} s")
+    for key, value in sorted(runner.items()):  # RLlib's per-call means on the env runner
+        if isinstance(value, float) and ("timer" in key or "connector" in key):
+            print(f"    {key:40s} {value * 1e3:8.2f} ms per call")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--iterations", type=int, default=6, help="timed iterations per variant")
+    parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
+    parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
+    parser.add_argument(
+        "--compare", choices=("backends", "overhead", "both"), default="both",
+        help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO",
+    )  # fmt: skip
+    args = parser.parse_args()
+    common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
+    print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
+    if args.compare in ("backends", "both"):
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        variants = {
+            f"ours, {backend} backend": bench_config(ours=True, backend=backend, **common)
+            for backend in ("compiled", "highway")
+        }
+        steps, agent_steps, seconds, last = timed_rounds(variants, args.iterations)
+        ray.shutdown()
+        rates, _ = print_table(steps, agent_steps, seconds)
+        compiled, highway = rates.values()
+        print(f"compiled / highway backend, env steps per second: {compiled / highway:.2f}x (target >= 2.5x)")
+        for name in variants:
+            print(name)
+            iteration_shares(last[name], seconds[name] / args.iterations)
+    if args.compare in ("overhead", "both"):
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        variants = {name: bench_config(ours=ours, **common) for name, ours in
+                    (("ours (STL reward + shield)", True), ("plain PPO", False))}  # fmt: skip
+        steps, agent_steps, seconds, _ = timed_rounds(variants, args.iterations)
+        ray.shutdown()
+        rates, agent_rates = print_table(steps, agent_steps, seconds)
+        (ours, plain), (ours_agents, plain_agents) = rates.values(), agent_rates.values()
+        print(f"overhead per env step:   {plain / ours - 1:+.1%} (target <= 25%)")
+        print(
+            f"overhead per agent step: {plain_agents / ours_agents - 1:+.1%} (without the shield agents crash and "
+            "leave, so plain PPO's env steps carry fewer agent steps: the learner and RLlib work per agent step)"
+        )
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        own = own_cost_per_env_step(args.envs_per_runner, args.batch)
+        ray.shutdown()
+        plain_step = 1.0 / plain
+        for key, value in own.items():
+            print(f"  {key:28s} {value * 1e6:7.0f} us per env step = {value / plain_step:6.1%} of plain PPO's env step")
+        total = sum(own.values())
+        print(f"our pieces alone: {total * 1e6:.0f} us per env step = {total / plain_step:+.1%} of plain PPO's")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@
 >>> env6 = traffic_jam.expansion_parallel_env()            # 6 agents
 >>> safe = traffic_jam.parallel_env(shield=True)          # observations with an action_mask
 
+``backend="compiled"`` (the default) steps the scene with :mod:`envs.traffic_jam.engine`;
+``backend="highway"`` with highway-env's own objects (the reference; same episodes).
 For highway-env users the same scenario is registered with Gymnasium as ``traffic-jam-v0`` and
 ``traffic-jam-expansion-v0`` (highway-env's multi-agent convention: tuple actions and
 observations). Configuration: :mod:`envs.traffic_jam.config`; scene, STL signals and

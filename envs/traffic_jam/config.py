@@ -107,6 +107,8 @@ def validate(config: Mapping[str, Any], allowed: set[str]) -> dict[str, Any]:
     out = dict(config)
     if config["backend"] not in BACKENDS:
         raise _fail("backend", f"must be one of {list(BACKENDS)}, got {config['backend']!r}")
+    if config["backend"] == "compiled" and config.get("show_trajectories"):
+        raise _fail("show_trajectories", "highway-env records trajectories per frame: needs backend 'highway'")
     lanes = _integer(config, "lanes_count", 2)
     n_agents = _integer(config, "n_agents", 1)
     rows = _integer(config, "start_rows", 1)

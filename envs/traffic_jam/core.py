@@ -6,7 +6,10 @@ Broken-down vehicles stand still across every lane but ``open_lane`` at ``blocka
 through the open lane to their destinations beyond it, keeping a safe distance and not waiting
 too long in front of the narrow road ``p_road`` (the open lane at the blockage).
 
-Multi-agent from the first line: per-agent rewards, ``crashed``, arrival and termination; an
+The scene is stepped either by highway-env's own ``Road`` and vehicles (``backend="highway"``,
+the reference) or by the compiled twin of :mod:`.engine` (``backend="compiled"``, the default):
+then the vehicle objects are placed at reset, as for highway-env, and afterwards only written for
+drawing. Multi-agent from the first line: per-agent rewards, ``crashed``, arrival and termination; an
 agent that arrives leaves the road, one that crashes stays on it as a wreck; the episode ends
 when every agent is done or after ``duration`` steps. The gym API follows highway-env's
 multi-agent convention (tuple actions and observations, ``info["agents_rewards"]`` and

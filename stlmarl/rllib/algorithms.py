@@ -63,7 +63,16 @@ def mappo_config(
     envs_per_runner: int = 8,
     settings: PPOSettings | None = None,
 ) -> PPOConfig:
-    """MAPPO on the registered env ``env``; the shield is on when ``shield_spec`` is given."""
+    """MAPPO on the registered env ``env``; the shield is on when ``shield_spec`` is given.
+
+    ``shield_correction=True`` is refused (ValueError): the training shield masks actions only;
+    an action certified thanks to a CBF-QP correction would run with its nominal control."""
+    if shield_correction:
+        raise ValueError(
+            "shield_correction=True is not supported in training: the shield connector masks actions in one "
+            "batched pass without CBF-QP corrections, and the env runner cannot apply a corrected control; "
+            "use traffic_jam.parallel_env(shield=True, shield_correction=True) outside RLlib"
+        )
     settings = settings or PPOSettings()
     module = RLModuleSpec(module_class=MaskedActorCritic, model_config=dict(settings.model))
     policies = [SHARED_POLICY] if shared_policy else [str(a) for a in agents]
@@ -80,9 +89,7 @@ def mappo_config(
             num_env_runners=env_runners,
             num_envs_per_env_runner=envs_per_runner,
             rollout_fragment_length="auto",
-            env_to_module_connector=(
-                shield_connector(shield_spec, correction=shield_correction) if shield_spec is not None else None
-            ),
+            env_to_module_connector=(shield_connector(shield_spec) if shield_spec is not None else None),
         )
         .training(
             train_batch_size_per_learner=settings.train_batch_size,

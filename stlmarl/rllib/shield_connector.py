@@ -6,7 +6,10 @@ episode* (that is what RLlib's :class:`MultiAgentObservationPreprocessor` does),
 sees the same masks when it recomputes log-probabilities and entropy. The masking module
 (:mod:`stlmarl.rllib.mappo`) adds ``log(mask)`` to the logits. An agent's last observation, after
 it has terminated or been truncated, gets an all-ones mask: no action is taken from it, and an
-all-zero mask would give NaN logits in the learner's batch.
+all-zero mask would give NaN logits in the learner's batch. The shield's CBF-QP corrections are
+not available here: the mask is computed in one batched pass without them, and RLlib's env
+runner has no path for a corrected low-level control (``mappo_config`` refuses
+``shield_correction=True``).
 
 The env runner's sub-env ``i`` steps episode ``i``; the connector checks that the observation it
 masks is the one that env returned, so a change in RLlib's bookkeeping fails loudly, not silently.
@@ -52,7 +55,6 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         *,
         env: Any = None,
         spec: str | Path,
-        correction: bool = False,
         gamma: float | None = None,
         **kwargs,
     ):
@@ -69,7 +71,7 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
                         f"scenario_model(); got {type(adapter).__name__}"
                     )
                 self._adapters.append(adapter)
-                self._shields.append(Shield(parsed, adapter.env.scenario_model(), correction=correction, gamma=gamma))
+                self._shields.append(Shield(parsed, adapter.env.scenario_model(), gamma=gamma))
         self._batched = bool(self._shields) and hasattr(self._shields[0].model, "stack")
         self._episode_env: dict[int, int] = {}
         self._step_masks: tuple[np.ndarray, np.ndarray] | None = None  # this call's [E, N, A], [E, N]
@@ -99,10 +101,12 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
             snapshots = [adapter.env.snapshot() for adapter in self._adapters]
             if self._batched:
                 try:
-                    self._step_masks = self._shields[0].mask_batch(snapshots)
-                    return self._step_masks
+                    stacked = self._shields[0].model.stack(snapshots)
                 except ValueError:  # sub-envs of different scenes do not stack: one pass each
-                    pass
+                    stacked = None
+                if stacked is not None:
+                    self._step_masks = self._shields[0].mask_batch(snapshots, stacked)
+                    return self._step_masks
             masks = [shield.mask(snap) for shield, snap in zip(self._shields, snapshots, strict=True)]
             self._step_masks = np.stack(masks), np.stack([shield.fell_back for shield in self._shields])
         return self._step_masks
@@ -159,10 +163,10 @@ def agent_rows(
     return masks, removed, fallbacks
 
 
-def _make_shield_connector(env, spaces, device, *, spec: str, correction: bool, gamma: float | None):
-    return ShieldConnector(env=env, spec=spec, correction=correction, gamma=gamma)
+def _make_shield_connector(env, spaces, device, *, spec: str, gamma: float | None):
+    return ShieldConnector(env=env, spec=spec, gamma=gamma)
 
 
-def shield_connector(spec: str | Path, *, correction: bool = False, gamma: float | None = None):
+def shield_connector(spec: str | Path, *, gamma: float | None = None):
     """The ``env_to_module_connector`` factory for ``AlgorithmConfig.env_runners`` (picklable)."""
-    return functools.partial(_make_shield_connector, spec=str(spec), correction=correction, gamma=gamma)
+    return functools.partial(_make_shield_connector, spec=str(spec), gamma=gamma)

@@ -196,13 +196,15 @@ class Shield:
         self.margins, self.safety = margins[0], safety[0]
         return mask
 
-    def mask_batch(self, states: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    def mask_batch(self, states: list[Any], stacked: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """The masks of several envs of one configuration in one pass: ``bool [E, N, A]`` and the
-        fallback flags ``bool [E, N]``. The model must stack states (``model.stack``); CBF-QP
-        corrections are not made here (use :meth:`mask` per env for those). Much cheaper per env
-        than :meth:`mask` each: the fixed cost of a pass is shared by the batch."""
+        fallback flags ``bool [E, N]``. The model must stack states (``model.stack``; pass its
+        result as ``stacked`` if you have it); CBF-QP corrections are not made here (use
+        :meth:`mask` per env for those). Much cheaper per env than :meth:`mask` each: the fixed
+        cost of a pass is shared by the batch."""
         model = self.model
-        stacked = model.stack(list(states))
+        if stacked is None:
+            stacked = model.stack(list(states))
         active = np.ascontiguousarray(model.active_agents(stacked), dtype=bool)  # [E, N]
         h = self.barrier_values(model.predict(stacked, self._joint(states[0]), include_current=True))
         _, _, safe, safety, min_barrier = kernels.check(h, active, *self._check_args)

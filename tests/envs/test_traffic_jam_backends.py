@@ -224,6 +224,9 @@ def test_rendered_frames_are_the_same():
 def test_unknown_backend_is_a_config_error():
     with pytest.raises(traffic_jam.ConfigError, match=r"'backend'.*compiled"):
         traffic_jam.parallel_env(backend="carla")
+    with pytest.raises(traffic_jam.ConfigError, match="'show_trajectories'"):
+        traffic_jam.parallel_env(show_trajectories=True)
+    assert traffic_jam.parallel_env(backend="highway", show_trajectories=True).core.engine is None
 
 
 def test_compiled_observations_state_and_bookkeeping_equal_their_numpy_definitions():

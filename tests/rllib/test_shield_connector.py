@@ -102,3 +102,8 @@ def test_per_agent_policies_give_each_agent_its_own_module(ray_session):
     for episode in episodes:
         for agent, agent_episode in episode.agent_episodes.items():
             assert agent_episode.module_id == agent
+
+
+def test_shield_corrections_in_training_are_refused_not_ignored():
+    with pytest.raises(ValueError, match="shield_correction=True is not supported in training"):
+        small_config(shield=True, shield_correction=True)
