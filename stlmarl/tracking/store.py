@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import fcntl
 import math
@@ -9,6 +10,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -89,6 +91,8 @@ class TrackedRun:
     def __init__(self, client: MlflowClient, run_id: str):
         self.client = client
         self.run_id = run_id
+        #: metric name -> how many NaN/inf values were not logged (also logged as ``tracking/non_finite``)
+        self.non_finite: collections.Counter[str] = collections.Counter()
 
     def log_params(self, params: Mapping[str, Any]) -> None:
         items = [Param(k, v) for k, v in flatten_params(params).items()]
@@ -96,13 +100,23 @@ class TrackedRun:
             self.client.log_batch(self.run_id, params=items[start : start + 100])
 
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
-        """Finite numbers only (NaN/inf are skipped: MLflow stores them, its UI then breaks)."""
+        """Finite numbers only: NaN/inf are not logged (MLflow stores them, its UI then breaks) but
+        never silently: each is counted in :attr:`non_finite`, the total so far is logged as
+        ``tracking/non_finite`` at that step, and a metric's first one is a warning naming it (a
+        NaN loss must be visible)."""
         now = int(time.time() * 1000)
         items = []
         for key, value in metrics.items():
             number = float(value)
             if math.isfinite(number):
                 items.append(Metric(key, number, now, int(step)))
+                continue
+            if not self.non_finite[key]:
+                warnings.warn(f"metric {key!r} is {number} at step {step}: not logged (counted in tracking/non_finite)",
+                              RuntimeWarning, stacklevel=2)  # fmt: skip
+            self.non_finite[key] += 1
+        if len(items) < len(metrics):
+            items.append(Metric("tracking/non_finite", float(self.non_finite.total()), now, int(step)))
         for start in range(0, len(items), _BATCH):
             self.client.log_batch(self.run_id, metrics=items[start : start + _BATCH])
 

@@ -124,22 +124,37 @@ def test_pettingzoo_api_with_masks():
 
 
 def test_corrections_are_applied_as_control_overrides():
+    """An action allowed thanks to a CBF-QP correction runs with the corrected control: the
+    vehicles' next state is the model's prediction under that control, not under the nominal one."""
     env = traffic_jam.parallel_env(shield=True, shield_correction=True)
+    model = env.shield.model
     rng = np.random.default_rng(3)
+    checked = mattered = 0
     for seed in range(10):
         _obs, _ = env.reset(seed=seed)
         while env.agents:
             corrected = np.isfinite(env.shield.corrections[..., 0])
-            actions = {}
+            joint = np.full(model.n_agents, KEEP)
+            controls = np.full((model.n_agents, 2), np.nan)
             for agent in env.agents:
                 i = env.env.agent_index[agent]
                 options = np.flatnonzero(corrected[i] & env._mask[i])
-                actions[agent] = int(options[0]) if len(options) else int(rng.choice(np.flatnonzero(env._mask[i])))
-            _, _, _, _, infos = env.step(actions)
-            if any(info["shield"]["corrected"] for info in infos.values()):
-                assert env.shield.total.corrected >= 1
-                return
-    pytest.skip("no QP correction was needed in these episodes")
+                joint[i] = options[0] if len(options) else rng.choice(np.flatnonzero(env._mask[i]))
+                controls[i] = env.shield.corrections[i, joint[i]]
+            before = env.snapshot()
+            _, _, _, _, infos = env.step({a: int(joint[env.env.agent_index[a]]) for a in env.agents})
+            if not any(info["shield"]["corrected"] for info in infos.values()) or env.env.core.crashed.any():
+                continue
+            with_correction = model.predict(before, joint[None], controls[None])
+            nominal = model.predict(before, joint[None])
+            after, moving = env.snapshot(), before.active[: model.n_agents]
+            n = model.n_agents
+            np.testing.assert_allclose(after.position[:n][moving], with_correction.position[0, :n][moving], atol=1e-9)
+            np.testing.assert_allclose(after.speed[:n][moving], with_correction.speed[0, :n][moving], atol=1e-9)
+            mattered += np.abs(after.position[:n] - nominal.position[0, :n]).max() > 1e-6
+            checked += 1
+    assert checked >= 1, "no QP correction was needed in these episodes"
+    assert mattered >= 1, "no corrected control ever differed from the nominal one"
 
 
 @pytest.mark.parametrize("factory", [traffic_jam.parallel_env, traffic_jam.expansion_parallel_env])

@@ -46,7 +46,8 @@ def test_masked_actions_get_zero_probability_in_every_pass(forward):
     probs = torch.softmax(logits, -1)
     mask = b[Columns.OBS][ACTION_MASK].bool()
     assert float(probs[~mask].max()) == 0.0
-    assert torch.allclose(probs[mask].sum() / len(probs), torch.tensor(1.0)) or probs.sum(-1).allclose(torch.ones(6))
+    allowed_mass = (probs * mask).sum(-1)  # every row's probability lies on its allowed actions
+    assert torch.allclose(allowed_mass, torch.ones_like(allowed_mass))
     assert torch.isfinite(torch.distributions.Categorical(logits=logits).entropy()).all()
 
 

@@ -36,8 +36,10 @@ def test_a_run_logs_params_metrics_artifacts_and_finishes(uri, tmp_path):
     artifact = tmp_path / "config.yaml"
     artifact.write_text("a: 1\n")
     with start_run("scenario_x", "run-a", params={"ppo": {"lr": 0.001}, "seed": 3}, uri=uri) as run:
-        run.log_metrics({"train/stl_return": 1.5, "train/nan": float("nan")}, step=100)
-        run.log_metrics({"train/stl_return": 2.5}, step=200)
+        with pytest.warns(RuntimeWarning, match="'train/nan' is nan at step 100"):
+            run.log_metrics({"train/stl_return": 1.5, "train/nan": float("nan")}, step=100)
+        run.log_metrics({"train/stl_return": 2.5, "train/nan": float("inf")}, step=200)  # warned once per name
+        assert run.non_finite == {"train/nan": 2}
         run.log_artifact(artifact)
         assert status(uri, run.run_id) == "RUNNING"
     client = MlflowClient(uri)
@@ -46,7 +48,9 @@ def test_a_run_logs_params_metrics_artifacts_and_finishes(uri, tmp_path):
     assert got.data.params == {"ppo.lr": "0.001", "seed": "3"}
     history = client.get_metric_history(run.run_id, "train/stl_return")
     assert [(m.step, m.value) for m in history] == [(100, 1.5), (200, 2.5)]
-    assert "train/nan" not in got.data.metrics  # non-finite values are skipped
+    assert "train/nan" not in got.data.metrics  # non-finite values are not logged, but counted:
+    counts = client.get_metric_history(run.run_id, "tracking/non_finite")
+    assert [(m.step, m.value) for m in counts] == [(100, 1.0), (200, 2.0)]
     assert [a.path for a in client.list_artifacts(run.run_id)] == ["config.yaml"]
     assert client.get_experiment(got.info.experiment_id).name == "scenario_x"
 
