@@ -7,7 +7,8 @@ random over all actions without the shield (the baseline), uniformly random over
 shield allows, and two "go" policies with the shield: ``go`` takes the fastest allowed throttle,
 ``go-open`` first heads for the open lane (right), then the fastest allowed throttle. Prints the
 share of episodes with a collision, the arrival rate, the shield's fallbacks and the least signed
-barrier value seen (negative: a barrier was violated at some step, e.g. by a start position).
+barrier value seen (negative: a barrier was violated at some step; the invariant itself is
+tested in tests/envs/test_traffic_jam_shield.py).
 """
 
 from __future__ import annotations

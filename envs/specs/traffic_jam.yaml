@@ -36,9 +36,10 @@ formulas:
   # The paper writes d - (v_j - v_i)^2 / (2 a_il) >= eps_1. We use the difference of the two
   # braking distances, d - max(v_i^2 - v_j^2, 0) / (2 a_brake): the gap the ego needs to stop
   # behind where its leader stops when both brake as hard as they can. That form is invariant
-  # under braking, so the shield (which assumes every other vehicle may brake at once) can always
-  # keep it; the paper's form is not when the leader brakes too (the paper's own CBF adds a
-  # (1 + eps) v headway for that). Both vanish for equal speeds and penalise closing in. One
+  # when both brake in one lane, so the shield (which assumes every other vehicle may brake at
+  # once) can keep it there; a lane change under way is not over in one step, so the shield also
+  # looks ahead along everyone braking (stlmarl/shield/backup.py). The paper's form is not
+  # invariant when the leader brakes too (the paper's own CBF adds a (1 + eps) v headway for that). Both vanish for equal speeds and penalise closing in. One
   # conjunct per lane; each becomes a barrier h - eps_1 of the shield.
   - name: safe_distance
     role: safety

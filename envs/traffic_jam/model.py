@@ -155,6 +155,36 @@ class TrafficJamModel:
                         raise ValueError(f"cannot stack snapshots whose {name!r} differ")
         return first.replace(**{name: np.stack([getattr(s, name) for s in snaps]) for name in self.STACKED})
 
+    #: the most env steps the shield's backup check looks ahead (everyone braking): enough for
+    #: any vehicle to brake to a standstill from max_speed (4 s at 20 m/s and 5 m/s^2) or settle
+    lookahead_steps = 20
+    #: lateral offset [m] and heading [rad] below which a vehicle's lane change counts as done
+    SETTLED_OFFSET, SETTLED_HEADING = 0.05, 0.005
+
+    def maneuvering(self, snap: scene.Snapshot) -> np.ndarray:
+        """``[...]`` bool per scene of a stacked snapshot ``[..., V]``: some moving vehicle is still
+        changing lanes (off its target lane's centre line, or not yet straight). Braking keeps a
+        lane change going (the lateral controller steers on), so one predicted step does not show
+        how close it brings the vehicle to others; the shield then looks further ahead."""
+        n = self.n_agents
+        y = snap.position[..., :n, 1]
+        off_line = np.abs(y - snap.target_lane[..., :n] * snap.lane_width) > self.SETTLED_OFFSET
+        turned = np.abs(snap.heading[..., :n]) > self.SETTLED_HEADING
+        moving = snap.active[..., :n] & (snap.speed[..., :n] > 0.0)
+        return (moving & (off_line | turned)).any(axis=-1)
+
+    def select(self, snap: scene.Snapshot, index: tuple[np.ndarray, ...]) -> scene.Snapshot:
+        """The scenes ``index`` (a tuple of index arrays over the leading dims, e.g. (env, row))
+        of a batched snapshot, as one stacked snapshot ``[M, V]`` that :meth:`predict` takes."""
+        lead = snap.speed.ndim - 1
+        fields = {name: getattr(snap, name)[index] for name in self.STACKED if name != "wait"}
+        wait = np.asarray(snap.wait)
+        if wait.ndim == 1:  # one scene's wait, shared by its predicted rows
+            wait = np.broadcast_to(wait, (len(index[0]), wait.size))
+        else:  # [E, 1, N] (or [M, 1, N]): per scene, broadcast over rows
+            wait = wait[index[0], 0] if lead == 2 else wait[index[0]]
+        return snap.replace(**fields, wait=np.ascontiguousarray(wait))
+
 
 def _fixed_part(snap: scene.Snapshot, names: list[str]) -> tuple[list[tuple[int, ...]], np.ndarray]:
     """The shapes of the fields ``names`` and all their values in one flat array."""

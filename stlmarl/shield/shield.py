@@ -28,7 +28,7 @@ import numpy as np
 
 from stlmarl.stl import Spec, STLError
 
-from . import kernels
+from . import backup, kernels
 from .barriers import Barrier, barrier_function, extract_barriers
 from .qp import CbfQp
 
@@ -178,16 +178,22 @@ class Shield:
         worse; demanding a recovery, as the plain condition does, can ask the impossible of a car
         standing too close, and would starve it into fallbacks); 0 where ``h = +inf`` (nothing
         near); +inf where ``h = -inf`` (a state that cannot be judged: nothing is certified).
-        Elementwise (:func:`.kernels.required_bound`; the mask computes it in its own loop)."""
-        return np.vectorize(kernels.required_bound, otypes=[np.float64])(h_now, self.gamma)
+        Elementwise, the rule of :func:`.kernels.required_bound` (the mask's own loop)."""
+        h_now = np.asarray(h_now, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            bound = np.where(h_now >= 0, (1.0 - self.gamma) * h_now, h_now)
+        bound = np.where(h_now == np.inf, 0.0, bound)
+        return np.where(h_now > -np.inf, bound, np.inf)  # -inf (or NaN): nothing is enough
 
     def mask(self, state: Any) -> np.ndarray:
         """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
         model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
         active = np.asarray(model.active_agents(state), dtype=bool)
         joint = self._joint(state)
-        h = self.barrier_values(model.predict(state, joint, include_current=True))
+        predicted = model.predict(state, joint, include_current=True)
+        h = self.barrier_values(predicted)
         required, margins, safe, safety, min_barrier = kernels.check(h[None], active[None], *self._check_args)
+        backup.certify(self, state, predicted, h[None], safe, active[None], batched=False)
         (stats,) = self._stats(min_barrier)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
@@ -206,8 +212,10 @@ class Shield:
         if stacked is None:
             stacked = model.stack(list(states))
         active = np.ascontiguousarray(model.active_agents(stacked), dtype=bool)  # [E, N]
-        h = self.barrier_values(model.predict(stacked, self._joint(states[0]), include_current=True))
+        predicted = model.predict(stacked, self._joint(states[0]), include_current=True)
+        h = self.barrier_values(predicted)
         _, _, safe, safety, min_barrier = kernels.check(h, active, *self._check_args)
+        backup.certify(self, stacked, predicted, h, safe, active, batched=True)
         return self._finish(safe, active, safety, self._stats(min_barrier))
 
     def _joint(self, state: Any) -> np.ndarray:

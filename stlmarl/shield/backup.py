@@ -1,0 +1,148 @@
+"""The shield's look past one step: the braking backup, relaxed certification, cut-ins against
+what the follower may actually do.
+
+The one-step CBF check of :mod:`.shield` assumes that what one predicted step shows is all that
+matters, and that other agents brake. Three things break that on Traffic-jam (a mutation audit
+found them; ``tests/envs/test_traffic_jam_shield.py`` checks the invariant they protect: from a
+state whose barriers are all >= 0 no agent falls back, and the next state's are >= 0 too):
+
+1. A lane change goes on while its vehicle brakes: a follower's distance to a car cutting in
+   keeps shrinking after the step, whatever the follower does. So every certified action whose
+   predicted scene has a maneuver under way (``model.maneuvering``) must be *viable*: with every
+   vehicle braking (``model.worst_action``) for up to ``model.lookahead_steps`` steps, no active
+   agent's barrier may fall below 0 (or below its value, where it is negative already) until
+   the maneuvers are over. Braking from a viable scene leads to a viable scene, so braking
+   stays available all the way (the backup-set idea of backup CBFs).
+2. The barrier jumps when another vehicle becomes a leader (one drawing level in the next
+   lane): ``(1 - gamma) h`` can then be out of reach although nothing is unsafe. An agent left
+   with no certified action first gets the actions that keep its barriers >= 0 (``gamma = 1``)
+   and are viable; only with none of those does it fall back.
+3. Agents choose at once: a lane change is checked against the follower braking, while the
+   follower may speed up within its own mask. So each certified lane change is checked again
+   with every other agent taking its fastest allowed non-interacting action: all barriers >= 0
+   (or no worse) after the step, and viable.
+
+Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
+(edited in place), ``active`` ``[E, N]``. Models without ``maneuvering`` and ``select`` skip
+this: their one-step prediction shows everything.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from . import kernels
+
+TOLERANCE = 1e-9
+
+
+def certify(  # noqa: PLR0917
+    shield, current: Any, predicted: Any, h: np.ndarray, safe: np.ndarray, active: np.ndarray, *, batched: bool
+):
+    """Steps 1-3 of the module docstring on one shield pass (``current``: the state or the
+    stacked states the pass predicted from)."""
+    model = shield.model
+    if not (hasattr(model, "maneuvering") and hasattr(model, "select")):
+        return
+    _withdraw_unviable(shield, predicted, h, safe, active, batched)
+    stuck = active & ~safe.any(axis=2)  # [E, N]: no certified action left
+    if stuck.any():
+        _, _, relaxed, _, _ = kernels.check(h, active, shield._interacting, int(model.reference_action), 1.0, TOLERANCE)
+        relaxed &= stuck[:, :, None]
+        _withdraw_unviable(shield, predicted, h, relaxed, active, batched)
+        safe |= relaxed
+    _check_cut_ins(shield, current, predicted, h, safe, active, batched)
+
+
+def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.ndarray:
+    """``[M]`` bool: from each of the stacked ``scenes`` ``[M, V]`` (barriers ``h_start``
+    ``[M, N, K]``), everyone braking keeps the ``checked`` ``[M, N]`` agents' barriers >= 0 (no
+    worse where negative) until no maneuver is under way, or ``model.lookahead_steps`` steps."""
+    model = shield.model
+    ok = np.ones(len(h_start), dtype=bool)
+    live = np.flatnonzero(np.asarray(model.maneuvering(scenes)))
+    if not live.size:
+        return ok
+    scenes, h_prev = model.select(scenes, (live,)), h_start[live]
+    brake = np.full((1, model.n_agents), model.worst_action, dtype=np.int64)
+    for _ in range(int(model.lookahead_steps)):
+        nxt = model.select(model.predict(scenes, brake), (np.arange(live.size), np.zeros(live.size, dtype=int)))
+        h_next = shield.barrier_values(nxt)
+        floor = np.where(h_prev >= 0, 0.0, h_prev)  # gamma = 1: stay safe, or get no worse
+        broken = ((h_next < floor - TOLERANCE) & checked[live][..., None]).any(axis=(1, 2))
+        ok[live[broken]] = False
+        going = ~broken & np.asarray(model.maneuvering(nxt))
+        if not going.any():
+            break
+        live, h_prev = live[going], h_next[going]
+        scenes = model.select(nxt, (np.flatnonzero(going),))
+    return ok
+
+
+def _rows(predicted: Any, shield, env: np.ndarray, row: np.ndarray, batched: bool):
+    return shield.model.select(predicted, (env, row) if batched else (row,))
+
+
+def _withdraw_unviable(shield, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
+    """Step 1: ``safe`` rows whose predicted scene is not viable become unsafe (in place). A
+    row answers for its own agent's barriers (an agent in trouble whatever ``i`` does must not
+    take ``i``'s braking away), a lane change for every active agent's: what it does to others
+    can show only steps later, when the car has come over."""
+    model = shield.model
+    n, n_actions = model.n_agents, model.n_actions
+    env, agent, action = np.nonzero(safe & active[:, :, None])
+    if not env.size:
+        return
+    row = 1 + agent * n_actions + action
+    checked = np.zeros((env.size, n), dtype=bool)
+    checked[np.arange(env.size), agent] = True
+    checked |= active[env] & shield._interacting[action][:, None]
+    ok = viable(shield, _rows(predicted, shield, env, row, batched), h[env, row], checked)
+    safe[env[~ok], agent[~ok], action[~ok]] = False
+
+
+def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
+    """Step 3: each certified interacting action again, the others at their fastest allowed:
+    every active agent must keep its barriers >= 0 (or no worse than now, or than with the
+    reference action instead) after the step, and viably."""
+    model = shield.model
+    n, n_actions = model.n_agents, model.n_actions
+    interacting = shield._interacting
+    for e in np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2))):
+        speeds = np.asarray(predicted.speed[e] if batched else predicted.speed)  # [1 + N*A, V]
+        own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
+        calm = safe[e] & ~interacting[None, :]
+        fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
+        fastest = np.where(active[e], fastest, model.worst_action)
+        agents, actions = np.nonzero(safe[e] & interacting[None, :] & active[e][:, None])
+        # rows: each lane change with the others at their fastest, and with each other agent's
+        # certified lane change too (both may be taken at once), then the same with the first
+        # agent's reference action instead
+        owner = [np.arange(len(agents))]
+        partner = [np.full(len(agents), -1)]
+        for k, other in zip(*np.nonzero(agents[:, None] != agents[None, :]), strict=True):
+            owner.append(np.array([k]))
+            partner.append(np.array([other]))
+        owner, partner = np.concatenate(owner), np.concatenate(partner)
+        p = len(owner)
+        joint = np.repeat(fastest[None, :], 2 * p, axis=0)
+        paired = partner >= 0
+        joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+        joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+        joint[np.arange(p), agents[owner]] = actions[owner]
+        joint[p + np.arange(p), agents[owner]] = int(model.reference_action)
+        scene = model.select(current, (np.array([e]),)) if batched else current
+        after = model.predict(scene, joint)
+        h_after = shield.barrier_values(after)
+        h_after = h_after[0] if batched else h_after  # [2P, N, K]
+        h_change, h_reference = h_after[:p], h_after[p:]
+        h_now = h[e, 0]
+        floor = np.minimum(np.where(h_now >= 0, 0.0, h_now), h_reference)
+        checked = np.repeat(active[e][None, :], p, axis=0)
+        ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
+        rows = (np.zeros(p, dtype=int), np.arange(p)) if batched else (np.arange(p),)
+        ok &= viable(shield, model.select(after, rows), h_change, checked)
+        bad = np.unique(owner[~ok])
+        safe[e, agents[bad], actions[bad]] = False
