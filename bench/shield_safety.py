@@ -2,13 +2,14 @@
 
 How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200] [--backends compiled highway]
 
-For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, three policies: uniformly
+For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, five policies: uniformly
 random over all actions without the shield (the baseline), uniformly random over the actions the
-shield allows, and two "go" policies with the shield: ``go`` takes the fastest allowed throttle,
-``go-open`` first heads for the open lane (right), then the fastest allowed throttle. Prints the
-share of episodes with a collision, the arrival rate, the shield's fallbacks and the least signed
-barrier value seen (negative: a barrier was violated at some step; the invariant itself is
-tested in tests/envs/test_traffic_jam_shield.py).
+shield allows, and three "go" policies with the shield: ``go`` takes the fastest allowed
+throttle, ``go-open`` first heads for the open lane (right), then the fastest allowed throttle,
+``aggressive`` changes lanes whenever one is allowed (half the time), else the fastest throttle.
+Prints the share of episodes with a collision, the arrival rate, the shield's fallbacks and the
+least signed barrier value seen (negative: a barrier was violated at some step; the invariant
+itself is tested in tests/envs/test_traffic_jam_shield.py).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import argparse
 import numpy as np
 
 from envs import traffic_jam
-from envs.traffic_jam.config import BRAKE, KEEP, LANE_RIGHT
+from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 
 
 def choose(policy: str, env, agent: str, obs, rng) -> int:
@@ -32,6 +33,9 @@ def choose(policy: str, env, agent: str, obs, rng) -> int:
     i = env.env.agent_index[agent]
     if policy == "go-open" and core.snapshot().target_lane[i] != core.config["open_lane"] and LANE_RIGHT in allowed:
         return LANE_RIGHT
+    changes = [a for a in allowed if a in (LANE_LEFT, LANE_RIGHT)]
+    if policy == "aggressive" and changes and rng.random() < 0.5:  # cut-ins whenever allowed
+        return int(rng.choice(changes))
     throttles = [a for a in allowed if a > BRAKE]
     if throttles:
         return int(max(throttles, key=lambda a: core.config["throttle_levels"][a - BRAKE - 1]))
@@ -71,7 +75,7 @@ def main() -> None:
         f"{'min barrier':>11s}"
     )
     for name, factory in (("traffic_jam", traffic_jam.parallel_env), ("expansion", traffic_jam.expansion_parallel_env)):
-        for policy in ("random", "random-shielded", "go", "go-open"):
+        for policy in ("random", "random-shielded", "go", "go-open", "aggressive"):
             for backend in args.backends:
                 r = run(factory, policy, args.episodes, backend)
                 fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"

@@ -173,6 +173,15 @@ class TrafficJamModel:
         moving = snap.active[..., :n] & (snap.speed[..., :n] > 0.0)
         return (moving & (off_line | turned)).any(axis=-1)
 
+    def slack(self, snap: scene.Snapshot) -> np.ndarray:
+        """``[...]`` per scene: an upper bound [m] on how much braking can still shrink a box
+        distance beyond what the safe-distance form accounts for: the largest remaining lateral
+        travel of a lane change under way, plus half a car length for its box's turn back."""
+        n = self.n_agents
+        offset = np.abs(snap.position[..., :n, 1] - snap.target_lane[..., :n] * snap.lane_width)
+        moving = snap.active[..., :n] & (snap.speed[..., :n] > 0.0)
+        return np.where(moving, offset, 0.0).max(axis=-1) + snap.length[:n].max() / 2
+
     def select(self, snap: scene.Snapshot, index: tuple[np.ndarray, ...]) -> scene.Snapshot:
         """The scenes ``index`` (a tuple of index arrays over the leading dims, e.g. (env, row))
         of a batched snapshot, as one stacked snapshot ``[M, V]`` that :meth:`predict` takes."""

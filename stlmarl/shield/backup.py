@@ -24,7 +24,9 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
 (edited in place), ``active`` ``[E, N]``. Models without ``maneuvering`` and ``select`` skip
-this: their one-step prediction shows everything.
+this: their one-step prediction shows everything. A model's optional ``slack`` (an upper bound
+on how much braking can still lower a barrier) lets scenes whose barriers all stay above it skip
+the look ahead.
 """
 
 from __future__ import annotations
@@ -62,7 +64,11 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
     worse where negative) until no maneuver is under way, or ``model.lookahead_steps`` steps."""
     model = shield.model
     ok = np.ones(len(h_start), dtype=bool)
-    live = np.flatnonzero(np.asarray(model.maneuvering(scenes)))
+    busy = np.asarray(model.maneuvering(scenes))
+    if hasattr(model, "slack"):  # barriers farther from 0 than braking can still take them: safe
+        least = np.where(checked[..., None], h_start, np.inf).min(axis=(1, 2))
+        busy &= least <= np.asarray(model.slack(scenes))
+    live = np.flatnonzero(busy)
     if not live.size:
         return ok
     scenes, h_prev = model.select(scenes, (live,)), h_start[live]
@@ -113,6 +119,7 @@ def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None
     for e in np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2))):
         speeds = np.asarray(predicted.speed[e] if batched else predicted.speed)  # [1 + N*A, V]
         own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
+        own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
         calm = safe[e] & ~interacting[None, :]
         fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
         fastest = np.where(active[e], fastest, model.worst_action)
@@ -146,3 +153,24 @@ def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None
         ok &= viable(shield, model.select(after, rows), h_change, checked)
         bad = np.unique(owner[~ok])
         safe[e, agents[bad], actions[bad]] = False
+
+
+def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, corrected: np.ndarray, safe, active) -> None:  # noqa: PLR0917
+    """Step 1 for actions the CBF-QP certified (``corrected`` ``[N, A]``, one env): viability
+    from the scene predicted with the corrected control; a failing one loses its correction."""
+    model = shield.model
+    if not corrected.any() or not (hasattr(model, "maneuvering") and hasattr(model, "select")):
+        return
+    n, n_actions = model.n_agents, model.n_actions
+    agent, action = np.nonzero(corrected)
+    rows = joint[agent * n_actions + action]
+    controls = np.full((len(agent), n, len(model.control_low)), np.nan)
+    controls[np.arange(len(agent)), agent] = shield.corrections[agent, action]
+    after = model.predict(state, rows, controls)
+    h_after = shield.barrier_values(after)
+    checked = np.zeros((len(agent), n), dtype=bool)
+    checked[np.arange(len(agent)), agent] = True
+    checked |= active[None, :] & shield._interacting[action][:, None]
+    ok = viable(shield, model.select(after, (np.arange(len(agent)),)), h_after, checked)
+    safe[agent[~ok], action[~ok]] = False
+    shield.corrections[agent[~ok], action[~ok]] = np.nan

@@ -197,7 +197,11 @@ class Shield:
         (stats,) = self._stats(min_barrier)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
+            before = safe[0].copy()
             self._correct(state, joint, active, required[0], margins[0], safe[0], stats)
+            corrected = safe[0] & ~before
+            backup.withdraw_unviable_corrections(self, state, joint, corrected, safe[0], active)
+            stats.corrected -= int(np.count_nonzero(corrected & ~safe[0]))
         (mask,), (self.fell_back,) = self._finish(safe, active[None], safety, [stats])
         self.margins, self.safety = margins[0], safety[0]
         return mask
