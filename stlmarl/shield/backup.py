@@ -55,16 +55,7 @@ def extra_rows(model) -> np.ndarray:
     for i in range(n):
         rows[i, : len(changes), i] = changes
         rows[i, len(changes), i] = int(model.reference_action)
-    c = len(changes)
-    pairs = np.full((n, c, n, c, n), int(model.fastest_action), dtype=np.int64)  # i does c1, j does c2
-    for i in range(n):
-        for j in range(n):
-            for k1 in range(c):
-                for k2 in range(c):
-                    pairs[i, k1, j, k2, i] = changes[k1]
-                    if j != i:
-                        pairs[i, k1, j, k2, j] = changes[k2]
-    return np.concatenate([rows[:, :-1].reshape(-1, n), rows[:, -1], pairs.reshape(-1, n)])
+    return np.concatenate([rows[:, :-1].reshape(-1, n), rows[:, -1]])
 
 
 def certify(shield, predicted: Any, h: np.ndarray, safe: np.ndarray, active: np.ndarray, *, batched: bool):
@@ -83,16 +74,6 @@ def certify(shield, predicted: Any, h: np.ndarray, safe: np.ndarray, active: np.
     now = h[env, 0]
     floor = np.minimum(np.where(now >= 0, 0.0, now), h[env, reference])
     cut_off = ((h[env, fast] < floor - TOLERANCE) & active[env][..., None]).any(axis=(1, 2))
-    # ... and against every other agent's certified lane change taken at the same time
-    c = len(changes)
-    pair_base = base + n * c + n
-    allowed = safe & active[:, :, None] & shield._interacting[None, None, :]  # before this step
-    for k1, k2 in np.ndindex(c, c):
-        for j in range(n):
-            partner = allowed[env, j, changes[k2]] & (agent != j)
-            row = pair_base + (((agent * c + np.searchsorted(changes, action)) * n + j) * c + k2)
-            broken = ((h[env, row] < floor - TOLERANCE) & active[env][..., None]).any(axis=(1, 2))
-            cut_off |= partner & broken & (np.searchsorted(changes, action) == k1)
     safe[env[cut_off], agent[cut_off], action[cut_off]] = False
     # 1. viability of every certified action, and of each lane change's full-throttle scene
     e1, a1, c1 = np.nonzero(safe & active[:, :, None])
