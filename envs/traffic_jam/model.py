@@ -41,9 +41,6 @@ class TrafficJamModel:
         self.control_low = np.array([-self.brake_limit, -kernels.MAX_STEERING])
         self.control_high = np.array([self.accel_limit, kernels.MAX_STEERING])
         self.worst_action = BRAKE
-        #: the action that speeds up most (a follower's worst for a car cutting in front of it)
-        levels = self.throttle_levels
-        self.fastest_action = BRAKE + 1 + int(np.argmax(levels)) if levels.size and levels.max() > 0 else KEEP
         self.interacting_actions = np.zeros(self.n_actions, dtype=bool)
         self.interacting_actions[[LANE_LEFT, LANE_RIGHT]] = True
         self.reference_action = KEEP

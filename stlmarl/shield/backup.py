@@ -19,10 +19,8 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
    and are viable; only with none of those does it fall back.
 3. Agents choose at once: a lane change is checked against the follower braking, while the
    follower may speed up within its own mask. So each certified lane change is checked again
-   with every other agent at full throttle (``model.fastest_action``, rows the main pass
-   predicts too, :func:`extra_rows`): every barrier >= 0 (or no worse) after the step, and
-   viable. Two agents changing lanes at once into one gap are not checked against each other
-   (the named residual of the guarantee test).
+   with every other agent taking its fastest allowed non-interacting action: all barriers >= 0
+   (or no worse) after the step, and viable.
 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
 (edited in place), ``active`` ``[E, N]``. Models without ``maneuvering`` and ``select`` skip
@@ -42,62 +40,22 @@ from . import kernels
 TOLERANCE = 1e-9
 
 
-def extra_rows(model) -> np.ndarray:
-    """``[3N, N]`` joint actions the look past one step needs, predicted in the shield's main
-    pass after its candidates: for each agent ``i`` and each interacting action ``c`` (in
-    order), ``i`` doing ``c`` with every other agent at ``model.fastest_action``; then for each
-    ``i`` the same with ``i`` at its reference action. None for models without ``maneuvering``."""
-    n = model.n_agents
-    if not hasattr(model, "maneuvering"):
-        return np.zeros((0, n), dtype=np.int64)
-    changes = np.flatnonzero(model.interacting_actions)
-    rows = np.full((n, len(changes) + 1, n), int(model.fastest_action), dtype=np.int64)
-    for i in range(n):
-        rows[i, : len(changes), i] = changes
-        rows[i, len(changes), i] = int(model.reference_action)
-    return np.concatenate([rows[:, :-1].reshape(-1, n), rows[:, -1]])
-
-
-def certify(shield, predicted: Any, h: np.ndarray, safe: np.ndarray, active: np.ndarray, *, batched: bool):
-    """Steps 1-3 of the module docstring on one shield pass; ``h`` includes :func:`extra_rows`."""
+def certify(  # noqa: PLR0917
+    shield, current: Any, predicted: Any, h: np.ndarray, safe: np.ndarray, active: np.ndarray, *, batched: bool
+):
+    """Steps 1-3 of the module docstring on one shield pass (``current``: the state or the
+    stacked states the pass predicted from)."""
     model = shield.model
-    if not hasattr(model, "maneuvering"):
+    if not (hasattr(model, "maneuvering") and hasattr(model, "select")):
         return
-    n, n_actions = model.n_agents, model.n_actions
-    changes = np.flatnonzero(shield._interacting)
-    base = 1 + n * n_actions
-    # 3. lane changes against followers at full throttle: others' barriers >= 0 (or no worse than
-    # now, or than with the reference action) after the step
-    env, agent, action = np.nonzero(safe & active[:, :, None] & shield._interacting[None, None, :])
-    fast = base + agent * len(changes) + np.searchsorted(changes, action)
-    reference = base + n * len(changes) + agent
-    now = h[env, 0]
-    floor = np.minimum(np.where(now >= 0, 0.0, now), h[env, reference])
-    cut_off = ((h[env, fast] < floor - TOLERANCE) & active[env][..., None]).any(axis=(1, 2))
-    safe[env[cut_off], agent[cut_off], action[cut_off]] = False
-    # 1. viability of every certified action, and of each lane change's full-throttle scene
-    e1, a1, c1 = np.nonzero(safe & active[:, :, None])
-    rows = np.concatenate([1 + a1 * n_actions + c1, base + a1[shield._interacting[c1]] * len(changes)
-                           + np.searchsorted(changes, c1[shield._interacting[c1]])])  # fmt: skip
-    envs = np.concatenate([e1, e1[shield._interacting[c1]]])
-    owner = np.concatenate([np.arange(e1.size), np.flatnonzero(shield._interacting[c1])])
-    checked = np.zeros((rows.size, n), dtype=bool)
-    checked[np.arange(rows.size), a1[owner]] = True
-    checked |= active[envs] & shield._interacting[c1[owner]][:, None]
-    ok = viable(shield, _rows(predicted, shield, envs, rows, batched), h[envs, rows], checked)
-    bad = np.unique(owner[~ok])
-    safe[e1[bad], a1[bad], c1[bad]] = False
-    # 2. an agent left with nothing: the actions that keep it safe (gamma = 1), viably
-    stuck = active & ~safe.any(axis=2)
+    _withdraw_unviable(shield, predicted, h, safe, active, batched)
+    stuck = active & ~safe.any(axis=2)  # [E, N]: no certified action left
     if stuck.any():
         _, _, relaxed, _, _ = kernels.check(h, active, shield._interacting, int(model.reference_action), 1.0, TOLERANCE)
-        relaxed &= stuck[:, :, None] & ~shield._interacting[None, None, :]
-        e2, a2, c2 = np.nonzero(relaxed)
-        rows2 = 1 + a2 * n_actions + c2
-        checked2 = np.zeros((rows2.size, n), dtype=bool)
-        checked2[np.arange(rows2.size), a2] = True
-        ok2 = viable(shield, _rows(predicted, shield, e2, rows2, batched), h[e2, rows2], checked2)
-        safe[e2[ok2], a2[ok2], c2[ok2]] = True
+        relaxed &= stuck[:, :, None]
+        _withdraw_unviable(shield, predicted, h, relaxed, active, batched)
+        safe |= relaxed
+    _check_cut_ins(shield, current, predicted, h, safe, active, batched)
 
 
 def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.ndarray:
@@ -131,6 +89,70 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
 
 def _rows(predicted: Any, shield, env: np.ndarray, row: np.ndarray, batched: bool):
     return shield.model.select(predicted, (env, row) if batched else (row,))
+
+
+def _withdraw_unviable(shield, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
+    """Step 1: ``safe`` rows whose predicted scene is not viable become unsafe (in place). A
+    row answers for its own agent's barriers (an agent in trouble whatever ``i`` does must not
+    take ``i``'s braking away), a lane change for every active agent's: what it does to others
+    can show only steps later, when the car has come over."""
+    model = shield.model
+    n, n_actions = model.n_agents, model.n_actions
+    env, agent, action = np.nonzero(safe & active[:, :, None])
+    if not env.size:
+        return
+    row = 1 + agent * n_actions + action
+    checked = np.zeros((env.size, n), dtype=bool)
+    checked[np.arange(env.size), agent] = True
+    checked |= active[env] & shield._interacting[action][:, None]
+    ok = viable(shield, _rows(predicted, shield, env, row, batched), h[env, row], checked)
+    safe[env[~ok], agent[~ok], action[~ok]] = False
+
+
+def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
+    """Step 3: each certified interacting action again, the others at their fastest allowed:
+    every active agent must keep its barriers >= 0 (or no worse than now, or than with the
+    reference action instead) after the step, and viably."""
+    model = shield.model
+    n, n_actions = model.n_agents, model.n_actions
+    interacting = shield._interacting
+    for e in np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2))):
+        speeds = np.asarray(predicted.speed[e] if batched else predicted.speed)  # [1 + N*A, V]
+        own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
+        own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
+        calm = safe[e] & ~interacting[None, :]
+        fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
+        fastest = np.where(active[e], fastest, model.worst_action)
+        agents, actions = np.nonzero(safe[e] & interacting[None, :] & active[e][:, None])
+        # rows: each lane change with the others at their fastest, and with each other agent's
+        # certified lane change too (both may be taken at once), then the same with the first
+        # agent's reference action instead
+        owner = [np.arange(len(agents))]
+        partner = [np.full(len(agents), -1)]
+        for k, other in zip(*np.nonzero(agents[:, None] != agents[None, :]), strict=True):
+            owner.append(np.array([k]))
+            partner.append(np.array([other]))
+        owner, partner = np.concatenate(owner), np.concatenate(partner)
+        p = len(owner)
+        joint = np.repeat(fastest[None, :], 2 * p, axis=0)
+        paired = partner >= 0
+        joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+        joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+        joint[np.arange(p), agents[owner]] = actions[owner]
+        joint[p + np.arange(p), agents[owner]] = int(model.reference_action)
+        scene = model.select(current, (np.array([e]),)) if batched else current
+        after = model.predict(scene, joint)
+        h_after = shield.barrier_values(after)
+        h_after = h_after[0] if batched else h_after  # [2P, N, K]
+        h_change, h_reference = h_after[:p], h_after[p:]
+        h_now = h[e, 0]
+        floor = np.minimum(np.where(h_now >= 0, 0.0, h_now), h_reference)
+        checked = np.repeat(active[e][None, :], p, axis=0)
+        ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
+        rows = (np.zeros(p, dtype=int), np.arange(p)) if batched else (np.arange(p),)
+        ok &= viable(shield, model.select(after, rows), h_change, checked)
+        bad = np.unique(owner[~ok])
+        safe[e, agents[bad], actions[bad]] = False
 
 
 def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, corrected: np.ndarray, safe, active) -> None:  # noqa: PLR0917

@@ -138,7 +138,6 @@ class Shield:
         self.qp_margin, self.qp_iterations = float(qp_margin), int(qp_iterations)
         self.qp = CbfQp(model.control_low, model.control_high, len(self.barriers))
         self._interacting = np.ascontiguousarray(model.interacting_actions, dtype=np.bool_)
-        self._extra = backup.extra_rows(model)  # predicted with the candidates (see .backup)
         self.last = ShieldStats()
         self.total = ShieldStats()
         #: [N, A, m] corrected controls of the last mask (NaN where the controllers drive)
@@ -191,10 +190,10 @@ class Shield:
         model, n, n_actions = self.model, self.model.n_agents, self.model.n_actions
         active = np.asarray(model.active_agents(state), dtype=bool)
         joint = self._joint(state)
-        predicted = model.predict(state, np.concatenate([joint, self._extra]), include_current=True)
+        predicted = model.predict(state, joint, include_current=True)
         h = self.barrier_values(predicted)
         required, margins, safe, safety, min_barrier = kernels.check(h[None], active[None], *self._check_args)
-        backup.certify(self, predicted, h[None], safe, active[None], batched=False)
+        backup.certify(self, state, predicted, h[None], safe, active[None], batched=False)
         (stats,) = self._stats(min_barrier)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
@@ -217,11 +216,10 @@ class Shield:
         if stacked is None:
             stacked = model.stack(list(states))
         active = np.ascontiguousarray(model.active_agents(stacked), dtype=bool)  # [E, N]
-        joint = np.concatenate([self._joint(states[0]), self._extra])
-        predicted = model.predict(stacked, joint, include_current=True)
+        predicted = model.predict(stacked, self._joint(states[0]), include_current=True)
         h = self.barrier_values(predicted)
         _, _, safe, safety, min_barrier = kernels.check(h, active, *self._check_args)
-        backup.certify(self, predicted, h, safe, active, batched=True)
+        backup.certify(self, stacked, predicted, h, safe, active, batched=True)
         return self._finish(safe, active, safety, self._stats(min_barrier))
 
     def _joint(self, state: Any) -> np.ndarray:
