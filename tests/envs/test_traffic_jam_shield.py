@@ -228,8 +228,9 @@ def test_the_guarantee_no_collision_and_the_barriers_stay_invariant(factory, pol
         # The named residual: in Expansion's three-lane merge, agents that keep changing lanes
         # at once (both cars swinging over at 25-45 degrees) can still corner one another: 7
         # fallbacks from safe states and 5 steps out of the safe set in these 30 episodes, the
-        # least barrier -0.34 m. The spec's margin eps_1 (1 m) absorbs it: the braking gap
-        # d - max(v_i^2 - v_j^2, 0) / (2 a) itself stays positive, hence no collision.
+        # least barrier -0.34 m (bench.shield_safety, 200 episodes: -0.63 m, and residual
+        # fallbacks under random and go-open too). The spec's margin eps_1 (1 m) absorbs it:
+        # the braking gap d - max(v_i^2 - v_j^2, 0) / (2 a) itself stays positive, no collision.
         assert r["min_barrier_after_safe"] >= -SPEC.constants["eps_1"], r
         return
     assert r["fallbacks_from_safe"] == 0, r
