@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -46,13 +47,17 @@ def _numbers(items: Iterable[tuple[str, Any]]) -> dict[str, float]:
 
 
 def flat_metrics(result: Mapping[str, Any]) -> dict[str, float]:
-    """The iteration's metrics under the platform's names (absent when no episode ended)."""
+    """The iteration's metrics under the platform's names. Episode metrics are absent when no
+    episode ended (RLlib then reports NaN: that means "none", not a broken number); a learner's
+    NaN stays, so that tracking warns about it."""
     runners = result.get(ENV_RUNNER_RESULTS, {})
     picked = [(f"train/{k}", v) for k, v in runners.items() if k in EPISODE_KEYS or k.startswith(EPISODE_PREFIXES)]
     for ours, theirs in (("train/return", "episode_return_mean"), ("train/episode_length", "episode_len_mean")):
         if theirs in runners:
             picked.append((ours, runners[theirs]))
+    episodes = {k: v for k, v in _numbers(picked).items() if math.isfinite(v)}
+    learner = []
     for module, stats in result.get(LEARNER_RESULTS, {}).items():
         if isinstance(stats, Mapping):
-            picked += [(f"learner/{module}/{k}", stats[k]) for k in LEARNER_KEYS if k in stats]
-    return _numbers(picked)
+            learner += [(f"learner/{module}/{k}", stats[k]) for k in LEARNER_KEYS if k in stats]
+    return {**episodes, **_numbers(learner)}
