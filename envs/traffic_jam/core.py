@@ -328,15 +328,21 @@ class TrafficJamEnv(AbstractEnv):
             crashed=np.array([v.crashed for v in everything]),
             target_speed=np.array([v.target_speed for v in agents] + [0.0] * len(obstacles)),
             target_lane=np.array([v.target_lane_index[2] for v in agents] + [v.lane_index[2] for v in obstacles]),
-            destination=self.destinations,
-            wait=self.wait.copy(),
-            p_road=self.p_road,
-            lanes_count=self.config["lanes_count"],
-            lane_width=StraightLane.DEFAULT_WIDTH,
-            step=self.step_count,
-            duration=self.config["duration"],
-            brake_limit=self.config["brake_limit"],
+            **self._snapshot_context(),
         )
+
+    def _snapshot_context(self) -> dict:
+        """The Snapshot fields that come from the episode, not from the vehicles (both backends)."""
+        return {
+            "destination": self.destinations,
+            "wait": self.wait.copy(),
+            "p_road": self.p_road,
+            "lanes_count": self.config["lanes_count"],
+            "lane_width": StraightLane.DEFAULT_WIDTH,
+            "step": self.step_count,
+            "duration": self.config["duration"],
+            "brake_limit": self.config["brake_limit"],
+        }
 
     def _snapshot_of_arrays(self, engine: CompiledScene) -> scene.Snapshot:
         n = self.n_agents
@@ -354,14 +360,7 @@ class TrafficJamEnv(AbstractEnv):
             crashed=engine.crashed.copy(),
             target_speed=engine.target_speed.copy(),
             target_lane=engine.target_lane.copy(),
-            destination=self.destinations,
-            wait=self.wait.copy(),
-            p_road=self.p_road,
-            lanes_count=self.config["lanes_count"],
-            lane_width=StraightLane.DEFAULT_WIDTH,
-            step=self.step_count,
-            duration=self.config["duration"],
-            brake_limit=self.config["brake_limit"],
+            **self._snapshot_context(),
         )
 
     # ------------------------------------------------------------------ rewards, ends, info

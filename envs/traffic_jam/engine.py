@@ -27,7 +27,7 @@ from . import kernels
 
 
 class CompiledScene:
-    """One Traffic-jam scene's moving state as arrays, stepped by :func:`simulate`.
+    """One Traffic-jam scene's moving state as arrays, stepped by :func:`.kernels.simulate`.
 
     Built from highway-env's freshly placed vehicles (so both backends start from the same
     draw of the env's generator); after that the arrays are the truth and the vehicle objects
