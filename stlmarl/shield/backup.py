@@ -19,8 +19,9 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
    and are viable; only with none of those does it fall back.
 3. Agents choose at once: a lane change is checked against the follower braking, while the
    follower may speed up within its own mask. So each certified lane change is checked again
-   with every other agent taking its fastest allowed non-interacting action: all barriers >= 0
-   (or no worse) after the step, and viable.
+   with every other agent taking its fastest allowed non-interacting action, and once more with
+   each other agent's certified lane change taken at the same time: all barriers >= 0 (or no
+   worse) after the step, and viable.
 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
 (edited in place), ``active`` ``[E, N]``. Models without ``maneuvering`` and ``select`` skip
@@ -46,7 +47,7 @@ def certify(  # noqa: PLR0917
     """Steps 1-3 of the module docstring on one shield pass (``current``: the state or the
     stacked states the pass predicted from)."""
     model = shield.model
-    if not (hasattr(model, "maneuvering") and hasattr(model, "select")):
+    if not _looks_ahead(model):
         return
     _withdraw_unviable(shield, predicted, h, safe, active, batched)
     stuck = active & ~safe.any(axis=2)  # [E, N]: no certified action left
@@ -56,6 +57,24 @@ def certify(  # noqa: PLR0917
         _withdraw_unviable(shield, predicted, h, relaxed, active, batched)
         safe |= relaxed
     _check_cut_ins(shield, current, predicted, h, safe, active, batched)
+
+
+def _looks_ahead(model) -> bool:
+    return hasattr(model, "maneuvering") and hasattr(model, "select")
+
+
+def _floor(h: np.ndarray) -> np.ndarray:
+    """The least admissible barrier value on the way (gamma = 1): 0, or ``h`` where it is
+    negative already (no worse)."""
+    return np.where(h >= 0, 0.0, h)
+
+
+def _answering(agent: np.ndarray, action: np.ndarray, active: np.ndarray, interacting: np.ndarray) -> np.ndarray:
+    """``[M, N]`` bool: the agents whose barriers a row answers for: its own agent's, and for a
+    lane change every active agent's (``active`` ``[M, N]``: each row's env)."""
+    checked = active & interacting[action][:, None]
+    checked[np.arange(agent.size), agent] = True
+    return checked
 
 
 def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.ndarray:
@@ -76,8 +95,7 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
     for _ in range(int(model.lookahead_steps)):
         nxt = model.select(model.predict(scenes, brake), (np.arange(live.size), np.zeros(live.size, dtype=int)))
         h_next = shield.barrier_values(nxt)
-        floor = np.where(h_prev >= 0, 0.0, h_prev)  # gamma = 1: stay safe, or get no worse
-        broken = ((h_next < floor - TOLERANCE) & checked[live][..., None]).any(axis=(1, 2))
+        broken = ((h_next < _floor(h_prev) - TOLERANCE) & checked[live][..., None]).any(axis=(1, 2))
         ok[live[broken]] = False
         going = ~broken & np.asarray(model.maneuvering(nxt))
         if not going.any():
@@ -96,15 +114,12 @@ def _withdraw_unviable(shield, predicted, h, safe, active, batched) -> None:  # 
     row answers for its own agent's barriers (an agent in trouble whatever ``i`` does must not
     take ``i``'s braking away), a lane change for every active agent's: what it does to others
     can show only steps later, when the car has come over."""
-    model = shield.model
-    n, n_actions = model.n_agents, model.n_actions
+    n_actions = shield.model.n_actions
     env, agent, action = np.nonzero(safe & active[:, :, None])
     if not env.size:
         return
     row = 1 + agent * n_actions + action
-    checked = np.zeros((env.size, n), dtype=bool)
-    checked[np.arange(env.size), agent] = True
-    checked |= active[env] & shield._interacting[action][:, None]
+    checked = _answering(agent, action, active[env], shield._interacting)
     ok = viable(shield, _rows(predicted, shield, env, row, batched), h[env, row], checked)
     safe[env[~ok], agent[~ok], action[~ok]] = False
 
@@ -127,12 +142,9 @@ def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None
         # rows: each lane change with the others at their fastest, and with each other agent's
         # certified lane change too (both may be taken at once), then the same with the first
         # agent's reference action instead
-        owner = [np.arange(len(agents))]
-        partner = [np.full(len(agents), -1)]
-        for k, other in zip(*np.nonzero(agents[:, None] != agents[None, :]), strict=True):
-            owner.append(np.array([k]))
-            partner.append(np.array([other]))
-        owner, partner = np.concatenate(owner), np.concatenate(partner)
+        first, second = np.nonzero(agents[:, None] != agents[None, :])  # pairs of different agents
+        owner = np.concatenate([np.arange(len(agents)), first])
+        partner = np.concatenate([np.full(len(agents), -1), second])
         p = len(owner)
         joint = np.repeat(fastest[None, :], 2 * p, axis=0)
         paired = partner >= 0
@@ -146,7 +158,7 @@ def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None
         h_after = h_after[0] if batched else h_after  # [2P, N, K]
         h_change, h_reference = h_after[:p], h_after[p:]
         h_now = h[e, 0]
-        floor = np.minimum(np.where(h_now >= 0, 0.0, h_now), h_reference)
+        floor = np.minimum(_floor(h_now), h_reference)
         checked = np.repeat(active[e][None, :], p, axis=0)
         ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
         rows = (np.zeros(p, dtype=int), np.arange(p)) if batched else (np.arange(p),)
@@ -159,7 +171,7 @@ def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, correct
     """Step 1 for actions the CBF-QP certified (``corrected`` ``[N, A]``, one env): viability
     from the scene predicted with the corrected control; a failing one loses its correction."""
     model = shield.model
-    if not corrected.any() or not (hasattr(model, "maneuvering") and hasattr(model, "select")):
+    if not corrected.any() or not _looks_ahead(model):
         return
     n, n_actions = model.n_agents, model.n_actions
     agent, action = np.nonzero(corrected)
@@ -168,9 +180,7 @@ def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, correct
     controls[np.arange(len(agent)), agent] = shield.corrections[agent, action]
     after = model.predict(state, rows, controls)
     h_after = shield.barrier_values(after)
-    checked = np.zeros((len(agent), n), dtype=bool)
-    checked[np.arange(len(agent)), agent] = True
-    checked |= active[None, :] & shield._interacting[action][:, None]
+    checked = _answering(agent, action, np.repeat(active[None, :], len(agent), axis=0), shield._interacting)
     ok = viable(shield, model.select(after, (np.arange(len(agent)),)), h_after, checked)
     safe[agent[~ok], action[~ok]] = False
     shield.corrections[agent[~ok], action[~ok]] = np.nan

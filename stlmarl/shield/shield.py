@@ -178,12 +178,8 @@ class Shield:
         worse; demanding a recovery, as the plain condition does, can ask the impossible of a car
         standing too close, and would starve it into fallbacks); 0 where ``h = +inf`` (nothing
         near); +inf where ``h = -inf`` (a state that cannot be judged: nothing is certified).
-        Elementwise, the rule of :func:`.kernels.required_bound` (the mask's own loop)."""
-        h_now = np.asarray(h_now, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            bound = np.where(h_now >= 0, (1.0 - self.gamma) * h_now, h_now)
-        bound = np.where(h_now == np.inf, 0.0, bound)
-        return np.where(h_now > -np.inf, bound, np.inf)  # -inf (or NaN): nothing is enough
+        Elementwise (:func:`.kernels.required_bound`; the mask computes it in its own loop)."""
+        return np.vectorize(kernels.required_bound, otypes=[np.float64])(h_now, self.gamma)
 
     def mask(self, state: Any) -> np.ndarray:
         """``bool [N, A]``: the actions each agent may take now. Never all False for a row."""
