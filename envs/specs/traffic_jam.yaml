@@ -8,9 +8,14 @@ description: >
   from the leading vehicles in their own and neighbouring lanes, reach their destinations, stop
   before the narrow road and are not blocked there for T_max steps or more.
 window: 25          # L: the reward reads the last 25 steps
-bias: 0.0           # b
+# b: minus the most the weighted, clipped terms can add up to (1 + 0.5 + 0.5 + 0.01 * eps_2 = 2.05),
+# so no step pays more than 0 and only arriving (the agent leaves the road) ends the cost. With
+# b = 0 an agent far from the narrow road earns about +0.5 per step and learns never to arrive.
+# The weights keep a step's reward within [-4, 0] (returns of -100 to -300), a scale PPO's critic fits.
+bias: -2.05
 shield:
   gamma: 0.5        # CBF condition h(x') - h(x) >= -gamma h(x) (stlmarl.shield)
+  cut_in_margin: 5.0  # a lane change leaves a barrier that had no leader at >= 5 m (stlmarl.shield)
 constants:
   H: 24             # the paper's T - 1 over a 25-step window
   eps_1: 1.0        # safe margin [m] (phi_i1)
@@ -24,7 +29,7 @@ signals:
   speed: the ego's speed [m/s]
   dist_front: distance between the bounding boxes of the ego and the nearest vehicle ahead in its lane [m], +inf if none (lanes count from a lane change's command on; envs.traffic_jam.scene.leaders)
   speed_front: that vehicle's speed [m/s] (any finite value if none)
-  dist_left_front: the same for the nearest vehicle ahead in the lane to the left [m], +inf if none or no lane
+  dist_left_front: the same for the nearest vehicle ahead in the lane to the left [m], +inf if none or no lane (broken-down vehicles never move over, so they count in the ego's own lane only)
   speed_left_front: its speed [m/s]
   dist_right_front: the same in the lane to the right [m], +inf if none or no lane
   speed_right_front: its speed [m/s]
@@ -43,7 +48,7 @@ formulas:
   # conjunct per lane; each becomes a barrier h - eps_1 of the shield.
   - name: safe_distance
     role: safety
-    weight: 1.0
+    weight: 0.1
     clip: 10.0
     formula: >
       always[0, H] (
@@ -54,17 +59,17 @@ formulas:
   # phi_i2: eventually reach the destination.
   - name: reach_destination
     role: task
-    weight: 0.1
+    weight: 0.01
     formula: eventually[0, H] (dist_dest <= eps_2)
   # phi_i3: near the narrow road, stop within tau steps.
   - name: stop_before_narrow_road
     role: task
-    weight: 1.0
+    weight: 0.1
     clip: 5.0
     formula: always[0, H] (not (dist_road <= L_road) or eventually[0, tau] (speed <= v_stop))
   # phi_i4: near the narrow road, the wait stays below T_max.
   - name: bounded_wait
     role: task
-    weight: 1.0
+    weight: 0.1
     clip: 5.0
     formula: always[0, H] (not (dist_road <= L_road) or (wait < T_max))

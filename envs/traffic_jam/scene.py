@@ -101,6 +101,13 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     and the barrier shrinks continuously as it comes over, instead of jumping when its centre
     crosses the lane line.
 
+    The broken-down vehicles (never agents) count in an agent's own lane span only, not in the
+    neighbouring lanes: the neighbouring-lane conjuncts of phi_i1 guard against a vehicle that
+    may move over in front of the ego, and a broken-down one never does. Counted there, a car
+    passing the blockage in the open lane would crawl beside it (2 m lateral box gap: at most
+    sqrt(2 a_brake (2 - eps_1)) = 3.2 m/s). Once the ego commands a change toward one, it is in
+    the ego's own span and binds its front conjunct at once.
+
     A candidate whose distance is NaN (a scene that cannot be judged) makes both results NaN.
     The loops are compiled (:func:`.scene_kernels.leaders`).
     """

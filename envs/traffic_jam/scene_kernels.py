@@ -41,6 +41,8 @@ def leaders(
                 for j in range(v):
                     if j == i or not active[b, j] or x[b, j] + hx[j] - rear_edge <= 0:
                         continue
+                    if offsets[k] != 0 and j >= n_agents:  # a broken-down vehicle never moves over
+                        continue
                     low, high = min(lane[b, j], target_lane[b, j]), max(lane[b, j], target_lane[b, j])
                     if low > ego_high + offsets[k] or high < ego_low + offsets[k]:
                         continue

@@ -9,6 +9,7 @@ pushes the weights to every env runner, blocking.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,9 @@ class PPOSettings:
     clip_param: float = 0.2
     entropy_coeff: float = 0.01
     vf_loss_coeff: float = 0.5
+    # RLlib clamps the squared value error at this (default 10), which zeroes the critic's gradient
+    # wherever the error is larger: with returns of -100 and more the critic never learns them
+    vf_clip_param: float = math.inf
     grad_clip: float = 10.0
     model: dict[str, Any] = field(default_factory=dict)  # MaskedActorCritic model_config
 
@@ -101,6 +105,7 @@ def mappo_config(
             clip_param=settings.clip_param,
             entropy_coeff=settings.entropy_coeff,
             vf_loss_coeff=settings.vf_loss_coeff,
+            vf_clip_param=settings.vf_clip_param,
             grad_clip=settings.grad_clip,
             use_kl_loss=False,
         )

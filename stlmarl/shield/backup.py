@@ -52,7 +52,9 @@ def certify(  # noqa: PLR0917
     _withdraw_unviable(shield, predicted, h, safe, active, batched)
     stuck = active & ~safe.any(axis=2)  # [E, N]: no certified action left
     if stuck.any():
-        _, _, relaxed, _, _ = kernels.check(h, active, shield._interacting, int(model.reference_action), 1.0, TOLERANCE)
+        _, _, relaxed, _, _ = kernels.check(
+            h, active, shield._interacting, int(model.reference_action), 1.0, shield.cut_in_margin, TOLERANCE
+        )
         relaxed &= stuck[:, :, None]
         _withdraw_unviable(shield, predicted, h, relaxed, active, batched)
         safe |= relaxed

@@ -28,15 +28,17 @@ def required_bound(h_now: float, gamma: float) -> float:
 
 
 @njit(cache=True)
-def check(h, active, interacting, reference_action, gamma, tolerance):
+def check(h, active, interacting, reference_action, gamma, cut_in, tolerance):
     """The CBF check of every candidate.
 
     Returns ``required`` ``[E, N, K]``; ``margins`` ``[E, N, A]`` (the least ``h' - required``
     of the agent's own barriers, ``-inf`` if NaN); ``safe`` ``[E, N, A]`` (margin >= -tolerance
     and, for an interacting action, every other active agent ``j``'s barriers at or above
-    ``min(required_j, h_j after i's reference action)``); ``safety`` ``[E, N, A]`` (the least own
-    barrier after the action: the fallback's ranking); ``min_barrier`` ``[E]`` (the least barrier
-    of an active agent now, +inf if none).
+    ``min(required_j, h_j after i's reference action)``); an interacting action must also leave
+    every barrier that is +inf now (no leader in that lane), its own and the others', at
+    ``cut_in`` or more (where the reference action leaves the other's that high); ``safety``
+    ``[E, N, A]`` (the least own barrier after the action: the fallback's ranking);
+    ``min_barrier`` ``[E]`` (the least barrier of an active agent now, +inf if none).
     """
     e, _, n, k = h.shape
     a = interacting.size
@@ -56,7 +58,10 @@ def check(h, active, interacting, reference_action, gamma, tolerance):
                 margin, least = np.inf, np.inf
                 for b in range(k):
                     least = min(least, h[env, row, i, b])
-                    gap = h[env, row, i, b] - required[env, i, b]
+                    bound = required[env, i, b]
+                    if interacting[action] and h[env, 0, i, b] == np.inf:
+                        bound = cut_in
+                    gap = h[env, row, i, b] - bound
                     margin = -np.inf if np.isnan(gap) else min(margin, gap)  # -inf stays
                 margins[env, i, action], safety[env, i, action] = margin, least
                 ok = margin >= -tolerance
@@ -66,7 +71,8 @@ def check(h, active, interacting, reference_action, gamma, tolerance):
                         if j == i or not active[env, j]:
                             continue
                         for b in range(k):
-                            floor = min(required[env, j, b], h[env, reference, j, b])
+                            bound = cut_in if h[env, 0, j, b] == np.inf else required[env, j, b]
+                            floor = min(bound, h[env, reference, j, b])
                             if not (h[env, row, j, b] >= floor - tolerance or np.isnan(floor)):
                                 ok = False
                 safe[env, i, action] = ok

@@ -10,7 +10,11 @@ is safe when the discrete-time CBF condition holds for each of ``i``'s barriers:
 set, ``h(x) < 0``, it is ``h(x') >= h(x)``: see :meth:`Shield.required`). An
 *interacting* action of ``i`` (a lane change) must also leave every other agent ``j``'s barriers
 at or above ``min((1 - gamma) h_j(x), h_j`` after ``i``'s reference action``)``: ``i`` may not cut in
-where ``j``, braking, could not keep its own condition. With
+where ``j``, braking, could not keep its own condition. A barrier with no leader now (``+inf``)
+would only need ``h' >= 0``: a lane change could then put a car right beside or in front of
+another with no room left for the CBF's decay, while the maneuver still sweeps over; so an
+interacting action must leave such barriers, its own and the others', at ``cut_in_margin`` (the
+spec's ``shield.cut_in_margin``, default 0) or more. With
 ``correction`` on, an action that fails by at most ``band`` gets a CBF-QP: the least change of its
 low-level control that satisfies the linearized condition; if the corrected control passes the
 exact check, the action is allowed with that control (:attr:`Shield.corrections`). The mask never
@@ -133,6 +137,8 @@ class Shield:
         if not 0 < gamma <= 1:
             raise STLError(f"shield gamma must be in (0, 1], got {gamma!r}")
         self.gamma = float(gamma)
+        #: [barrier units] the least value a lane change may leave a barrier at that had no leader
+        self.cut_in_margin = float(spec.shield.get("cut_in_margin", 0.0))
         self.correction = bool(correction)
         self.band, self.fd_step = float(band), float(fd_step)
         self.qp_margin, self.qp_iterations = float(qp_margin), int(qp_iterations)
@@ -225,7 +231,7 @@ class Shield:
 
     @property
     def _check_args(self) -> tuple:
-        return self._interacting, int(self.model.reference_action), self.gamma, TOLERANCE
+        return self._interacting, int(self.model.reference_action), self.gamma, self.cut_in_margin, TOLERANCE
 
     @staticmethod
     def _stats(min_barrier: np.ndarray) -> list[ShieldStats]:

@@ -7,7 +7,7 @@ A spec file::
     bias: 0.0             # b
     clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
     constants: {eps_1: 2.0, H: 24}
-    shield: {gamma: 0.5}  # optional: the CBF decay rate of the safety shield
+    shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin
     signals:              # every signal the formulas may read, with its meaning and unit
       gap_front: bumper-to-bumper distance to the vehicle ahead [m], +inf if none
     formulas:
@@ -41,7 +41,7 @@ from .semantics import Trace, prepare_trace
 
 ROLES = ("task", "safety")
 _SPEC_KEYS = {"name", "description", "window", "bias", "clip", "constants", "signals", "formulas", "shield"}
-_SHIELD_KEYS = {"gamma"}
+_SHIELD_KEYS = {"gamma", "cut_in_margin"}
 _FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "description"}
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
@@ -322,11 +322,18 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
     shield = data.get("shield") or {}
     if not isinstance(shield, Mapping) or set(shield) - _SHIELD_KEYS:
         raise STLError(f"{source}: 'shield' must be a mapping with keys {sorted(_SHIELD_KEYS)}, got {shield!r}")
+    settings = {}
     if "gamma" in shield:
         gamma = _number(shield["gamma"], f"{source}: 'shield.gamma'", positive=True)
         if gamma > 1:
             raise STLError(f"{source}: 'shield.gamma' must be in (0, 1], got {gamma!r}")
-        shield = {"gamma": gamma}
+        settings["gamma"] = gamma
+    if "cut_in_margin" in shield:
+        margin = _number(shield["cut_in_margin"], f"{source}: 'shield.cut_in_margin'")
+        if margin < 0:
+            raise STLError(f"{source}: 'shield.cut_in_margin' must be >= 0, got {margin!r}")
+        settings["cut_in_margin"] = margin
+    shield = settings
     entries = data["formulas"]
     if not isinstance(entries, list) or not entries:
         raise STLError(f"{source}: 'formulas' must be a non-empty list")

@@ -106,10 +106,12 @@ def test_stl_signals_on_a_hand_built_scene():
     sig = scene.stl_signals(hand_scene())
     inf = np.inf
     # agent 0 (x150, lane 3): front agent 1 at 185 -> 35 - 5 = 30; left lane 2: agent 2 at 170,
-    # lateral gap 4 - 2 = 2, longitudinal 20 - 5 = 15 -> hypot(15, 2); no lane 4 on the right
+    # lateral gap 4 - 2 = 2, longitudinal 20 - 5 = 15 -> hypot(15, 2); no lane 4 on the right.
+    # The broken-down cars count in an agent's own lane only (agent 2's front): in a neighbouring
+    # lane they are nobody's leader (they never move over), so agents 1 and 2 have none on the left
     np.testing.assert_allclose(sig["dist_front"], [30.0, inf, 25.0])
     np.testing.assert_allclose(sig["speed_front"], [4.0, 0.0, 0.0])
-    np.testing.assert_allclose(sig["dist_left_front"], [np.hypot(15.0, 2.0), np.hypot(10.0, 2.0), np.hypot(25.0, 2.0)])
+    np.testing.assert_allclose(sig["dist_left_front"], [np.hypot(15.0, 2.0), inf, inf])
     np.testing.assert_allclose(sig["speed_left_front"], [6.0, 0.0, 0.0])
     np.testing.assert_allclose(sig["dist_right_front"], [inf, inf, np.hypot(10.0, 2.0)])
     np.testing.assert_allclose(sig["speed_right_front"], [0.0, 0.0, 4.0])
@@ -124,11 +126,11 @@ def test_stl_signals_on_a_hand_built_scene():
 
 def test_safety_formula_on_the_hand_built_scene():
     rho = SPEC["safe_distance"].formula.robustness({k: v[:, None] for k, v in scene.stl_signals(hand_scene()).items()})
-    # agent 2 (6 m/s): the stopped car 25 m ahead -> 25 - 6**2/10 - 1; the stopped car in lane 1
-    # -> hypot(25, 2) - 3.6 - 1; agent 1 ahead in lane 3 (4 m/s) -> hypot(10, 2) - (6**2 - 4**2)/10 - 1
-    assert rho[2] == pytest.approx(min(25 - 3.6 - 1, np.hypot(25, 2) - 3.6 - 1, np.hypot(10, 2) - 2.0 - 1))
-    # agent 1 has nobody ahead in its lane; on its left, the stopped car at 15 m, lateral 2 m
-    assert rho[1] == pytest.approx(np.hypot(10, 2) - 4**2 / 10 - 1)
+    # agent 2 (6 m/s): the stopped car 25 m ahead -> 25 - 6**2/10 - 1; agent 1 ahead in lane 3
+    # (4 m/s) -> hypot(10, 2) - (6**2 - 4**2)/10 - 1; the broken-down car in lane 1 does not count
+    assert rho[2] == pytest.approx(min(25 - 3.6 - 1, np.hypot(10, 2) - 2.0 - 1))
+    # agent 0: agent 1 30 m ahead (4 m/s), agent 2 on its left (6 m/s)
+    assert rho[0] == pytest.approx(min(30 - (10**2 - 4**2) / 10 - 1, np.hypot(15, 2) - (10**2 - 6**2) / 10 - 1))
 
 
 def place(env, i: int, x: float, lane: int, speed: float, *, target_speed: float | None = None) -> None:
@@ -331,6 +333,21 @@ def test_a_vehicle_beside_the_ego_counts_and_one_entirely_behind_does_not():
     assert sig["dist_left_front"][0] == pytest.approx(2.0)  # the lateral gap between the boxes
     sig = scene.stl_signals(scene_of([100.0, 94.0], [3, 2], [10.0, 10.0]))  # 6 m behind: clear
     assert sig["dist_left_front"][0] == np.inf
+
+
+def test_a_broken_down_car_leads_in_the_own_lane_only_and_from_a_lane_change_command_on():
+    # agent 0 in lane 3 passes a broken-down car in lane 2 (10 m ahead): not its left leader, so
+    # phi_i1 does not cap the pass at a crawl; once agent 0 commands a change into lane 2, the
+    # car is in its own lane span and is its front leader at once (the shield then refuses it)
+    passing = scene_of([100.0, 110.0], [3, 2], [10.0, 0.0], n_agents=1)
+    sig = scene.stl_signals(passing)
+    assert sig["dist_left_front"][0] == np.inf
+    assert sig["dist_front"][0] == np.inf
+    turning = scene.stl_signals(scene_of([100.0, 110.0], [3, 2], [10.0, 0.0], target_lane=[2, 2], n_agents=1))
+    assert turning["dist_front"][0] == pytest.approx(np.hypot(5.0, 2.0))
+    # an agent there (it may move over) still counts as the left leader
+    agent = scene.stl_signals(scene_of([100.0, 110.0], [3, 2], [10.0, 0.0], n_agents=2))
+    assert agent["dist_left_front"][0] == pytest.approx(np.hypot(5.0, 2.0))
 
 
 def test_a_commanded_lane_change_counts_in_the_target_lane_at_once():

@@ -78,18 +78,24 @@ def test_the_mask_is_never_empty_and_a_hopeless_scene_falls_back_to_the_safest_a
 
 
 def test_infeasible_qps_and_nan_states_fall_back_never_raise():
-    env = one_agent(200.0 - 6.0, 2, 15.0)  # 1 m gap at 15 m/s: a crash no control avoids
+    # 1 m gap at 15 m/s to the broken-down car ahead, an agent at 5 m/s beside on the right (2 m
+    # ahead, 2 m lateral): a crash no control avoids, and no lane change rescues
+    env = traffic_jam.parallel_env(n_agents=2, shield=True)
+    env.reset(seed=0)
+    place(env.env, 0, 200.0 - 6.0, 2, 15.0)
+    place(env.env, 1, 200.0 - 4.0, 3, 5.0)
     spec = load_spec(spec_path("traffic_jam"))
     eager = Shield(spec, TrafficJamModel(env.env.core.config), correction=True, band=np.inf)
     mask = eager.mask(env.snapshot())
     assert mask[0].any()
     assert eager.last.qp_solves >= 1
     assert eager.last.qp_infeasible >= 1  # some actions cannot be rescued: reported, not raised
+    env._update_mask()
     snap = env.snapshot()
     broken = snap.replace(speed=np.where(np.arange(len(snap.speed)) == 0, np.nan, snap.speed))
     mask = env.shield.mask(broken)
     assert mask[0].sum() == 1
-    assert env.shield.last.fallbacks == 1
+    assert env.shield.last.fallbacks == 2  # agent 1 beside it cannot be judged either
 
 
 def test_editing_the_safety_margin_in_the_spec_changes_the_mask(tmp_path):
@@ -106,6 +112,29 @@ def test_editing_the_safety_margin_in_the_spec_changes_the_mask(tmp_path):
         masks.append(env._mask[0].copy())
     assert masks[0][FASTEST]
     assert not masks[1][FASTEST]
+
+
+def test_a_lane_change_next_to_another_car_keeps_the_cut_in_margin(tmp_path):
+    # agent 0 (lane 1) moving right puts agent 1 (lane 3, 8 m ahead, same speed) into its right
+    # lane term at a 6 m lateral box gap, less as it comes over: h' under 5 m. With the
+    # spec's cut_in_margin 5 that is refused; with 0 (only h' >= 0 asked of a barrier that had
+    # no leader) it is allowed
+    data = yaml.safe_load(spec_path("traffic_jam").read_text())
+    assert data["shield"]["cut_in_margin"] == 5.0
+    data["shield"]["cut_in_margin"] = 0.0
+    lenient = tmp_path / "lenient.yaml"
+    lenient.write_text(yaml.safe_dump(data))
+    masks = []
+    for spec in (None, str(lenient)):
+        env = traffic_jam.parallel_env(n_agents=2, shield=True, shield_spec=spec)
+        env.reset(seed=0)
+        place(env.env, 0, 100.0, 1, 10.0)
+        place(env.env, 1, 108.0, 3, 10.0)
+        env._update_mask()
+        masks.append(env._mask[0].copy())
+    assert not masks[0][LANE_RIGHT]
+    assert masks[1][LANE_RIGHT]
+    assert masks[0][LANE_LEFT]  # lane 0 has nobody: no leader appears
 
 
 def test_a_masked_action_is_never_executed():

@@ -218,7 +218,13 @@ def test_a_yaml_file_that_is_not_a_mapping(tmp_path):
 
 @pytest.mark.parametrize(
     ("shield", "fragment"),
-    [({"gamma": 0.0}, "must be positive"), ({"gamma": 1.5}, r"in \(0, 1\]"), ({"gama": 0.5}, "keys \\['gamma'\\]")],
+    [
+        ({"gamma": 0.0}, "must be positive"),
+        ({"gamma": 1.5}, r"in \(0, 1\]"),
+        ({"gama": 0.5}, r"keys \['cut_in_margin', 'gamma'\]"),
+        ({"cut_in_margin": -1.0}, r"'shield.cut_in_margin' must be >= 0"),
+        ({"cut_in_margin": "wide"}, "shield.cut_in_margin"),
+    ],
 )
 def test_bad_shield_settings(shield, fragment):
     with pytest.raises(STLError, match=fragment):
@@ -227,4 +233,4 @@ def test_bad_shield_settings(shield, fragment):
 
 def test_shield_settings_are_kept():
     assert load_spec(_with(shield={"gamma": 0.25})).shield == {"gamma": 0.25}
-    assert load_spec(spec_path("traffic_jam")).shield["gamma"] == 0.5
+    assert load_spec(spec_path("traffic_jam")).shield == {"gamma": 0.5, "cut_in_margin": 5.0}
