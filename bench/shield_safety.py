@@ -2,11 +2,12 @@
 
 How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200] [--backends compiled highway]
 
-For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, five policies: uniformly
+For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, six policies: uniformly
 random over all actions without the shield (the baseline), uniformly random over the actions the
-shield allows, and three "go" policies with the shield: ``go`` takes the fastest allowed
+shield allows, three "go" policies with the shield: ``go`` takes the fastest allowed
 throttle, ``go-open`` first heads for the open lane (right), then the fastest allowed throttle,
-``aggressive`` changes lanes whenever one is allowed (half the time), else the fastest throttle.
+``aggressive`` changes lanes whenever one is allowed (half the time), else the fastest throttle;
+``expert`` is the scripted zipper merge of :mod:`envs.traffic_jam.expert` (the upper reference).
 Prints the share of episodes with a collision, the arrival rate, the shield's fallbacks and the
 least signed barrier value seen (negative: a barrier was violated at some step; the invariant
 itself is tested in tests/envs/test_traffic_jam_shield.py).
@@ -20,6 +21,7 @@ import numpy as np
 
 from envs import traffic_jam
 from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
+from envs.traffic_jam.expert import expert_policy
 
 
 def choose(policy: str, env, agent: str, obs, rng) -> int:
@@ -45,11 +47,15 @@ def choose(policy: str, env, agent: str, obs, rng) -> int:
 def run(factory, policy: str, episodes: int, backend: str = "compiled") -> dict:
     shielded = policy != "random"
     env = factory(shield=shielded, backend=backend)
+    expert = expert_policy(env) if policy == "expert" else None
     collided = arrived = agents = 0
     for seed in range(episodes):
         rng = np.random.default_rng(seed)
         obs, _ = env.reset(seed=seed)
         while env.agents:
+            if expert is not None:
+                obs, *_ = env.step(expert(obs))
+                continue
             obs, *_ = env.step({a: choose(policy, env, a, obs[a], rng) for a in env.agents})
         core = env.env.core if shielded else env.core
         collided += core.collision
@@ -75,7 +81,7 @@ def main() -> None:
         f"{'min barrier':>11s}"
     )
     for name, factory in (("traffic_jam", traffic_jam.parallel_env), ("expansion", traffic_jam.expansion_parallel_env)):
-        for policy in ("random", "random-shielded", "go", "go-open", "aggressive"):
+        for policy in ("random", "random-shielded", "go", "go-open", "aggressive", "expert"):
             for backend in args.backends:
                 r = run(factory, policy, args.episodes, backend)
                 fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"

@@ -25,12 +25,14 @@ from envs.specs import spec_path
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named scenario: ``make_env(**config)`` builds it; ``spec`` names its STL spec file."""
+    """A named scenario: ``make_env(**config)`` builds it; ``spec`` names its STL spec file;
+    ``env_steps`` is its default training budget (env steps; the one its learning claim holds at)."""
 
     name: str
     make_env: Callable[..., ParallelEnv]
     spec: str
     shieldable: bool = True
+    env_steps: int = 300_000
 
     @property
     def spec_path(self) -> Path:
@@ -47,7 +49,9 @@ def _traffic_jam_expansion(**config) -> ParallelEnv:
 
 SCENARIOS: dict[str, Scenario] = {
     "traffic_jam": Scenario("traffic_jam", _traffic_jam, "traffic_jam"),
-    "traffic_jam_expansion": Scenario("traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam"),
+    "traffic_jam_expansion": Scenario(
+        "traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam", env_steps=600_000
+    ),
 }
 
 

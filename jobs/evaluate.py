@@ -1,4 +1,4 @@
-"""Evaluate a trained policy: greedy episodes on held-out seeds, metrics and a GIF to MLflow.
+"""Evaluate a trained policy: greedy and sampled episodes on held-out seeds, metrics and figures to MLflow.
 
 How to run::
 
@@ -7,7 +7,10 @@ How to run::
 
 With ``--run-id`` the checkpoint, scenario and shield setting come from that run (its
 ``checkpoint`` and ``config.yaml`` artifacts) and the results are logged to it: ``eval/...``
-metrics (the names of :mod:`stlmarl.metrics`, means over the episodes) and ``eval/episode.gif``.
+metrics of the greedy policy (the most likely allowed action; the names of :mod:`stlmarl.metrics`,
+means over the episodes), ``eval_stochastic/...`` of the sampled one (as the env runners act
+while training; same seeds), ``eval/episode.gif`` and ``eval/robustness.png`` (every agent's
+robustness of every formula per step of the greedy episode 0).
 With ``--checkpoint`` the metrics are printed only. Evaluation runs in this process, no Ray.
 """
 
@@ -21,47 +24,87 @@ from typing import Any
 import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
+from stlmarl.plots import robustness_figure
 from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, save_gif
 from stlmarl.stl import load_spec
 from stlmarl.tracking import TrackedRun, prepare_store
 
+MODES = {"eval": False, "eval_stochastic": True}  # metric prefix -> actions sampled (else greedy)
+
 
 def run_evaluation(
-    checkpoint: str | Path, scenario_name: str, *, shield: bool, episodes: int, env_config: dict
+    checkpoint: str | Path,
+    scenario_name: str,
+    *,
+    shield: bool,
+    episodes: int,
+    env_config: dict,
+    stochastic: bool = False,
 ) -> Evaluation:
-    """Evaluate ``checkpoint`` on ``scenario_name``: an :class:`stlmarl.rllib.evaluation.Evaluation`."""
+    """Evaluate ``checkpoint`` on ``scenario_name`` (greedy, or sampled actions with
+    ``stochastic``): an :class:`stlmarl.rllib.evaluation.Evaluation`. The greedy one records its
+    first episode (frames and robustness)."""
     scenario = get_scenario(scenario_name)
     spec = load_spec(scenario.spec_path)
 
     def make_env(**extra):
         return scenario.make_env(**{**env_config, **extra})
 
-    return evaluate(load_modules(checkpoint), make_env, spec, shield_spec=spec if shield else None, episodes=episodes)
+    return evaluate(
+        load_modules(checkpoint),
+        make_env,
+        spec,
+        shield_spec=spec if shield else None,
+        episodes=episodes,
+        stochastic=stochastic,
+        record_episode=None if stochastic else 0,
+    )
 
 
-def log_evaluation(run: TrackedRun, evaluation: Evaluation, *, step: int, fps: float) -> dict[str, float]:
-    """``eval/...`` metrics and the GIF into a :class:`stlmarl.tracking.TrackedRun`."""
-    metrics = {f"eval/{k}": v for k, v in evaluation.metrics().items()}
+def log_evaluation(
+    run: TrackedRun, evaluation: Evaluation, *, step: int, fps: float, prefix: str = "eval"
+) -> dict[str, float]:
+    """``<prefix>/...`` metrics into a :class:`stlmarl.tracking.TrackedRun`, and for a recorded
+    episode ``eval/episode.gif`` and ``eval/robustness.png``."""
+    metrics = {f"{prefix}/{k}": v for k, v in evaluation.metrics().items()}
     run.log_metrics(metrics, step=step)
-    if evaluation.frames:
-        with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp:
+        if evaluation.frames:
             run.log_artifact(save_gif(evaluation.frames, Path(tmp) / "episode.gif", fps), "eval")
+        if evaluation.robustness:
+            figure = robustness_figure(
+                evaluation.robustness, evaluation.agents, Path(tmp) / "robustness.png", "greedy episode 0"
+            )
+            run.log_artifact(figure, "eval")
     return metrics
 
 
 def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, step: int) -> dict[str, float]:
-    """The end of :func:`jobs.train.train`: evaluate its final checkpoint into its run."""
-    evaluation = run_evaluation(
-        checkpoint, config.scenario, shield=config.shield, episodes=config.eval_episodes, env_config=config.env_config
-    )
-    metrics = log_evaluation(run, evaluation, step=step, fps=5.0)
+    """The end of :func:`jobs.train.train`: evaluate its final checkpoint into its run, greedy
+    (``eval/...``) and sampled (``eval_stochastic/...``) on the same held-out seeds."""
+    metrics = {}
+    for prefix, stochastic in MODES.items():
+        evaluation = run_evaluation(
+            checkpoint,
+            config.scenario,
+            shield=config.shield,
+            episodes=config.eval_episodes,
+            env_config=config.env_config,
+            stochastic=stochastic,
+        )
+        metrics.update(log_evaluation(run, evaluation, step=step, fps=5.0, prefix=prefix))
     print(_summary(metrics), flush=True)
     return metrics
 
 
 def _summary(metrics: dict[str, float]) -> str:
-    keys = ("eval/stl_return", "eval/safety_rate", "eval/collisions", "eval/arrivals", "eval/shield/interventions")
-    return "evaluation: " + "  ".join(f"{k.removeprefix('eval/')} {metrics[k]:.2f}" for k in keys if k in metrics)
+    keys = ("stl_return", "safety_rate", "collisions", "arrivals", "arrival_rate", "shield/interventions")
+    lines = []
+    for prefix, stochastic in MODES.items():
+        shown = [f"{k} {metrics[f'{prefix}/{k}']:.2f}" for k in keys if f"{prefix}/{k}" in metrics]
+        if shown:
+            lines.append(f"evaluation ({'sampled' if stochastic else 'greedy'}): " + "  ".join(shown))
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -76,10 +119,18 @@ def main(argv: list[str] | None = None) -> None:
     if args.checkpoint is not None:
         if args.scenario is None:
             parser.error("--checkpoint needs --scenario")
-        evaluation = run_evaluation(
-            args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config={}
-        )
-        print(_summary({f"eval/{k}": v for k, v in evaluation.metrics().items()}))
+        metrics = {}
+        for prefix, stochastic in MODES.items():
+            evaluation = run_evaluation(
+                args.checkpoint,
+                args.scenario,
+                shield=args.shield == "on",
+                episodes=args.episodes,
+                env_config={},
+                stochastic=stochastic,
+            )
+            metrics.update({f"{prefix}/{k}": v for k, v in evaluation.metrics().items()})
+        print(_summary(metrics))
         return
 
     client = prepare_store()
@@ -87,15 +138,19 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         config = yaml.safe_load(Path(client.download_artifacts(args.run_id, "config.yaml", tmp)).read_text())
         checkpoint = client.download_artifacts(args.run_id, "checkpoint", tmp)
-        evaluation = run_evaluation(
-            checkpoint,
-            config["scenario"],
-            shield=bool(config["shield"]),
-            episodes=args.episodes,
-            env_config=config.get("env_config") or {},
-        )
-    step = int(max((m.step for m in client.get_metric_history(args.run_id, "train/stl_return")), default=0))
-    metrics = log_evaluation(TrackedRun(client, run.info.run_id), evaluation, step=step, fps=5.0)
+        step = int(max((m.step for m in client.get_metric_history(args.run_id, "train/stl_return")), default=0))
+        metrics = {}
+        for prefix, stochastic in MODES.items():
+            evaluation = run_evaluation(
+                checkpoint,
+                config["scenario"],
+                shield=bool(config["shield"]),
+                episodes=args.episodes,
+                env_config=config.get("env_config") or {},
+                stochastic=stochastic,
+            )
+            tracked = TrackedRun(client, run.info.run_id)
+            metrics.update(log_evaluation(tracked, evaluation, step=step, fps=5.0, prefix=prefix))
     print(_summary(metrics))
 
 

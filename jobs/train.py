@@ -9,8 +9,10 @@ With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; ot
 Ray here with 2 CPUs. It logs to MLflow (:mod:`stlmarl.tracking`: ``$MLFLOW_TRACKING_URI`` or
 ``sqlite:///mlflow.db`` here): experiment = scenario, one run with the resolved config as params,
 ``train/...`` metrics per iteration at step = env steps, checkpoints every ``--checkpoint-every``
-iterations and at the end (the last one as an artifact), then an evaluation (``eval/...`` and a
-GIF of one episode, see :mod:`jobs.evaluate`).
+iterations and at the end (the last one as an artifact), ``learning_curves.png`` (STL return,
+arrival rate, safety rate, shield interventions vs env steps), then an evaluation (greedy
+``eval/...``, sampled ``eval_stochastic/...``, a GIF and the robustness of one episode, see
+:mod:`jobs.evaluate`).
 
 Results to expect (Traffic-jam, 3 agents, shield on, 2 runners x 8 envs on 2 cores): about 500
 env steps/s; ``train/safety_rate`` 1.0 and ``train/collisions`` 0 from the first iteration (the
@@ -35,6 +37,7 @@ import yaml
 from callbacks.stl import stl_callbacks
 from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
+from stlmarl.plots import learning_curves
 from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
@@ -51,12 +54,12 @@ class TrainConfig:
     reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
     shield: bool = True  # mask the actions the STL safety shield does not certify
     seed: int = 0
-    env_steps: int = 20_000  # stop once this many env steps were sampled
+    env_steps: int | None = None  # stop once this many env steps were sampled; None: the scenario's budget
     env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
     envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
     shared_policy: bool = True  # one module for all agents (else one per agent)
     checkpoint_every: int = 10  # iterations; 0: only at the end
-    eval_episodes: int = 5  # greedy episodes on held-out seeds after training; 0: none
+    eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
     experiment: str = ""  # MLflow experiment; default: the scenario name
     env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
@@ -71,6 +74,8 @@ class TrainConfig:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
         for key in ("env_steps", "env_runners", "envs_per_runner"):
             value = getattr(self, key)
+            if value is None and key == "env_steps":
+                continue
             if value < (0 if key == "env_runners" else 1):
                 raise ValueError(f"{key}: must be positive, got {value}")
 
@@ -87,7 +92,9 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--reward", default=defaults.reward, choices=REWARDS)
     parser.add_argument("--shield", default="on" if defaults.shield else "off", choices=["on", "off"])
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--env-steps", type=int, default=defaults.env_steps)
+    parser.add_argument(
+        "--env-steps", type=int, default=defaults.env_steps, help="default: the scenario's budget (traffic_jam 300,000)"
+    )
     parser.add_argument("--env-runners", type=int, default=defaults.env_runners)
     parser.add_argument("--envs-per-runner", type=int, default=defaults.envs_per_runner)
     parser.add_argument("--per-agent-policies", action="store_true", help="one module per agent")
@@ -139,6 +146,8 @@ def train(config: TrainConfig) -> str:
     """Run ``config``; returns the MLflow run id."""
     config.validate()
     scenario = get_scenario(config.scenario)
+    if config.env_steps is None:
+        config = dataclasses.replace(config, env_steps=scenario.env_steps)
     uri = tracking_uri()
     prepare_store(uri)  # before any worker starts
     init_ray()
@@ -168,18 +177,24 @@ def train(config: TrainConfig) -> str:
             path.write_text(yaml.safe_dump(resolved, sort_keys=False))
             run.log_artifact(path)
         algo = algo_config.build_algo()
+        history: list[tuple[int, dict]] = []
         try:
-            checkpoint, steps = _train_loop(algo, config, run, out_dir)
+            checkpoint, steps = _train_loop(algo, config, run, out_dir, history)
         finally:
             algo.stop()
         run.log_artifact(checkpoint, "checkpoint")
+        with tempfile.TemporaryDirectory() as tmp:
+            run.log_artifact(learning_curves(history, Path(tmp) / "learning_curves.png", run_name))
         if config.eval_episodes > 0:
             evaluate_run_checkpoint(run, checkpoint, config, step=steps)
     print(f"done: run {run.run_id}; look at it with: mlflow ui --backend-store-uri {uri}", flush=True)
     return run.run_id
 
 
-def _train_loop(algo, config: TrainConfig, run: TrackedRun, out_dir: Path) -> tuple[Path, int]:
+def _train_loop(
+    algo, config: TrainConfig, run: TrackedRun, out_dir: Path, history: list[tuple[int, dict]]
+) -> tuple[Path, int]:
+    """Train to ``config.env_steps``; each iteration's (env steps, metrics) go to ``history`` too."""
     iteration, steps, start = 0, 0, time.perf_counter()
     checkpoint = out_dir / "checkpoint_final"
     while steps < config.env_steps:
@@ -193,6 +208,7 @@ def _train_loop(algo, config: TrainConfig, run: TrackedRun, out_dir: Path) -> tu
         metrics["time/env_steps_per_s"] = (new_steps - steps) / seconds
         steps = new_steps
         run.log_metrics(metrics, step=steps)
+        history.append((steps, metrics))
         print(_progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start), flush=True)
         if config.checkpoint_every and iteration % config.checkpoint_every == 0:
             algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
@@ -207,7 +223,8 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
     return (
         f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
-        f"safety {show('train/safety_rate', '.2f')}  arrivals {show('train/arrivals', '.2f')}  "
+        f"safety {show('train/safety_rate', '.2f')}  arrivals {show('train/arrivals', '.2f')} "
+        f"({show('train/arrival_rate', '.0%')})  fallbacks {show('train/shield/fallback_share', '.1%')}  "
         f"{show('time/env_steps_per_s', '.0f')} steps/s  {elapsed:.0f} s"
     )
 

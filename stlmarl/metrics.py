@@ -48,8 +48,11 @@ SHIELD_KEY = "shield"
 class EpisodeScore:
     """The running score of one multi-agent episode: call :meth:`start`, then :meth:`step`."""
 
-    def __init__(self, spec: Spec, agents: Sequence[str]):
+    def __init__(self, spec: Spec, agents: Sequence[str], *, record_robustness: bool = False):
         self.spec = spec
+        #: with ``record_robustness``: per rewarded step, each formula's robustness ``[n]`` (NaN for
+        #: the agents absent from that step), what :func:`stlmarl.plots.robustness_figure` draws
+        self.robustness_history: list[dict[str, np.ndarray]] | None = [] if record_robustness else None
         self.agents = list(agents)
         self._index = {a: i for i, a in enumerate(self.agents)}
         n = len(self.agents)
@@ -90,6 +93,8 @@ class EpisodeScore:
         self.steps += present
         for name, rho in robustness.items():
             self.satisfied[name] += present & (rho >= 0)
+        if self.robustness_history is not None:
+            self.robustness_history.append({k: np.where(present, v, np.nan) for k, v in robustness.items()})
         values = reward.tolist()
         return {agent: values[i] for i, agent in enumerate(self.agents) if present[i]}
 
@@ -145,6 +150,7 @@ class EpisodeScore:
             "safety_rate": float(not self.crashed.any()),  # its mean over episodes is the rate
             "collisions": int(self.crashed.sum()),
             "arrivals": int(self.arrived.sum()),
+            "arrival_rate": float(self.arrived.mean()),  # arrivals / agents
             "mean_wait": float(self.wait.mean()),
             "shield/interventions": self.shield.interventions,
             "shield/fallbacks": self.shield.fallbacks,
@@ -153,6 +159,7 @@ class EpisodeScore:
         for agent, value in zip(self.agents, self.stl_return, strict=True):
             out[f"stl_return/{agent}"] = float(value)
         steps = max(int(self.steps.sum()), 1)
+        out["shield/fallback_share"] = self.shield.fallbacks / steps  # of the agent-steps
         for name, count in self.satisfied.items():  # the fraction of rewarded steps with rho >= 0
             out[f"satisfaction/{name}"] = float(count.sum()) / steps
         return out

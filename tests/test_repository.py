@@ -96,11 +96,13 @@ def test_the_quick_start_main_job_trains_and_evaluates(tmp_path):
         [sys.executable, *command[1:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900, check=False
     )
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
-    assert "evaluation: stl_return" in result.stdout
+    assert "evaluation (greedy): stl_return" in result.stdout
+    assert "evaluation (sampled): stl_return" in result.stdout
     run_id = re.search(r"MLflow run (\w+)", result.stdout).group(1)
     run = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(run_id)
     assert run.info.status == "FINISHED"
     assert "eval/stl_return" in run.data.metrics
+    assert "eval_stochastic/arrival_rate" in run.data.metrics
     assert "mlflow ui --backend-store-uri" in result.stdout
 
 

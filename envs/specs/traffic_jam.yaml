@@ -21,6 +21,7 @@ constants:
   eps_1: 1.0        # safe margin [m] (phi_i1)
   a_brake: 5.0      # the ego's braking limit a_il [m/s^2]
   eps_2: 5.0        # arrival radius [m] (phi_i2)
+  D_turn: 6.0       # room a car keeps to a broken-down car ahead in its target lane, to turn out [m]
   L_road: 15.0      # "near the narrow road": distance to p_road below this [m] (phi_i3, phi_i4)
   tau: 10           # steps within which a vehicle near the narrow road must stop (phi_i3)
   v_stop: 0.0       # "stopped": speed at or below this [m/s] (the paper: v <= 0)
@@ -33,6 +34,7 @@ signals:
   speed_left_front: its speed [m/s]
   dist_right_front: the same in the lane to the right [m], +inf if none or no lane
   speed_right_front: its speed [m/s]
+  dist_blocked: gap along the road from the ego's front to the rear of the nearest broken-down vehicle ahead in the ego's target lane [m], +inf if none (envs.traffic_jam.scene.blocked_gap)
   dist_dest: distance from the ego to its destination p_i,dest [m]
   dist_road: distance from the ego to the narrow-road point p_road [m]
   wait: steps the ego has been blocked (stopped) in front of the narrow road, t_wait [steps]
@@ -56,6 +58,16 @@ formulas:
         and (dist_left_front - max(speed ** 2 - speed_left_front ** 2, 0) / (2 * a_brake) >= eps_1)
         and (dist_right_front - max(speed ** 2 - speed_right_front ** 2, 0) / (2 * a_brake) >= eps_1)
       )
+  # Room to turn out (ours, not the paper's; weight 0: it does not enter the reward, only the
+  # shield). A car that stops within a metre of a broken-down car can never steer around it (no
+  # lateral motion without forward motion, no reversing): the shield would then hold it there for
+  # the rest of the episode. So a car whose target lane is blocked ahead keeps D_turn of room to
+  # the broken-down car, and brakes in time to keep it; committing to leave that lane lifts it.
+  - name: turn_room
+    role: safety
+    weight: 0.0
+    clip: 10.0
+    formula: always[0, H] (dist_blocked - speed ** 2 / (2 * a_brake) >= D_turn)
   # phi_i2: eventually reach the destination.
   - name: reach_destination
     role: task

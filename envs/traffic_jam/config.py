@@ -56,7 +56,10 @@ DEFAULTS: dict[str, Any] = {
     "obstacles_observed": 3,  # nearest broken-down vehicles in each observation
     # the paper's baseline reward: w1 |v|/v_max + w2 (-I_col) + w3 (-|p - p_dest| + c)
     "reward_weights": {"speed": 1.0, "collision": 50.0, "destination": 0.01},
-    "destination_constant": 3.0,  # c
+    # c: the paper prints none. -100 keeps a step's reward <= 0 (w1 + w3 (c - eps) < 0), so only
+    # arriving ends the cost; with a c > -95 a fast agent near its destination earns more by staying
+    # on the road than by arriving (the same flaw the STL spec's bias fixes)
+    "destination_constant": -100.0,
     # simulation and rendering (highway-env keys, our defaults)
     "policy_frequency": 5,  # [Hz]: one env step is 0.2 s
     "simulation_frequency": 15,  # [Hz]

@@ -21,7 +21,7 @@ LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the
 _OFFSETS = np.array(list(LANE_OFFSETS.values()), dtype=np.int64)
 _LEADER_SIGNALS = {f"{kind}_{lane}" for kind in ("dist", "speed") for lane in LANE_OFFSETS}
 #: the signals :func:`stl_signals` provides (those of envs/specs/traffic_jam.yaml)
-SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_dest", "dist_road", "wait")
+SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_blocked", "dist_dest", "dist_road", "wait")
 
 #: observation scales: positions / 100 m, speeds / 20 m/s, accelerations / 5 m/s^2
 POSITION_SCALE, SPEED_SCALE, ACCEL_SCALE = 100.0, 20.0, 5.0
@@ -147,6 +147,8 @@ def stl_signals(snap: Snapshot, names: Iterable[str] | None = None) -> dict[str,
         dist, speed = leaders(snap)
         for k, name in enumerate(LANE_OFFSETS):
             signals[f"dist_{name}"], signals[f"speed_{name}"] = dist[..., k, :], speed[..., k, :]
+    if "dist_blocked" in wanted:
+        signals["dist_blocked"] = blocked_gap(snap)
     pos = snap.position[..., :n, :]
     if "dist_dest" in wanted:
         signals["dist_dest"] = _distance(pos, snap.destination)
@@ -157,6 +159,22 @@ def stl_signals(snap: Snapshot, names: Iterable[str] | None = None) -> dict[str,
         shape = signals["speed"].shape
         signals["wait"] = wait if wait.shape == shape else np.broadcast_to(wait, shape)
     return signals
+
+
+def blocked_gap(snap: Snapshot) -> np.ndarray:
+    """``[..., N]`` [m]: the gap along the road from each agent's front to the rear of the nearest
+    broken-down vehicle ahead of it in its *target* lane (+inf if none): the room it keeps to turn
+    out. A car that has committed to leaving the lane (its target is another lane) has none
+    there; its current lane's car still binds the front conjunct of phi_i1 while it turns out."""
+    n = snap.n_agents
+    obstacles = np.flatnonzero(~np.asarray(snap.is_agent))
+    x = snap.position[..., 0]
+    front = x[..., :n] + snap.length[:n] / 2  # [..., N]
+    rear = x[..., obstacles] - snap.length[obstacles] / 2  # [..., O]
+    gap = rear[..., None, :] - front[..., :, None]  # [..., N, O]
+    same = snap.target_lane[..., :n, None] == snap.lane[..., obstacles][..., None, :]
+    ahead = x[..., obstacles][..., None, :] > x[..., :n, None]
+    return np.where(same & ahead, np.maximum(gap, 0.0), np.inf).min(axis=-1, initial=np.inf)
 
 
 def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Evaluate a trained checkpoint: greedy (inference-mode) episodes on held-out seeds.
+"""Evaluate a trained checkpoint: greedy or sampled (inference-mode) episodes on held-out seeds.
 
 The policy is the checkpoint's RLModules, run in this process (no Ray needed); the shield, when
 on, is the same :class:`stlmarl.shield.Shield` the connector uses; episodes are scored by the
@@ -53,6 +53,9 @@ class Evaluation:
 
     episodes: list[dict[str, float]] = field(default_factory=list)
     frames: list[np.ndarray] = field(default_factory=list)
+    #: the recorded episode's robustness per step (:attr:`stlmarl.metrics.EpisodeScore.robustness_history`)
+    robustness: list[dict[str, np.ndarray]] = field(default_factory=list)
+    agents: list[str] = field(default_factory=list)
 
     def metrics(self) -> dict[str, float]:
         keys = sorted(set().union(*self.episodes)) if self.episodes else []
@@ -61,7 +64,24 @@ class Evaluation:
 
 def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
     """The most likely allowed action of each agent, each agent's module picked by name."""
+    return {agent: int(row.argmax()) for agent, row in _logits(modules, observations).items()}
+
+
+def sampled_actions(
+    modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]], rng: np.random.Generator
+) -> dict[str, int]:
+    """Each agent's action drawn from its policy's distribution (masked actions have probability
+    0), as the env runners sample while training."""
     actions = {}
+    for agent, row in _logits(modules, observations).items():
+        p = np.exp(row - row.max())
+        actions[agent] = int(rng.choice(row.size, p=p / p.sum()))
+    return actions
+
+
+def _logits(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Each agent's masked action logits (float64), each agent's module picked by name."""
+    out = {}
     shared = SHARED_POLICY in modules
     by_module: dict[str, list[str]] = {}
     for agent in observations:
@@ -71,9 +91,9 @@ def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.
             keys = observations[agents[0]].keys()
             obs = {k: torch.as_tensor(np.stack([observations[a][k] for a in agents])) for k in keys}
             logits = modules[module_id].forward_inference({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
-            for agent, action in zip(agents, logits.argmax(dim=-1).tolist(), strict=True):
-                actions[agent] = int(action)
-    return actions
+            for agent, row in zip(agents, logits.double().numpy(), strict=True):
+                out[agent] = row
+    return out
 
 
 Policy = Callable[[dict[str, dict[str, np.ndarray]]], dict[str, int]]
@@ -103,11 +123,16 @@ def evaluate(
     episodes: int = 5,
     seed_base: int = EVAL_SEED_BASE,
     record_episode: int | None = 0,
+    stochastic: bool = False,
 ) -> Evaluation:
-    """``episodes`` episodes of ``policy`` (modules act greedily); ``record_episode`` (an index)
-    is rendered to ``frames``."""
+    """``episodes`` episodes of ``policy``; ``record_episode`` (an index) is rendered to ``frames``.
+    Modules act greedily (the most likely allowed action), or with ``stochastic`` draw from their
+    distributions (seeded by ``seed_base``)."""
     if isinstance(policy, MultiRLModule):
-        policy = functools.partial(greedy_actions, policy)
+        if stochastic:
+            policy = functools.partial(sampled_actions, policy, rng=np.random.default_rng(seed_base))
+        else:
+            policy = functools.partial(greedy_actions, policy)
     result = Evaluation()
     envs: dict[bool, tuple[ParallelEnvAdapter, Shield | None]] = {}  # one plain, one rendering
     for k in range(episodes):
@@ -117,7 +142,7 @@ def evaluate(
             envs[recording] = env, Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
         env, shield = envs[recording]
         observations, infos = env.reset(seed=seed_base + k)
-        score = EpisodeScore(spec, env.possible_agents)
+        score = EpisodeScore(spec, env.possible_agents, record_robustness=recording)
         score.start(infos)
         while env.agents:
             live = {a: observations[a] for a in env.agents}
@@ -131,6 +156,7 @@ def evaluate(
             score.step(infos)
         if recording:
             result.frames.append(env.render())
+            result.robustness, result.agents = score.robustness_history, list(env.possible_agents)
         result.episodes.append(score.summary())
     for env, _ in envs.values():
         env.close()

@@ -22,9 +22,11 @@ EPISODE_KEYS = (
     "safety_rate",
     "collisions",
     "arrivals",
+    "arrival_rate",
     "mean_wait",
     "shield/interventions",
     "shield/fallbacks",
+    "shield/fallback_share",
     "shield/removed",
 )
 EPISODE_PREFIXES = ("stl_return/", "satisfaction/")

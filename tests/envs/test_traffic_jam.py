@@ -385,3 +385,17 @@ def test_signals_of_batched_scenes_equal_the_scenes_one_by_one():
     for b, snap in enumerate(snaps):
         for name, value in scene.stl_signals(snap).items():
             np.testing.assert_allclose(together[name][b], value, err_msg=name)
+
+
+def test_blocked_gap_is_the_room_to_the_broken_down_car_in_the_target_lane():
+    snap = scene_of([180.0, 150.0, 170.0, 200.0], [2, 3, 2, 2], [5.0, 5.0, 5.0, 0.0], n_agents=3)
+    # agent 0: front 182.5, the car's rear 197.5; agent 1 in the open lane; agent 2 is behind
+    # agent 0 but its gap counts the broken-down car only (agents are phi_i1's business)
+    np.testing.assert_allclose(scene.blocked_gap(snap), [15.0, np.inf, 25.0])
+    turning = scene_of(
+        [180.0, 150.0, 170.0, 200.0], [2, 3, 2, 2], [5.0] * 3 + [0.0], target_lane=[3, 3, 2, 2], n_agents=3
+    )
+    assert scene.blocked_gap(turning)[0] == np.inf  # committed to the open lane
+    passed = scene_of([210.0, 150.0, 170.0, 200.0], [2, 3, 2, 2], [5.0] * 3 + [0.0], n_agents=3)
+    assert scene.blocked_gap(passed)[0] == np.inf  # it is behind
+    assert scene.stl_signals(snap)["dist_blocked"][0] == 15.0

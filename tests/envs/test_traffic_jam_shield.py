@@ -29,7 +29,8 @@ def one_agent(x: float, lane: int, speed: float, **kwargs):
 
 
 def test_closing_in_fast_on_a_stopped_car_forbids_speeding_up_and_allows_braking():
-    env = one_agent(200.0 - 33.0, 2, 15.0)  # lane 2 is blocked at x = 200: 28 m to go, 22.5 to stop
+    # lane 2 is blocked at x = 200: 31 m to go, 22.5 to stop and 6 m to keep (turn_room)
+    env = one_agent(200.0 - 36.0, 2, 15.0)
     mask = env._mask[0]
     assert not mask[FASTEST]
     assert mask[BRAKE]
@@ -64,9 +65,15 @@ NEAR_STOP = 200.0 - 5.0 - 1.2  # 1.2 m behind a stopped car at 2 m/s: barrier -0
 def test_the_mask_is_never_empty_and_a_hopeless_scene_falls_back_to_the_safest_action():
     # already inside the safe distance and still closing in: no action keeps the barrier from
     # shrinking, so the shield falls back to the one with the largest barrier after a step
-    env = one_agent(NEAR_STOP, 2, 2.0)
+    # (the stopped car is an agent in the open lane: behind a broken-down car, turn_room would
+    # rank turning out first, see the note in the spec)
+    env = traffic_jam.parallel_env(n_agents=2, shield=True)
+    env.reset(seed=0)
+    place(env.env, 0, NEAR_STOP, 3, 2.0)
+    place(env.env, 1, 200.0, 3, 0.0, target_speed=0.0)
+    env._update_mask()
     assert env._mask[0].tolist() == [i == BRAKE for i in range(8)]
-    assert env.shield.last.fallbacks == 1
+    assert env.shield.fell_back[0]
     rng = np.random.default_rng(0)
     env = traffic_jam.expansion_parallel_env(shield=True)
     for seed in range(3):
@@ -306,3 +313,31 @@ def test_scenes_of_different_configurations_do_not_stack():
     b.reset(seed=0)
     with pytest.raises(ValueError, match="cannot stack"):
         a.scenario_model().stack([a.snapshot(), b.snapshot()])
+
+
+def test_a_car_driven_at_a_broken_down_car_keeps_room_to_turn_out_and_gets_through():
+    # the fastest allowed throttle straight at the broken-down car in lane 2: the shield stops it
+    # at least D_turn (6 m) behind it (turn_room); from there it can still steer into the open
+    # lane and arrive. Without turn_room it would stop 1 m behind and be stuck for good.
+    env = one_agent(120.0, 2, 10.0)
+    obs = {"agent_0": {"action_mask": env._mask[0].astype(np.int8)}}
+    least_gap = np.inf
+    for _ in range(60):  # straight at it
+        allowed = np.flatnonzero(obs["agent_0"]["action_mask"])
+        throttles = [a for a in allowed if a > BRAKE]
+        obs, *_ = env.step({"agent_0": int(max(throttles)) if throttles else int(allowed[0])})
+        snap = env.snapshot()
+        least_gap = min(least_gap, float(traffic_jam.scene.blocked_gap(snap)[0]))
+    assert snap.speed[0] < 0.5
+    assert least_gap >= SPEC.constants["D_turn"] - 1e-6
+    for _ in range(90):  # then out into the open lane and through
+        if not env.agents:
+            break
+        allowed = np.flatnonzero(obs["agent_0"]["action_mask"])
+        if env.snapshot().target_lane[0] != 3 and LANE_RIGHT in allowed:
+            action = LANE_RIGHT
+        else:
+            throttles = [a for a in allowed if a > BRAKE]
+            action = int(max(throttles)) if throttles else KEEP
+        obs, *_ = env.step({"agent_0": action})
+    assert env.env.core.arrived[0]

@@ -50,17 +50,28 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
     assert client.get_experiment(run.info.experiment_id).name == "traffic_jam"
-    for key in ("train/stl_return", "train/stl_return/agent_2", "train/safety_rate", "eval/stl_return"):
+    for key in (
+        "train/stl_return",
+        "train/stl_return/agent_2",
+        "train/safety_rate",
+        "train/arrival_rate",
+        "train/shield/fallback_share",
+        "eval/stl_return",
+        "eval/arrival_rate",
+        "eval_stochastic/stl_return",
+    ):
         assert key in run.data.metrics, key
     (point,) = client.get_metric_history(run_id, "train/stl_return")
     assert point.step == 256  # step = env steps sampled
     assert run.data.params["env_steps"] == "256"
     assert run.data.params["ppo.train_batch_size"] == "256"
-    assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif"}
+    assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif", "eval/robustness.png"}
+    assert "learning_curves.png" in {a.path for a in client.list_artifacts(run_id)}
     assert (tmp_path / "runs" / run.info.run_name / "checkpoint_00001").is_dir()  # every K iterations
 
     evaluate_job.main(["--run-id", run_id, "--episodes", "1"])  # evaluation of a finished run, by id
     assert len(client.get_metric_history(run_id, "eval/stl_return")) == 2
+    assert len(client.get_metric_history(run_id, "eval_stochastic/stl_return")) == 2
 
 
 def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_path, monkeypatch):

@@ -80,7 +80,40 @@ def test_bad_infos_are_named():
         score.start({"a": {"stl_signals": {}}})
     with pytest.raises(STLError, match="no 'stl_signals'"):
         score.start({"a": {}, "b": {}})
-    with pytest.raises(STLError, match="lack 'dist_dest'"):
+    with pytest.raises(STLError, match="lack 'dist_blocked'"):
         score.start({a: {"stl_signals": {"speed": 1.0}} for a in ("a", "b")})
     with pytest.raises(STLError, match="unknown agent 'c'"):
         score.step({"c": {"stl_signals": {}}})
+
+
+def test_arrival_rate_fallback_share_and_the_robustness_history():
+    from envs.traffic_jam.expert import expert_policy
+
+    env = traffic_jam.parallel_env(n_agents=3, shield=True)
+    policy = expert_policy(env)
+    obs, infos = env.reset(seed=0)
+    score = EpisodeScore(SPEC, env.possible_agents, record_robustness=True)
+    score.start(infos)
+    present = []  # per step: which agents took part
+    while env.agents:
+        live = list(env.agents)
+        obs, _, _, _, infos = env.step(policy(obs))
+        score.record_shield(dict.fromkeys(live, 0), {a: a == live[0] for a in live})  # one fallback per step
+        score.step(infos)
+        present.append(np.array([a in infos for a in env.possible_agents]))
+    summary = score.summary()
+    arrived = int(env.env.core.arrived.sum())
+    assert arrived >= 1
+    assert summary["arrivals"] == arrived
+    assert summary["arrival_rate"] == pytest.approx(arrived / 3)
+    assert summary["shield/fallback_share"] == pytest.approx(len(present) / np.sum(present))
+    history = score.robustness_history
+    assert len(history) == len(present)
+    for rho, here in zip(history, present, strict=True):
+        assert set(rho) == {f.name for f in SPEC.formulas}
+        for values in rho.values():
+            np.testing.assert_array_equal(np.isnan(values), ~here)  # NaN exactly where absent
+    arrival = max(t for t, here in enumerate(present) if here[0])  # agent 0's last step
+    assert env.env.core.arrived[0]
+    assert history[arrival]["reach_destination"][0] >= 0.0  # within eps_2 of the destination
+    assert EpisodeScore(SPEC, env.possible_agents).robustness_history is None

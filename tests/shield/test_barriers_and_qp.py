@@ -37,7 +37,7 @@ def test_barriers_from_formula_text():
 
 def test_the_traffic_jam_spec_gives_one_barrier_per_lane():
     barriers = extract_barriers(load_spec(spec_path("traffic_jam")))
-    assert [b.name for b in barriers] == ["safe_distance[0]", "safe_distance[1]", "safe_distance[2]"]
+    assert [b.name for b in barriers] == ["safe_distance[0]", "safe_distance[1]", "safe_distance[2]", "turn_room[3]"]
     assert barriers[1].formula.signals == {"dist_left_front", "speed", "speed_left_front"}
 
 

@@ -55,11 +55,13 @@ def test_traffic_jam_spec_is_the_papers():
     spec = load_spec(spec_path("traffic_jam"))
     assert [f.name for f in spec.formulas] == [
         "safe_distance",
+        "turn_room",
         "reach_destination",
         "stop_before_narrow_road",
         "bounded_wait",
     ]
-    assert [f.name for f in spec.safety] == ["safe_distance"]
+    assert [f.name for f in spec.safety] == ["safe_distance", "turn_room"]
+    assert spec["turn_room"].weight == 0.0  # ours, for the shield only: the reward is the paper's four
     # phi_i1 on a hand-built step: 12 m behind a stopped car at 10 m/s, a_brake 5 -> 12 - 100/10
     one = {n: np.zeros((1, 1)) for n in spec.signal_names}
     one.update(speed=[[10.0]], dist_front=[[12.0]], speed_front=[[0.0]])

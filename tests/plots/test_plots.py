@@ -1,0 +1,26 @@
+"""The figures: PNGs with one panel per formula / curve, headless."""
+
+from __future__ import annotations
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from stlmarl.plots import CURVES, learning_curves, robustness_figure
+
+
+def test_robustness_figure_is_a_png_with_the_zero_line(tmp_path):
+    history = [{"safe": np.array([1.0 - t, 2.0]), "reach": np.array([np.inf, np.nan])} for t in range(5)]
+    path = robustness_figure(history, ["a", "b"], tmp_path / "r.png", "episode")
+    image = matplotlib.image.imread(path)
+    assert image.ndim == 3
+    assert image.shape[0] > 200  # two panels stacked
+    with pytest.raises(ValueError, match="no steps"):
+        robustness_figure([], ["a"], tmp_path / "empty.png")
+
+
+def test_learning_curves_skip_iterations_without_the_metric(tmp_path):
+    history = [(1024 * k, {"train/stl_return": -100.0 + k} if k % 2 else {}) for k in range(1, 8)]
+    history.append((9000, dict.fromkeys(CURVES, 1.0)))
+    path = learning_curves(history, tmp_path / "c.png")
+    assert matplotlib.image.imread(path).shape[2] in (3, 4)
