@@ -14,11 +14,12 @@ arrival rate, safety rate, shield interventions vs env steps), then an evaluatio
 ``eval/...``, sampled ``eval_stochastic/...``, a GIF and the robustness of one episode, see
 :mod:`jobs.evaluate`).
 
-Results to expect (Traffic-jam, 3 agents, shield on, 2 runners x 8 envs on 2 cores): about 500
-env steps/s; ``train/safety_rate`` 1.0 and ``train/collisions`` 0 from the first iteration (the
-shield); ``train/stl_return`` rising from the random policy's level (about 370) to about 1,000
-after 40,000 env steps; nobody arrives yet at that budget. Iterations in which no episode ends
-show ``-``.
+Results to expect (Traffic-jam, 3 agents, the defaults: STL reward, shield on, 300,000 env
+steps, 2 runners x 8 envs on 2 cores; 500-800 env steps/s, 7-10 minutes): ``train/safety_rate``
+1.0 and ``train/collisions`` 0 throughout (the shield); no arrivals and an STL return near -850
+for the first ~135,000 env steps, then within ~15,000 steps a jump to 70-90% of agents arriving
+and an STL return near -500; the greedy evaluation about 85% arriving, the sampled one about 95%
+(README, "results to expect"). Iterations in which no episode ends show ``-``.
 """
 
 from __future__ import annotations
