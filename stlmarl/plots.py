@@ -48,13 +48,7 @@ def robustness_figure(
             ax.set_ylim(min(low, 0.0) - pad, max(high, 0.0) + pad)
     axes[0, 0].legend(loc="upper right", fontsize=8, ncol=len(agents))
     axes[-1, 0].set_xlabel("env step")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, title)
 
 
 def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: str | Path, title: str = "") -> Path:
@@ -70,6 +64,11 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
+    return _save(fig, path, title)
+
+
+def _save(fig: plt.Figure, path: str | Path, title: str) -> Path:
+    """Title (if any), layout, write ``path`` as PNG, free the figure."""
     if title:
         fig.suptitle(title)
     fig.tight_layout()
