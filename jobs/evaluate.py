@@ -61,6 +61,19 @@ def run_evaluation(
     )
 
 
+def run_evaluations(
+    checkpoint: str | Path, scenario_name: str, *, shield: bool, episodes: int, env_config: dict
+) -> dict[str, Evaluation]:
+    """:func:`run_evaluation` in each of :data:`MODES`, by metric prefix (greedy ``eval``,
+    sampled ``eval_stochastic``), on the same held-out seeds."""
+    return {
+        prefix: run_evaluation(
+            checkpoint, scenario_name, shield=shield, episodes=episodes, env_config=env_config, stochastic=stochastic
+        )
+        for prefix, stochastic in MODES.items()
+    }
+
+
 def log_evaluation(
     run: TrackedRun, evaluation: Evaluation, *, step: int, fps: float, prefix: str = "eval"
 ) -> dict[str, float]:
@@ -82,16 +95,11 @@ def log_evaluation(
 def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, step: int) -> dict[str, float]:
     """The end of :func:`jobs.train.train`: evaluate its final checkpoint into its run, greedy
     (``eval/...``) and sampled (``eval_stochastic/...``) on the same held-out seeds."""
+    evaluations = run_evaluations(
+        checkpoint, config.scenario, shield=config.shield, episodes=config.eval_episodes, env_config=config.env_config
+    )
     metrics = {}
-    for prefix, stochastic in MODES.items():
-        evaluation = run_evaluation(
-            checkpoint,
-            config.scenario,
-            shield=config.shield,
-            episodes=config.eval_episodes,
-            env_config=config.env_config,
-            stochastic=stochastic,
-        )
+    for prefix, evaluation in evaluations.items():
         metrics.update(log_evaluation(run, evaluation, step=step, fps=5.0, prefix=prefix))
     print(_summary(metrics), flush=True)
     return metrics
@@ -119,18 +127,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.checkpoint is not None:
         if args.scenario is None:
             parser.error("--checkpoint needs --scenario")
-        metrics = {}
-        for prefix, stochastic in MODES.items():
-            evaluation = run_evaluation(
-                args.checkpoint,
-                args.scenario,
-                shield=args.shield == "on",
-                episodes=args.episodes,
-                env_config={},
-                stochastic=stochastic,
-            )
-            metrics.update({f"{prefix}/{k}": v for k, v in evaluation.metrics().items()})
-        print(_summary(metrics))
+        evaluations = run_evaluations(
+            args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config={}
+        )
+        print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}))
         return
 
     client = prepare_store()
@@ -139,17 +139,16 @@ def main(argv: list[str] | None = None) -> None:
         config = yaml.safe_load(Path(client.download_artifacts(args.run_id, "config.yaml", tmp)).read_text())
         checkpoint = client.download_artifacts(args.run_id, "checkpoint", tmp)
         step = int(max((m.step for m in client.get_metric_history(args.run_id, "train/stl_return")), default=0))
+        evaluations = run_evaluations(
+            checkpoint,
+            config["scenario"],
+            shield=bool(config["shield"]),
+            episodes=args.episodes,
+            env_config=config.get("env_config") or {},
+        )
+        tracked = TrackedRun(client, run.info.run_id)
         metrics = {}
-        for prefix, stochastic in MODES.items():
-            evaluation = run_evaluation(
-                checkpoint,
-                config["scenario"],
-                shield=bool(config["shield"]),
-                episodes=args.episodes,
-                env_config=config.get("env_config") or {},
-                stochastic=stochastic,
-            )
-            tracked = TrackedRun(client, run.info.run_id)
+        for prefix, evaluation in evaluations.items():
             metrics.update(log_evaluation(tracked, evaluation, step=step, fps=5.0, prefix=prefix))
     print(_summary(metrics))
 

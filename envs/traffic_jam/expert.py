@@ -10,10 +10,10 @@ The expert is the platform's upper reference (reports print it beside the learne
 the scene (``env.snapshot()``) and the shield's action masks, and only ever picks an allowed
 action. Its rules, per step:
 
-- **Order.** Agents merge in the order of their distance to the narrow road (the one ahead
-  first). An agent outside the open lane moves one lane toward it whenever the shield allows the
-  change and no agent ahead of it in the order is still waiting to merge beside it: the car ahead
-  in the target lane goes first (a zipper).
+- **Zipper.** An agent outside the open lane moves one lane toward it whenever the shield allows
+  the change. Two agents beside each other in neighbouring lanes bound each other's speed (phi_i1
+  counts the neighbouring lanes), so one of them drops back: the one farther from the open lane
+  lets the nearer one go first.
 - **Move over early, hold back in time.** Until it is in the open lane, an agent keeps to a speed
   from which it can stop ``hold_gap`` metres behind the broken-down vehicle in its lane, so it
   never stops where it can no longer turn out.
@@ -35,8 +35,6 @@ from .config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 HOLD_GAP = 10.0
 #: [m] two vehicles overlap "beside" each other when their centres are closer than a length plus this
 BESIDE_GAP = 6.0
-#: [m] "level": a centre at most this far behind
-LEVEL = 1.0
 #: [m/s] a yielding agent slows to this much below the vehicle it lets go first
 YIELD_MARGIN = 3.0
 #: [m/s] the least speed that carries a lane change under way through (none happens standing still)
@@ -47,8 +45,8 @@ PLAN_DECELERATION = 2.5
 
 def expert_policy(env, *, hold_gap: float = HOLD_GAP) -> Callable[[dict], dict[str, int]]:
     """The expert for a shielded Traffic-jam env (``parallel_env(n_agents=N, shield=True)``):
-    returns ``policy(observations) -> {agent: action}`` for the agents of ``observations`` still in ``env.agents``
-    (each ``{"observation", "action_mask"}``, as the shielded env gives them)."""
+    returns ``policy(observations) -> {agent: action}`` for the agents of ``observations`` still
+    in ``env.agents`` (each ``{"observation", "action_mask"}``, as the shielded env gives them)."""
     inner = getattr(env, "env", None)
     core = getattr(inner, "core", None)
     if core is None or not hasattr(env, "shield"):
@@ -68,7 +66,7 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP) -> Callable[[dict], dict[s
             i = index[agent]
             allowed = np.flatnonzero(observations[agent]["action_mask"])
             first = _in_the_way(snap, i, live_index, open_lane)
-            if first:  # zipper: the agents ahead in the order go first; drop back behind them
+            if first:  # zipper: the agents nearer the open lane go first; drop back behind them
                 wanted = max(0.0, min(float(snap.speed[j]) for j in first) - YIELD_MARGIN)
             elif snap.target_lane[i] == open_lane:  # merged (or merging): go
                 wanted = max_speed

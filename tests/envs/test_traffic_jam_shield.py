@@ -105,18 +105,32 @@ def test_infeasible_qps_and_nan_states_fall_back_never_raise():
     assert env.shield.last.fallbacks == 2  # agent 1 beside it cannot be judged either
 
 
-def test_editing_the_safety_margin_in_the_spec_changes_the_mask(tmp_path):
+def edited_spec(tmp_path, section: str, key: str, value: float) -> str:
+    """A copy of the Traffic-jam spec with ``data[section][key] = value``, as a path."""
     data = yaml.safe_load(spec_path("traffic_jam").read_text())
-    data["constants"]["eps_1"] = 50.0  # keep 50 m to every leader
-    wide = tmp_path / "wide.yaml"
-    wide.write_text(yaml.safe_dump(data))
+    data[section][key] = value
+    path = tmp_path / f"{key}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def first_agent_masks(specs, n_agents: int, scene: list[tuple[int, float, int, float]]) -> list[np.ndarray]:
+    """Agent 0's mask in the test ``scene`` ((agent, x, lane, speed) each) under each spec path
+    (None: the shipped spec)."""
     masks = []
-    for spec in (None, str(wide)):
-        env = traffic_jam.parallel_env(n_agents=1, shield=True, shield_spec=spec)
+    for spec in specs:
+        env = traffic_jam.parallel_env(n_agents=n_agents, shield=True, shield_spec=spec)
         env.reset(seed=0)
-        place(env.env, 0, 200.0 - 60.0, 2, 8.0)
+        for i, x, lane, speed in scene:
+            place(env.env, i, x, lane, speed)
         env._update_mask()
         masks.append(env._mask[0].copy())
+    return masks
+
+
+def test_editing_the_safety_margin_in_the_spec_changes_the_mask(tmp_path):
+    wide = edited_spec(tmp_path, "constants", "eps_1", 50.0)  # keep 50 m to every leader
+    masks = first_agent_masks((None, wide), 1, [(0, 200.0 - 60.0, 2, 8.0)])
     assert masks[0][FASTEST]
     assert not masks[1][FASTEST]
 
@@ -126,19 +140,9 @@ def test_a_lane_change_next_to_another_car_keeps_the_cut_in_margin(tmp_path):
     # lane term at a 6 m lateral box gap, less as it comes over: h' under 5 m. With the
     # spec's cut_in_margin 5 that is refused; with 0 (only h' >= 0 asked of a barrier that had
     # no leader) it is allowed
-    data = yaml.safe_load(spec_path("traffic_jam").read_text())
-    assert data["shield"]["cut_in_margin"] == 5.0
-    data["shield"]["cut_in_margin"] = 0.0
-    lenient = tmp_path / "lenient.yaml"
-    lenient.write_text(yaml.safe_dump(data))
-    masks = []
-    for spec in (None, str(lenient)):
-        env = traffic_jam.parallel_env(n_agents=2, shield=True, shield_spec=spec)
-        env.reset(seed=0)
-        place(env.env, 0, 100.0, 1, 10.0)
-        place(env.env, 1, 108.0, 3, 10.0)
-        env._update_mask()
-        masks.append(env._mask[0].copy())
+    assert SPEC.shield["cut_in_margin"] == 5.0
+    lenient = edited_spec(tmp_path, "shield", "cut_in_margin", 0.0)
+    masks = first_agent_masks((None, lenient), 2, [(0, 100.0, 1, 10.0), (1, 108.0, 3, 10.0)])
     assert not masks[0][LANE_RIGHT]
     assert masks[1][LANE_RIGHT]
     assert masks[0][LANE_LEFT]  # lane 0 has nobody: no leader appears
