@@ -1,8 +1,13 @@
 """Env steps per second of the whole MAPPO training loop: on Traffic-jam's compiled backend
-against its highway-env backend, and with the STL reward and the shield against the same PPO
-without them, side by side in one run.
+against its highway-env backend, with the STL reward and the shield against the same PPO
+without them, and MAPPO against MAA2C, side by side in one run.
 
-How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024] [--compare both]
+How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024] [--compare all]
+
+``--compare algorithms``: ours (STL reward + shield, compiled backend) on MAPPO and on MAA2C,
+same module, batch and env runners, alternating iterations: env steps/s and the learner's
+update time per iteration (timed around ``learner_group.update``); target MAA2C's at most half
+of MAPPO's (one gradient step instead of epochs x minibatches).
 
 ``--compare backends``: ours (STL reward + shield) on ``backend="compiled"`` and on
 ``backend="highway"``, same PPO settings, alternating iterations; target compiled >= 2.5x. Then
@@ -36,9 +41,17 @@ ENV = "traffic_jam_bench"
 
 
 def bench_config(
-    *, ours: bool, batch: int, envs_per_runner: int, env_runners: int = 1, run_seed: int = 0, backend: str = "compiled"
+    *,
+    ours: bool,
+    batch: int,
+    envs_per_runner: int,
+    env_runners: int = 1,
+    run_seed: int = 0,
+    backend: str = "compiled",
+    algorithm: str = "mappo",
 ):
-    """The PPO config of one variant: ours (STL reward + shield) or plain, on one Traffic-jam backend."""
+    """The config of one variant: ours (STL reward + shield) or plain, on one Traffic-jam
+    backend, MAPPO or MAA2C."""
     scenario = get_scenario("traffic_jam")
     register_scenario_env(ENV, scenario.make_env)
     return mappo_config(
@@ -50,6 +63,7 @@ def bench_config(
         env_runners=env_runners,
         envs_per_runner=envs_per_runner,
         settings=PPOSettings(train_batch_size=batch, minibatch_size=256, num_epochs=5),
+        algorithm=algorithm,
     )
 
 
@@ -94,8 +108,9 @@ def timed_rounds(variants: dict, iterations: int) -> tuple[dict, dict, dict, dic
     seconds and the last result per variant."""
     algos = {name: config.build_algo() for name, config in variants.items()}
     seconds, steps, agent_steps, last = dict.fromkeys(algos, 0.0), dict.fromkeys(algos, 0), dict.fromkeys(algos, 0), {}
-    for algo in algos.values():  # warm-up: actor start, first weight sync, torch init, numba cache load
+    for name, algo in algos.items():  # warm-up: actor start, first weight sync, torch init, numba cache load
         algo.train()
+        _time_learner(algo, name)
     for _ in range(iterations):
         for name, algo in algos.items():
             start = time.perf_counter()
@@ -108,6 +123,25 @@ def timed_rounds(variants: dict, iterations: int) -> tuple[dict, dict, dict, dic
     for algo in algos.values():
         algo.stop()
     return steps, agent_steps, seconds, last
+
+
+#: [s] per variant: the time spent in ``learner_group.update`` (after the warm-up)
+LEARNER_SECONDS: dict[str, float] = {}
+
+
+def _time_learner(algo, name: str) -> None:
+    """Wrap this algorithm's ``learner_group.update`` to add its time to ``LEARNER_SECONDS``."""
+    group, original = algo.learner_group, algo.learner_group.update
+    LEARNER_SECONDS[name] = 0.0
+
+    def update(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            LEARNER_SECONDS[name] += time.perf_counter() - start
+
+    group.update = update
 
 
 def print_table(steps: dict, agent_steps: dict, seconds: dict) -> tuple[dict, dict]:
@@ -136,19 +170,34 @@ def iteration_shares(result: dict, seconds_per_iteration: float) -> None:
             print(f"    {key:40s} {value * 1e3:8.2f} ms per call")
 
 
+def compare_algorithms(common: dict, iterations: int) -> None:
+    """Ours on MAPPO and on MAA2C: env steps/s and learner seconds per iteration."""
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    variants = {f"ours, {name}": bench_config(ours=True, algorithm=name, **common) for name in ("mappo", "maa2c")}
+    steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
+    ray.shutdown()
+    print_table(steps, agent_steps, seconds)
+    learner = {name: LEARNER_SECONDS[name] / iterations for name in variants}
+    for name, value in learner.items():
+        print(f"  {name:32s} learner update {value:6.3f} s per iteration")
+    mappo, maa2c = learner.values()
+    print(f"MAA2C / MAPPO learner time per iteration: {maa2c / mappo:.2f} (target <= 0.5)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--iterations", type=int, default=6, help="timed iterations per variant")
     parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
     parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
     parser.add_argument(
-        "--compare", choices=("backends", "overhead", "both"), default="both",
-        help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO",
+        "--compare", choices=("backends", "overhead", "algorithms", "all"), default="all",
+        help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO; "
+        "algorithms: MAPPO vs MAA2C",
     )  # fmt: skip
     args = parser.parse_args()
     common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
     print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
-    if args.compare in ("backends", "both"):
+    if args.compare in ("backends", "all"):
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         variants = {
             f"ours, {backend} backend": bench_config(ours=True, backend=backend, **common)
@@ -162,7 +211,9 @@ def main() -> None:
         for name in variants:
             print(name)
             iteration_shares(last[name], seconds[name] / args.iterations)
-    if args.compare in ("overhead", "both"):
+    if args.compare in ("algorithms", "all"):
+        compare_algorithms(common, args.iterations)
+    if args.compare in ("overhead", "all"):
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         variants = {name: bench_config(ours=ours, **common) for name, ours in
                     (("ours (STL reward + shield)", True), ("plain PPO", False))}  # fmt: skip

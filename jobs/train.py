@@ -38,12 +38,11 @@ import yaml
 from callbacks.stl import stl_callbacks
 from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
+from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
 from stlmarl.plots import learning_curves
-from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib import ALGORITHMS, PPOSettings, mappo_config, register_scenario_env
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
-
-REWARDS = ("stl", "baseline")
 
 
 @dataclass
@@ -51,7 +50,7 @@ class TrainConfig:
     """One training run. Env steps count joint steps (all agents of one step are one)."""
 
     scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
-    algorithm: str = "mappo"  # mappo (maa2c comes with its issue)
+    algorithm: str = "mappo"  # mappo or maa2c (stlmarl.rllib.ALGORITHMS)
     reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
     shield: bool = True  # mask the actions the STL safety shield does not certify
     seed: int = 0
@@ -69,8 +68,8 @@ class TrainConfig:
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
-        if self.algorithm != "mappo":
-            raise ValueError(f"algorithm: only 'mappo' so far, got {self.algorithm!r}")
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
         for key in ("env_steps", "env_runners", "envs_per_runner"):
@@ -82,16 +81,23 @@ class TrainConfig:
 
     @property
     def method(self) -> str:
-        return f"{self.algorithm}-{self.reward}-{'shield' if self.shield else 'noshield'}"
+        """The paper's name of this cell (``stl_guided``, ``mappo``, ...), else the cell's name
+        (:mod:`stlmarl.methods`)."""
+        return Method(self.algorithm, self.reward, self.shield).name
 
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser = argparse.ArgumentParser(prog="python -m jobs.train", description=__doc__.split("\n\n")[0])
     defaults, ppo = TrainConfig, PPOSettings  # one place for every default: the dataclasses
     parser.add_argument("--scenario", default=defaults.scenario, choices=sorted(SCENARIOS))
-    parser.add_argument("--algorithm", default=defaults.algorithm, choices=["mappo"])
-    parser.add_argument("--reward", default=defaults.reward, choices=REWARDS)
-    parser.add_argument("--shield", default="on" if defaults.shield else "off", choices=["on", "off"])
+    parser.add_argument(
+        "--method",
+        help=f"a paper method ({', '.join(METHODS)}) or a cell <algorithm>-<reward>-<shield|noshield>: "
+        "sets the three flags below (stlmarl.methods)",
+    )
+    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), help=f"default: {defaults.algorithm}")
+    parser.add_argument("--reward", choices=REWARDS, help=f"default: {defaults.reward}")
+    parser.add_argument("--shield", choices=["on", "off"], help=f"default: {'on' if defaults.shield else 'off'}")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument(
         "--env-steps", type=int, default=defaults.env_steps, help="default: the scenario's budget (traffic_jam 300,000)"
@@ -106,11 +112,22 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--train-batch-size", type=int, default=ppo.train_batch_size, help="env steps per iteration")
     parser.add_argument("--lr", type=float, default=ppo.lr)
     args = parser.parse_args(argv)
+    factors = {"algorithm": args.algorithm, "reward": args.reward, "shield": args.shield}
+    base = Method(defaults.algorithm, defaults.reward, defaults.shield)
+    if args.method is not None:
+        try:
+            base = resolve_method(args.method)
+        except ValueError as exc:
+            parser.error(str(exc))
+        named = {"algorithm": base.algorithm, "reward": base.reward, "shield": "on" if base.shield else "off"}
+        clash = [f"--{k} {v}" for k, v in factors.items() if v is not None and v != named[k]]
+        if clash:
+            parser.error(f"--method {args.method} is {base.cell}: it conflicts with {', '.join(clash)}")
     config = TrainConfig(
         scenario=args.scenario,
-        algorithm=args.algorithm,
-        reward=args.reward,
-        shield=args.shield == "on",
+        algorithm=args.algorithm or base.algorithm,
+        reward=args.reward or base.reward,
+        shield=base.shield if args.shield is None else args.shield == "on",
         seed=args.seed,
         env_steps=args.env_steps,
         env_runners=args.env_runners,
@@ -166,11 +183,19 @@ def train(config: TrainConfig) -> str:
         env_runners=config.env_runners,
         envs_per_runner=config.envs_per_runner,
         settings=settings,
+        algorithm=config.algorithm,
     )
     resolved = {**dataclasses.asdict(config), "ppo": dataclasses.asdict(settings), "agents": agents}
     run_name = f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     out_dir = Path(config.output) / run_name
-    tags = {"scenario": config.scenario, "method": config.method, "seed": str(config.seed)}
+    tags = {
+        "scenario": config.scenario,
+        "method": config.method,
+        "algorithm": config.algorithm,
+        "reward": config.reward,
+        "shield": "on" if config.shield else "off",
+        "seed": str(config.seed),
+    }
     with start_run(config.experiment or config.scenario, run_name, params=resolved, tags=tags, uri=uri) as run:
         print(f"MLflow run {run.run_id} in {uri} (experiment {config.experiment or config.scenario})", flush=True)
         with tempfile.TemporaryDirectory() as tmp:

@@ -15,7 +15,7 @@ window: 25          # L: the reward reads the last 25 steps
 bias: -2.05
 shield:
   gamma: 0.5        # CBF condition h(x') - h(x) >= -gamma h(x) (stlmarl.shield)
-  cut_in_margin: 5.0  # a lane change leaves a barrier that had no leader at >= 5 m (stlmarl.shield)
+  cut_in_margin: 5.0  # a lane change may leave a barrier at min(CBF bound, 5 m) (stlmarl.shield)
 constants:
   H: 24             # the paper's T - 1 over a 25-step window
   eps_1: 1.0        # safe margin [m] (phi_i1)

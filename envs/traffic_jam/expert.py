@@ -10,14 +10,16 @@ The expert is the platform's upper reference (reports print it beside the learne
 the scene (``env.snapshot()``) and the shield's action masks, and only ever picks an allowed
 action. Its rules, per step:
 
-- **Zipper.** An agent outside the open lane moves one lane toward it whenever the shield allows
-  the change. Two agents beside each other in neighbouring lanes bound each other's speed (phi_i1
-  counts the neighbouring lanes), so one of them drops back: the one farther from the open lane
-  lets the nearer one go first.
-- **Move over early, hold back in time.** Until it is in the open lane, an agent keeps to a speed
-  from which it can stop ``hold_gap`` metres behind the broken-down vehicle in its lane, so it
-  never stops where it can no longer turn out.
-- **Then go.** In the open lane (target lane counted), the fastest throttle the shield allows.
+- **Zipper, in road order.** Along neighbouring lanes a car bounds the speed of the cars behind
+  it (phi_i1 counts those lanes), so a car never passes one ahead of it in the next lane: the
+  order in which cars enter the open lane is their order along the road. Each agent lets the
+  agents in a neighbouring lane ahead of it go first (level ones: the one nearer the open lane)
+  and stays ``yield_gap`` metres behind where they would stop, room for them to move in.
+- **Move over early, hold back in time.** An agent outside the open lane moves one lane toward
+  it whenever the shield allows the change; until it is there, it keeps to a speed from which it
+  can stop ``hold_gap`` metres behind the vehicle ahead in its target lane, so it never stops
+  where it can no longer turn out. A lane change under way creeps on at :data:`CREEP_SPEED`.
+- **Then go.** In the open lane (target lane counted), as fast as the shield allows.
 
 Speeds are chosen through the discrete actions: the allowed action whose resulting target speed
 is closest to the wanted speed (keep: the set-point stays; brake: 0; throttle: speed + level).
@@ -33,17 +35,18 @@ from .config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 
 #: [m] the gap an agent outside the open lane keeps to the broken-down vehicle ahead of it
 HOLD_GAP = 10.0
-#: [m] two vehicles overlap "beside" each other when their centres are closer than a length plus this
-BESIDE_GAP = 6.0
-#: [m/s] a yielding agent slows to this much below the vehicle it lets go first
-YIELD_MARGIN = 3.0
+#: [m] two vehicles closer than this along the road are level: the one nearer the open lane goes first
+LEVEL_GAP = 1.0
+#: [m] the gap along the road an agent leaves behind a vehicle it lets go first: room to move in
+#: (measured on Expansion, 40 seeds: 8 m 42%, 12 m 83%, 16 m 91% of agents arriving, 18 m 88%)
+YIELD_GAP = 16.0
 #: [m/s] the least speed that carries a lane change under way through (none happens standing still)
 CREEP_SPEED = 2.0
 #: [m/s^2] the deceleration the expert plans with (gentler than the 5 m/s^2 brake limit)
 PLAN_DECELERATION = 2.5
 
 
-def expert_policy(env, *, hold_gap: float = HOLD_GAP) -> Callable[[dict], dict[str, int]]:
+def expert_policy(env, *, hold_gap: float = HOLD_GAP, yield_gap: float = YIELD_GAP) -> Callable[[dict], dict[str, int]]:
     """The expert for a shielded Traffic-jam env (``parallel_env(n_agents=N, shield=True)``):
     returns ``policy(observations) -> {agent: action}`` for the agents of ``observations`` still
     in ``env.agents`` (each ``{"observation", "action_mask"}``, as the shielded env gives them)."""
@@ -65,19 +68,18 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP) -> Callable[[dict], dict[s
         for agent in live:
             i = index[agent]
             allowed = np.flatnonzero(observations[agent]["action_mask"])
-            first = _in_the_way(snap, i, live_index, open_lane)
-            if first:  # zipper: the agents nearer the open lane go first; drop back behind them
-                wanted = max(0.0, min(float(snap.speed[j]) for j in first) - YIELD_MARGIN)
-            elif snap.target_lane[i] == open_lane:  # merged (or merging): go
-                wanted = max_speed
-            elif snap.lane[i] != snap.target_lane[i]:  # a lane change under way: drive it through
-                wanted = max(_hold_speed(snap, i, hold_gap, max_speed, snap.target_lane[i]), CREEP_SPEED)
-            else:
-                toward = LANE_RIGHT if open_lane > snap.target_lane[i] else LANE_LEFT
-                if toward in allowed:
-                    actions[agent] = int(toward)
-                    continue
-                wanted = _hold_speed(snap, i, hold_gap, max_speed)
+            toward = LANE_RIGHT if open_lane > snap.target_lane[i] else LANE_LEFT
+            if snap.target_lane[i] != open_lane and snap.lane[i] == snap.target_lane[i] and toward in allowed:
+                actions[agent] = int(toward)  # move over early
+                continue
+            # the zipper: stay far enough behind the cars that go first to let them in
+            first = np.zeros_like(snap.active)
+            first[_in_the_way(snap, i, live_index, open_lane)] = True
+            wanted = _stop_behind(snap, i, first, yield_gap, max_speed)
+            if snap.target_lane[i] != open_lane:  # hold back in time: room to turn out later
+                wanted = min(wanted, _hold_speed(snap, i, hold_gap, max_speed, snap.target_lane[i]))
+                if snap.lane[i] != snap.target_lane[i]:  # a lane change under way: drive it through
+                    wanted = max(wanted, CREEP_SPEED)
             actions[agent] = _speed_action(allowed, snap, i, wanted, levels)
         return actions
 
@@ -85,39 +87,50 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP) -> Callable[[dict], dict[s
 
 
 def _in_the_way(snap, i: int, live: list[int], open_lane: int) -> list[int]:
-    """The agents of ``live`` that agent ``i`` lets go first (the zipper): those in the
-    neighbouring lane toward the open lane (current or target lane) that overlap ``i`` along the
-    road, give or take :data:`BESIDE_GAP`. Beside each other, each of two cars bounds the other's
-    speed (phi_i1 counts the neighbouring lanes) and neither can move over; the one nearer the
-    open lane does not cross the other's path, so it goes first. Nearer: a strict order, so two
-    agents never wait for each other."""
+    """The agents of ``live`` that go before agent ``i`` (the zipper): those in a neighbouring
+    lane (current or target lanes one apart) ahead of it by more than :data:`LEVEL_GAP`, or level
+    with it and nearer the open lane. Along neighbouring lanes each car bounds the speed of the
+    cars behind it (phi_i1 counts those lanes; beside each other, both bound each other), so the
+    one behind can never pass the one ahead: the car ahead goes first, whichever lane it is in,
+    and the car behind leaves it room to move in. The order is strict: no two agents wait for
+    each other."""
 
     def distance(j: int) -> int:  # lane changes to come; one under way counts from its current lane
         return abs(int(snap.lane[j]) - open_lane)
 
+    low, high = sorted((int(snap.lane[i]), int(snap.target_lane[i])))
     out = []
     for j in live:
-        if j == i or distance(j) != distance(i) - 1:
-            continue
-        reach = (snap.length[i] + snap.length[j]) / 2 + BESIDE_GAP
-        if abs(snap.position[j, 0] - snap.position[i, 0]) < reach:
+        j_low, j_high = sorted((int(snap.lane[j]), int(snap.target_lane[j])))
+        apart = j_low > high + 1 or j_high < low - 1
+        nested = (low <= j_low and j_high <= high) or (j_low <= low and high <= j_high)
+        if j == i or apart or nested:
+            continue  # two or more lanes apart, or in one lane (the shield keeps that gap)
+        ahead = snap.position[j, 0] - snap.position[i, 0]
+        if ahead > LEVEL_GAP or (abs(ahead) <= LEVEL_GAP and distance(j) < distance(i)):
             out.append(j)
     return out
 
 
-def _hold_speed(snap, i: int, hold_gap: float, max_speed: float, lane: int | None = None) -> float:
-    """[m/s] the speed from which agent ``i`` stops ``hold_gap`` behind the vehicle ahead of it in
-    ``lane`` (default: its own), or behind where that one stops if it is an agent braking at
-    :data:`PLAN_DECELERATION`; ``max_speed`` if none is ahead. Room to turn out later."""
-    x = snap.position[i, 0]
-    front = x + snap.length[i] / 2
-    lane = snap.lane[i] if lane is None else lane
-    ahead = snap.active & ((snap.lane == lane) | (snap.target_lane == lane)) & (snap.position[:, 0] > x)
+def _hold_speed(snap, i: int, hold_gap: float, max_speed: float, lane: int) -> float:
+    """[m/s] the speed from which agent ``i`` stops ``hold_gap`` behind the vehicles ahead of it in
+    ``lane`` (see :func:`_stop_behind`). Room to turn out later."""
+    in_lane = (snap.lane == lane) | (snap.target_lane == lane)
+    ahead = snap.active & in_lane & (snap.position[:, 0] > snap.position[i, 0])
+    return _stop_behind(snap, i, ahead, hold_gap, max_speed)
+
+
+def _stop_behind(snap, i: int, ahead: np.ndarray, gap: float, max_speed: float) -> float:
+    """[m/s] the speed from which agent ``i`` stops ``gap`` [m] (along the road) behind the
+    vehicles of the mask ``ahead``, or behind where they stop braking at
+    :data:`PLAN_DECELERATION` if they move; ``max_speed`` if there are none."""
+    ahead = ahead.copy()
     ahead[i] = False
     if not ahead.any():
         return max_speed
+    front = snap.position[i, 0] + snap.length[i] / 2
     stops = snap.position[ahead, 0] - snap.length[ahead] / 2 + snap.speed[ahead] ** 2 / (2 * PLAN_DECELERATION)
-    room = max(float(np.min(stops)) - front - hold_gap, 0.0)
+    room = max(float(np.min(stops)) - front - gap, 0.0)
     return min(max_speed, float(np.sqrt(2 * PLAN_DECELERATION * room)))
 
 

@@ -1,6 +1,7 @@
-"""Algorithm builders on RLlib's new API stack: MAPPO now (MAA2C joins with its issue).
+"""Algorithm builders on RLlib's new API stack: MAPPO and MAA2C.
 
-:func:`mappo_config` returns a ready ``PPOConfig``: RLlib's own PPO learner, our
+:func:`mappo_config` returns a ready ``PPOConfig`` (``algorithm="maa2c"``: an
+:class:`~stlmarl.rllib.a2c.A2CConfig`): RLlib's own PPO learner (or our A2C learner on it), our
 :class:`~stlmarl.rllib.mappo.MaskedActorCritic` module (shared by all agents, or one per agent),
 the shield connector when the shield is on, and the caller's callbacks (STL reward and metrics
 live in the ``callbacks`` package, above this one). :func:`restore` loads a checkpoint and then
@@ -19,15 +20,20 @@ from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
+from .a2c import A2CConfig
 from .mappo import MaskedActorCritic
 from .shield_connector import shield_connector
 
 SHARED_POLICY = "shared"
+#: the algorithms :func:`mappo_config` builds: their RLlib config classes
+ALGORITHMS = {"mappo": PPOConfig, "maa2c": A2CConfig}
 
 
 @dataclass
 class PPOSettings:
-    """PPO hyper-parameters; batch sizes count env steps (all agents of one step are one)."""
+    """PPO (and A2C) hyper-parameters; batch sizes count env steps (all agents of one step are
+    one). MAA2C ignores ``minibatch_size``, ``num_epochs`` and the clips: one step on the whole
+    batch, nothing clipped but the gradient norm."""
 
     train_batch_size: int = 1024  # env steps per training iteration (over all env runners)
     minibatch_size: int = 256
@@ -42,6 +48,9 @@ class PPOSettings:
     # wherever the error is larger: with returns of -100 and more the critic never learns them
     vf_clip_param: float = math.inf
     grad_clip: float = 10.0
+    # env steps per sub-env in one sample call: A2C's n of the n-step return; "auto": the batch
+    # split over the runners' sub-envs (1024 / (2 x 8) = 64)
+    rollout_fragment_length: int | str = "auto"
     model: dict[str, Any] = field(default_factory=dict)  # MaskedActorCritic model_config
 
 
@@ -66,8 +75,10 @@ def mappo_config(
     env_runners: int = 2,
     envs_per_runner: int = 8,
     settings: PPOSettings | None = None,
+    algorithm: str = "mappo",
 ) -> PPOConfig:
-    """MAPPO on the registered env ``env``; the shield is on when ``shield_spec`` is given.
+    """MAPPO (or ``algorithm="maa2c"``) on the registered env ``env``; the shield is on when
+    ``shield_spec`` is given.
 
     ``shield_correction=True`` is refused (ValueError): the training shield masks actions only;
     an action certified thanks to a CBF-QP correction would run with its nominal control."""
@@ -77,11 +88,22 @@ def mappo_config(
             "batched pass without CBF-QP corrections, and the env runner cannot apply a corrected control; "
             "use traffic_jam.parallel_env(shield=True, shield_correction=True) outside RLlib"
         )
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; known: {sorted(ALGORITHMS)}")
     settings = settings or PPOSettings()
+    if algorithm == "maa2c":  # one gradient step on the whole batch, no clipping (stlmarl.rllib.a2c)
+        update = {"num_epochs": 1, "minibatch_size": None}
+    else:
+        update = {
+            "num_epochs": settings.num_epochs,
+            "minibatch_size": settings.minibatch_size,
+            "clip_param": settings.clip_param,
+            "vf_clip_param": settings.vf_clip_param,
+        }
     module = RLModuleSpec(module_class=MaskedActorCritic, model_config=dict(settings.model))
     policies = [SHARED_POLICY] if shared_policy else [str(a) for a in agents]
     config = (
-        PPOConfig()
+        ALGORITHMS[algorithm]()
         # RLlib's env check steps random actions and then wants every agent that got an
         # observation still in ``env.agents``; ours leave in the step they finish (tests cover
         # the adapter instead: tests/rllib/test_env.py)
@@ -92,22 +114,19 @@ def mappo_config(
         .env_runners(
             num_env_runners=env_runners,
             num_envs_per_env_runner=envs_per_runner,
-            rollout_fragment_length="auto",
+            rollout_fragment_length=settings.rollout_fragment_length,
             env_to_module_connector=(shield_connector(shield_spec) if shield_spec is not None else None),
         )
         .training(
             train_batch_size_per_learner=settings.train_batch_size,
-            minibatch_size=settings.minibatch_size,
-            num_epochs=settings.num_epochs,
             lr=settings.lr,
             gamma=settings.gamma,
             lambda_=settings.lambda_,
-            clip_param=settings.clip_param,
             entropy_coeff=settings.entropy_coeff,
             vf_loss_coeff=settings.vf_loss_coeff,
-            vf_clip_param=settings.vf_clip_param,
             grad_clip=settings.grad_clip,
             use_kl_loss=False,
+            **update,
         )
         .callbacks(callbacks_class=callbacks)
         .debugging(seed=seed)

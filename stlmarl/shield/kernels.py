@@ -28,15 +28,29 @@ def required_bound(h_now: float, gamma: float) -> float:
 
 
 @njit(cache=True)
+def cut_in_bound(h_now: float, required: float, cut_in: float) -> float:
+    """The least admissible next value, after a lane change, of a barrier that is ``h_now`` now
+    (``required``: its CBF bound). A car moving in front of another is a jump the CBF cannot
+    follow: the follower's barrier drops from the distance to its old leader (or +inf, none) to
+    the distance to the newcomer, however far away the old leader was. So a lane change may
+    leave a barrier at ``cut_in`` (the margin) where the CBF would ask more: ``min(required,
+    cut_in)``, and ``cut_in`` where there was no leader. ``cut_in = 0``: the plain CBF bound."""
+    if h_now == np.inf:
+        return cut_in
+    if cut_in > 0:
+        return min(required, cut_in)
+    return required
+
+
+@njit(cache=True)
 def check(h, active, interacting, reference_action, gamma, cut_in, tolerance):
     """The CBF check of every candidate.
 
     Returns ``required`` ``[E, N, K]``; ``margins`` ``[E, N, A]`` (the least ``h' - required``
     of the agent's own barriers, ``-inf`` if NaN); ``safe`` ``[E, N, A]`` (margin >= -tolerance
     and, for an interacting action, every other active agent ``j``'s barriers at or above
-    ``min(required_j, h_j after i's reference action)``); an interacting action must also leave
-    every barrier that is +inf now (no leader in that lane), its own and the others', at
-    ``cut_in`` or more (where the reference action leaves the other's that high); ``safety``
+    ``min(required_j, h_j after i's reference action)``); for an interacting action (a lane
+    change) every bound, its own and the others', is :func:`cut_in_bound` instead; ``safety``
     ``[E, N, A]`` (the least own barrier after the action: the fallback's ranking);
     ``min_barrier`` ``[E]`` (the least barrier of an active agent now, +inf if none).
     """
@@ -59,8 +73,8 @@ def check(h, active, interacting, reference_action, gamma, cut_in, tolerance):
                 for b in range(k):
                     least = min(least, h[env, row, i, b])
                     bound = required[env, i, b]
-                    if interacting[action] and h[env, 0, i, b] == np.inf:
-                        bound = cut_in
+                    if interacting[action]:
+                        bound = cut_in_bound(h[env, 0, i, b], bound, cut_in)
                     gap = h[env, row, i, b] - bound
                     margin = -np.inf if np.isnan(gap) else min(margin, gap)  # -inf stays
                 margins[env, i, action], safety[env, i, action] = margin, least
@@ -71,7 +85,7 @@ def check(h, active, interacting, reference_action, gamma, cut_in, tolerance):
                         if j == i or not active[env, j]:
                             continue
                         for b in range(k):
-                            bound = cut_in if h[env, 0, j, b] == np.inf else required[env, j, b]
+                            bound = cut_in_bound(h[env, 0, j, b], required[env, j, b], cut_in)
                             floor = min(bound, h[env, reference, j, b])
                             if not (h[env, row, j, b] >= floor - tolerance or np.isnan(floor)):
                                 ok = False

@@ -10,11 +10,12 @@ is safe when the discrete-time CBF condition holds for each of ``i``'s barriers:
 set, ``h(x) < 0``, it is ``h(x') >= h(x)``: see :meth:`Shield.required`). An
 *interacting* action of ``i`` (a lane change) must also leave every other agent ``j``'s barriers
 at or above ``min((1 - gamma) h_j(x), h_j`` after ``i``'s reference action``)``: ``i`` may not cut in
-where ``j``, braking, could not keep its own condition. A barrier with no leader now (``+inf``)
-would only need ``h' >= 0``: a lane change could then put a car right beside or in front of
-another with no room left for the CBF's decay, while the maneuver still sweeps over; so an
-interacting action must leave such barriers, its own and the others', at ``cut_in_margin`` (the
-spec's ``shield.cut_in_margin``, default 0) or more. With
+where ``j``, braking, could not keep its own condition. A car moving in front of another is a
+jump the CBF cannot follow: the follower's barrier drops from the distance to its old leader (or
++inf, none) to the one to the newcomer, however far the old leader was. So with the spec's
+``shield.cut_in_margin`` (default 0: the plain CBF) a lane change must leave every barrier, its
+own and the others', at ``min((1 - gamma) h, cut_in_margin)`` or more, and at ``cut_in_margin``
+where there was no leader (:func:`.kernels.cut_in_bound`). With
 ``correction`` on, an action that fails by at most ``band`` gets a CBF-QP: the least change of its
 low-level control that satisfies the linearized condition; if the corrected control passes the
 exact check, the action is allowed with that control (:attr:`Shield.corrections`). The mask never

@@ -33,7 +33,7 @@ def test_the_expert_gets_every_agent_through_in_traffic_jam():
 def test_the_expert_gets_most_agents_through_in_expansion():
     env = traffic_jam.expansion_parallel_env(shield=True)
     arrived = [run(env, seed)[0] for seed in range(4)]
-    assert np.mean(arrived) >= 0.75  # bench.shield_safety, 200 seeds: see its expert row
+    assert np.mean(arrived) >= 0.9  # the target; bench.shield_safety, 200 seeds: see its expert row
     assert env.shield.total.fallbacks == 0
 
 

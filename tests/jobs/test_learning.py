@@ -6,10 +6,10 @@ nobody collides, and most agents arrive. About 10 minutes on 2 cores at 500 env 
 (machines here vary up to 5x).
 
 The issue's target is >= 80% of agents arriving under the greedy policy. Measured here, seeds 0,
-1, 2: greedy 83%, 87%, see the README's "results to expect"; sampled 95%, 93%. Training on two
-env runners is not bit-reproducible (two runs of seed 0 differ from the third iteration on), and
-the arrival rate jumps from 0 to ~85% at a discovery point that varies by seed (seed 0: 135,000
-env steps), so the bars below leave a margin: a run that learns at all clears them, one that
+1, 2: greedy 82%, 85%, 97%, see the README's "results to expect"; sampled 93%, 98%, 100%.
+Training on two env runners is not bit-reproducible (two runs of seed 0 differ from the third
+iteration on), and the arrival rate jumps from 0 to ~85% at a discovery point that varies by
+seed (50% arriving after 177,000 / 158,000 env steps on seeds 0 / 1), so the bars below leave a margin: a run that learns at all clears them, one that
 does not (0% before the jump) fails them. The greedy bar is below the target on purpose.
 """
 

@@ -10,7 +10,13 @@ from jobs import evaluate as evaluate_job
 from jobs.train import TrainConfig, parse_args, train
 
 
-def tiny(tmp_path, **overrides) -> TrainConfig:
+def method_args(name: str) -> dict:
+    """The TrainConfig factors of a method name, as jobs.train --method sets them."""
+    config = parse_args(["--method", name])
+    return {"algorithm": config.algorithm, "reward": config.reward, "shield": config.shield}
+
+
+def tiny(tmp_path, factors: dict | None = None, **overrides) -> TrainConfig:
     base = {
         "env_steps": 256,
         "env_runners": 1,
@@ -20,7 +26,7 @@ def tiny(tmp_path, **overrides) -> TrainConfig:
         "output": str(tmp_path / "runs"),
         "ppo": {"train_batch_size": 256, "minibatch_size": 128, "num_epochs": 1},
     }
-    return TrainConfig(**{**base, **overrides})
+    return TrainConfig(**{**base, **(factors or {}), **overrides})
 
 
 @pytest.fixture
@@ -33,7 +39,7 @@ def store(tmp_path, monkeypatch) -> str:
 def test_flags_become_the_config():
     config = parse_args(["--reward", "baseline", "--shield", "off", "--seed", "4", "--env-steps", "5000"])
     assert (config.reward, config.shield, config.seed, config.env_steps) == ("baseline", False, 4, 5000)
-    assert config.method == "mappo-baseline-noshield"
+    assert config.method == "mappo_noshield"
 
 
 def test_bad_flags_name_the_key(capsys):
@@ -50,6 +56,14 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
     assert client.get_experiment(run.info.experiment_id).name == "traffic_jam"
+    tags = run.data.tags
+    assert (tags["method"], tags["algorithm"], tags["reward"], tags["shield"], tags["seed"]) == (
+        "stl_guided",
+        "mappo",
+        "stl",
+        "on",
+        "0",
+    )
     for key in (
         "train/stl_return",
         "train/stl_return/agent_2",
@@ -72,6 +86,18 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
     evaluate_job.main(["--run-id", run_id, "--episodes", "1"])  # evaluation of a finished run, by id
     assert len(client.get_metric_history(run_id, "eval/stl_return")) == 2
     assert len(client.get_metric_history(run_id, "eval_stochastic/stl_return")) == 2
+
+
+def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
+    assert parse_args(["--algorithm", "maa2c"]).method == "maa2c-stl-shield"
+    with pytest.raises(ValueError, match=r"algorithm: one of \['maa2c', 'mappo'\]"):
+        TrainConfig(algorithm="a3c").validate()
+    run_id = train(tiny(tmp_path, method_args("maa2c"), eval_episodes=0, checkpoint_every=0))
+    run = MlflowClient(store).get_run(run_id)
+    assert run.info.status == "FINISHED"
+    tags = run.data.tags
+    assert (tags["method"], tags["algorithm"], tags["reward"], tags["shield"]) == ("maa2c", "maa2c", "baseline", "on")
+    assert "train/arrival_rate" in run.data.metrics
 
 
 def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_path, monkeypatch):

@@ -67,10 +67,12 @@ def test_without_the_shield_observations_have_no_mask(ray_session):
         assert set(agent_episode.get_observations(0)) == {OBSERVATION, "state"}
 
 
-def test_the_learner_recomputes_the_samplers_log_probs(ray_session):
-    """RLlib's own PPO learner pipeline (episodes -> batch, GAE) then our module's train forward:
-    the log-probabilities of the sampled actions equal those the env runner recorded."""
-    algo = small_config(shield=True).build_algo()
+@pytest.mark.parametrize("algorithm", ["mappo", "maa2c"])
+def test_the_learner_recomputes_the_samplers_log_probs(ray_session, algorithm):
+    """The learner pipeline (RLlib's PPO one, or MAA2C's on it: episodes -> batch, GAE) then our
+    module's train forward: the log-probabilities of the sampled actions equal those the env
+    runner recorded."""
+    algo = small_config(shield=True, algorithm=algorithm).build_algo()
     try:
         episodes = algo.env_runner.sample(num_timesteps=300, explore=True)
         learner = algo.learner_group._learner

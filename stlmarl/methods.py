@@ -1,0 +1,67 @@
+"""The paper's methods by name: cells of the factor table reward x shield x algorithm.
+
+The paper's Traffic-jam and Traffic-jam Expansion tables (its "CARLA Testbed" section, Tables
+"Mean episode return and safety rate in Traffic-jam" and "... Traffic-jam Expansion") compare
+four rows; each name below reproduces one:
+
+=================  =========  =================  ======  ==========================================
+name               algorithm  reward             shield  paper row
+=================  =========  =================  ======  ==========================================
+``stl_guided``     mappo      stl                on      "STL-guided MARL" (its Alg. 1 on MAPPO)
+``mappo``          mappo      baseline (hand)    on      "MAPPO"
+``maa2c``          maa2c      baseline (hand)    on      "MAA2C"
+``mappo_noshield`` mappo      baseline (hand)    off     "MAPPO w/o STL safety shield"
+=================  =========  =================  ======  ==========================================
+
+Any other cell goes by its three factors, ``<algorithm>-<reward>-<shield|noshield>`` (for
+instance ``maa2c-stl-shield``, the STL-guided method on MAA2C). Every method gets the same budget,
+network, PPO/A2C settings and evaluation (``jobs.train``'s defaults).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ALGORITHMS = ("mappo", "maa2c")
+REWARDS = ("stl", "baseline")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One cell of the factor table."""
+
+    algorithm: str
+    reward: str
+    shield: bool
+
+    @property
+    def cell(self) -> str:
+        """The cell's name by its factors: ``<algorithm>-<reward>-<shield|noshield>``."""
+        return f"{self.algorithm}-{self.reward}-{'shield' if self.shield else 'noshield'}"
+
+    @property
+    def name(self) -> str:
+        """The paper's name for this cell if it has one (:data:`METHODS`), else :attr:`cell`."""
+        return next((name for name, method in METHODS.items() if method == self), self.cell)
+
+
+METHODS: dict[str, Method] = {
+    "stl_guided": Method("mappo", "stl", True),
+    "mappo": Method("mappo", "baseline", True),
+    "maa2c": Method("maa2c", "baseline", True),
+    "mappo_noshield": Method("mappo", "baseline", False),
+}
+
+
+def resolve_method(name: str) -> Method:
+    """The method of a paper name (:data:`METHODS`) or of a cell name
+    (``<algorithm>-<reward>-<shield|noshield>``); a ValueError lists both kinds."""
+    if name in METHODS:
+        return METHODS[name]
+    parts = name.split("-")
+    if len(parts) == 3 and parts[0] in ALGORITHMS and parts[1] in REWARDS and parts[2] in ("shield", "noshield"):
+        return Method(parts[0], parts[1], parts[2] == "shield")
+    raise ValueError(
+        f"method: unknown {name!r}; known: {sorted(METHODS)}, or a cell <algorithm>-<reward>-<shield|noshield> "
+        f"with algorithm in {list(ALGORITHMS)} and reward in {list(REWARDS)}"
+    )
