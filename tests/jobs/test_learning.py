@@ -9,8 +9,9 @@ The issue's target is >= 80% of agents arriving under the greedy policy. Measure
 1, 2: greedy 82%, 85%, 97%, see the README's "results to expect"; sampled 93%, 98%, 100%.
 Training on two env runners is not bit-reproducible (two runs of seed 0 differ from the third
 iteration on), and the arrival rate jumps from 0 to ~85% at a discovery point that varies by
-seed (50% arriving after 177,000 / 158,000 env steps on seeds 0 / 1), so the bars below leave a margin: a run that learns at all clears them, one that
-does not (0% before the jump) fails them. The greedy bar is below the target on purpose.
+seed (50% arriving after 177,000 / 158,000 / 180,000 env steps on seeds 0 / 1 / 2), so the
+bars below leave a margin: a run that learns at all clears them, one that does not (0% before
+the jump) fails them. The greedy bar is below the target on purpose.
 """
 
 from __future__ import annotations
