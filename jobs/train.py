@@ -17,8 +17,8 @@ arrival rate, safety rate, shield interventions vs env steps), then an evaluatio
 Results to expect (Traffic-jam, 3 agents, the defaults: STL reward, shield on, 300,000 env
 steps, 2 runners x 8 envs on 2 cores; 500-800 env steps/s, 7-10 minutes): ``train/safety_rate``
 1.0 and ``train/collisions`` 0 throughout (the shield); no arrivals and an STL return near -850
-for the first ~135,000 env steps, then within ~15,000 steps a jump to 70-90% of agents arriving
-and an STL return near -500; the greedy evaluation about 85% arriving, the sampled one about 95%
+for the first ~150,000 env steps, then within ~30,000 steps a jump to 80-100% of agents arriving
+and an STL return near -400; the greedy evaluation 82-97% arriving, the sampled one 93-100%
 (README, "results to expect"). Iterations in which no episode ends show ``-``.
 """
 
