@@ -34,10 +34,11 @@ def cut_in_bound(h_now: float, required: float, cut_in: float) -> float:
     follow: the follower's barrier drops from the distance to its old leader (or +inf, none) to
     the distance to the newcomer, however far away the old leader was. So a lane change may
     leave a barrier at ``cut_in`` (the margin) where the CBF would ask more: ``min(required,
-    cut_in)``, and ``cut_in`` where there was no leader. ``cut_in = 0``: the plain CBF bound."""
+    cut_in)``, and ``cut_in`` where there was no leader. ``cut_in = 0``, or a barrier below 0 or
+    unjudgeable (``-inf``: nothing is certified): the plain CBF bound."""
     if h_now == np.inf:
         return cut_in
-    if cut_in > 0:
+    if cut_in > 0 and h_now >= 0:
         return min(required, cut_in)
     return required
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
-from stlmarl.shield import Shield
+from stlmarl.shield import Shield, kernels
 from stlmarl.stl import load_spec
 
 DT = 0.2
@@ -95,3 +96,19 @@ def test_far_from_the_wall_everything_is_allowed_and_stats_add_up():
     shield.mask(Car(np.array(0.0), np.array(8.0)))
     assert shield.total.steps == 2
     assert shield.total.min_barrier == shield.last.min_barrier
+
+
+@pytest.mark.parametrize(
+    ("h_now", "cut_in", "expected"),
+    [
+        (np.inf, 5.0, 5.0),  # no leader: the margin
+        (87.7, 5.0, 5.0),  # a far leader: the margin, not (1 - gamma) h = 43.85
+        (3.0, 5.0, 1.5),  # a near leader: the CBF bound, below the margin
+        (87.7, 0.0, 43.85),  # no margin: the plain CBF
+        (-0.3, 5.0, -0.3),  # outside the safe set: no worse
+        (-np.inf, 5.0, np.inf),  # a state that cannot be judged: nothing certified, cut-in or not
+    ],
+)
+def test_the_cut_in_bound(h_now, cut_in, expected):
+    required = kernels.required_bound(h_now, 0.5)
+    assert kernels.cut_in_bound(h_now, required, cut_in) == pytest.approx(expected)
