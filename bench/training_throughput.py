@@ -1,6 +1,7 @@
 """Env steps per second of the whole MAPPO training loop: on Traffic-jam's compiled backend
 against its highway-env backend, with the STL reward and the shield against the same PPO
-without them, and MAPPO against MAA2C, side by side in one run.
+without them, MAPPO against MAA2C, and the MLP module against the GRU one, side by side in one
+run.
 
 How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024] [--compare all]
 
@@ -8,6 +9,10 @@ How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--b
 same module, batch and env runners, alternating iterations: env steps/s and the learner's
 update time per iteration (timed around ``learner_group.update``); target MAA2C's at most half
 of MAPPO's (one gradient step instead of epochs x minibatches).
+
+``--compare models``: ours on MAPPO with the MLP module and with the GRU one
+(``stlmarl.rllib.MODELS``), same batch and env runners, alternating iterations: env steps/s and
+learner time per iteration; target GRU >= 60% of the MLP's env steps/s.
 
 ``--compare backends``: ours (STL reward + shield) on ``backend="compiled"`` and on
 ``backend="highway"``, same PPO settings, alternating iterations; target compiled >= 2.5x. Then
@@ -35,7 +40,7 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 from callbacks.stl import stl_callbacks
 from envs.scenarios import get_scenario
 from jobs.train import TrainConfig
-from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib import MODELS, PPOSettings, mappo_config, register_scenario_env
 
 ENV = "traffic_jam_bench"
 
@@ -49,9 +54,10 @@ def bench_config(
     run_seed: int = 0,
     backend: str = "compiled",
     algorithm: str = "mappo",
+    model: str = "mlp",
 ):
     """The config of one variant: ours (STL reward + shield) or plain, on one Traffic-jam
-    backend, MAPPO or MAA2C."""
+    backend, MAPPO or MAA2C, with the MLP or the GRU module."""
     scenario = get_scenario("traffic_jam")
     register_scenario_env(ENV, scenario.make_env)
     return mappo_config(
@@ -62,7 +68,7 @@ def bench_config(
         shield_spec=scenario.spec_path if ours else None,
         env_runners=env_runners,
         envs_per_runner=envs_per_runner,
-        settings=PPOSettings(train_batch_size=batch, minibatch_size=256, num_epochs=5),
+        settings=PPOSettings(train_batch_size=batch, minibatch_size=256, num_epochs=5, model=dict(MODELS[model])),
         algorithm=algorithm,
     )
 
@@ -170,18 +176,34 @@ def iteration_shares(result: dict, seconds_per_iteration: float) -> None:
             print(f"    {key:40s} {value * 1e3:8.2f} ms per call")
 
 
-def compare_algorithms(common: dict, iterations: int) -> None:
-    """Ours on MAPPO and on MAA2C: env steps/s and learner seconds per iteration."""
+def compare_pair(variants: dict, iterations: int) -> tuple[dict, dict]:
+    """Two variants side by side (one env runner each: both fit 2 CPUs): the table, then each
+    one's learner seconds per iteration. Returns env steps/s and learner seconds per variant."""
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
-    variants = {f"ours, {name}": bench_config(ours=True, algorithm=name, **common) for name in ("mappo", "maa2c")}
     steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
     ray.shutdown()
-    print_table(steps, agent_steps, seconds)
+    rates, _ = print_table(steps, agent_steps, seconds)
     learner = {name: LEARNER_SECONDS[name] / iterations for name in variants}
     for name, value in learner.items():
         print(f"  {name:32s} learner update {value:6.3f} s per iteration")
+    return rates, learner
+
+
+def compare_algorithms(common: dict, iterations: int) -> None:
+    """Ours on MAPPO and on MAA2C: env steps/s and learner seconds per iteration."""
+    variants = {f"ours, {name}": bench_config(ours=True, algorithm=name, **common) for name in ("mappo", "maa2c")}
+    _, learner = compare_pair(variants, iterations)
     mappo, maa2c = learner.values()
     print(f"MAA2C / MAPPO learner time per iteration: {maa2c / mappo:.2f} (target <= 0.5)")
+
+
+def compare_models(common: dict, iterations: int) -> None:
+    """Ours on MAPPO with the MLP and with the GRU module: env steps/s and learner seconds."""
+    variants = {f"ours, mappo, {model}": bench_config(ours=True, model=model, **common) for model in ("mlp", "gru")}
+    rates, learner = compare_pair(variants, iterations)
+    (mlp, gru), (mlp_learner, gru_learner) = rates.values(), learner.values()
+    print(f"GRU / MLP env steps per second: {gru / mlp:.2f} (target >= 0.6)")
+    print(f"GRU / MLP learner time per iteration: {gru_learner / mlp_learner:.2f}")
 
 
 def main() -> None:
@@ -190,9 +212,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
     parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
     parser.add_argument(
-        "--compare", choices=("backends", "overhead", "algorithms", "all"), default="all",
+        "--compare", choices=("backends", "overhead", "algorithms", "models", "all"), default="all",
         help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO; "
-        "algorithms: MAPPO vs MAA2C",
+        "algorithms: MAPPO vs MAA2C; models: MLP vs GRU",
     )  # fmt: skip
     args = parser.parse_args()
     common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
@@ -213,6 +235,8 @@ def main() -> None:
             iteration_shares(last[name], seconds[name] / args.iterations)
     if args.compare in ("algorithms", "all"):
         compare_algorithms(common, args.iterations)
+    if args.compare in ("models", "all"):
+        compare_models(common, args.iterations)
     if args.compare in ("overhead", "all"):
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         variants = {name: bench_config(ours=ours, **common) for name, ours in

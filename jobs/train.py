@@ -40,7 +40,7 @@ from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
 from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
 from stlmarl.plots import learning_curves
-from stlmarl.rllib import ALGORITHMS, PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
 
@@ -58,6 +58,7 @@ class TrainConfig:
     env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
     envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
     shared_policy: bool = True  # one module for all agents (else one per agent)
+    model: str = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
     checkpoint_every: int = 10  # iterations; 0: only at the end
     eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
@@ -70,6 +71,8 @@ class TrainConfig:
             raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
         for key in ("env_steps", "env_runners", "envs_per_runner"):
@@ -105,6 +108,9 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--env-runners", type=int, default=defaults.env_runners)
     parser.add_argument("--envs-per-runner", type=int, default=defaults.envs_per_runner)
     parser.add_argument("--per-agent-policies", action="store_true", help="one module per agent")
+    parser.add_argument(
+        "--model", choices=sorted(MODELS), default=defaults.model, help="actor and critic: MLPs or GRUs (mlp)"
+    )
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes)
     parser.add_argument("--output", default=defaults.output)
@@ -133,6 +139,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         env_runners=args.env_runners,
         envs_per_runner=args.envs_per_runner,
         shared_policy=not args.per_agent_policies,
+        model=args.model,
         checkpoint_every=args.checkpoint_every,
         eval_episodes=args.eval_episodes,
         output=args.output,
@@ -171,7 +178,9 @@ def train(config: TrainConfig) -> str:
     init_ray()
     register_scenario_env(scenario.name, scenario.make_env)
     agents = list(scenario.make_env(**config.env_config).possible_agents)
-    settings = PPOSettings(**config.ppo)
+    ppo = dict(config.ppo)
+    model = {**MODELS[config.model], **ppo.pop("model", {})}
+    settings = PPOSettings(**ppo, model=model)
     algo_config = mappo_config(
         env=scenario.name,
         env_config={**config.env_config, "run_seed": config.seed},
@@ -195,6 +204,7 @@ def train(config: TrainConfig) -> str:
         "reward": config.reward,
         "shield": "on" if config.shield else "off",
         "seed": str(config.seed),
+        "model": config.model,
     }
     with start_run(config.experiment or config.scenario, run_name, params=resolved, tags=tags, uri=uri) as run:
         print(f"MLflow run {run.run_id} in {uri} (experiment {config.experiment or config.scenario})", flush=True)

@@ -9,7 +9,6 @@ compare directly. Seeds: training envs draw from ``SeedSequence`` streams
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,38 +61,70 @@ class Evaluation:
         return {k: float(np.mean([e[k] for e in self.episodes if k in e])) for k in keys}
 
 
+class ModulePolicy:
+    """A MultiRLModule as a :data:`Policy`: each agent's module picked by name; greedy (the most
+    likely allowed action) or, with an ``rng``, sampled from the masked distribution as the env
+    runners sample while training. A recurrent module's state is carried per agent from step to
+    step, from its initial state after :meth:`reset` (call it at every episode start)."""
+
+    def __init__(self, modules: MultiRLModule, *, rng: np.random.Generator | None = None):
+        self.modules = modules
+        self.rng = rng
+        self._states: dict[str, dict[str, torch.Tensor]] = {}
+
+    def reset(self) -> None:
+        self._states = {}
+
+    def __call__(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+        actions = {}
+        for agent, row in self.logits(observations).items():
+            if self.rng is None:
+                actions[agent] = int(row.argmax())
+            else:
+                p = np.exp(row - row.max())
+                actions[agent] = int(self.rng.choice(row.size, p=p / p.sum()))
+        return actions
+
+    def logits(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+        """Each agent's masked action logits (float64); advances recurrent states."""
+        out = {}
+        shared = SHARED_POLICY in self.modules
+        by_module: dict[str, list[str]] = {}
+        for agent in observations:
+            by_module.setdefault(SHARED_POLICY if shared else agent, []).append(agent)
+        with torch.no_grad():
+            for module_id, agents in by_module.items():
+                module = self.modules[module_id]
+                keys = observations[agents[0]].keys()
+                obs = {k: torch.as_tensor(np.stack([observations[a][k] for a in agents])) for k in keys}
+                if not module.is_stateful():
+                    logits = module.forward_inference({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
+                else:  # one time step: inputs [B, 1, ...], state [B, H]
+                    initial = {k: torch.as_tensor(v) for k, v in module.get_initial_state().items()}
+                    states = [self._states.get(a, initial) for a in agents]
+                    state_in = {k: torch.stack([s[k] for s in states]) for k in initial}
+                    out_ = module.forward_inference(
+                        {Columns.OBS: {k: v.unsqueeze(1) for k, v in obs.items()}, Columns.STATE_IN: state_in}
+                    )
+                    logits = out_[Columns.ACTION_DIST_INPUTS][:, 0]
+                    for i, agent in enumerate(agents):
+                        self._states[agent] = {k: v[i] for k, v in out_[Columns.STATE_OUT].items()}
+                for agent, row in zip(agents, logits.double().numpy(), strict=True):
+                    out[agent] = row
+        return out
+
+
 def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
-    """The most likely allowed action of each agent, each agent's module picked by name."""
-    return {agent: int(row.argmax()) for agent, row in _logits(modules, observations).items()}
+    """The most likely allowed action of each agent (a recurrent module: at an episode's first step)."""
+    return ModulePolicy(modules)(observations)
 
 
 def sampled_actions(
     modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]], rng: np.random.Generator
 ) -> dict[str, int]:
     """Each agent's action drawn from its policy's distribution (masked actions have probability
-    0), as the env runners sample while training."""
-    actions = {}
-    for agent, row in _logits(modules, observations).items():
-        p = np.exp(row - row.max())
-        actions[agent] = int(rng.choice(row.size, p=p / p.sum()))
-    return actions
-
-
-def _logits(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Each agent's masked action logits (float64), each agent's module picked by name."""
-    out = {}
-    shared = SHARED_POLICY in modules
-    by_module: dict[str, list[str]] = {}
-    for agent in observations:
-        by_module.setdefault(SHARED_POLICY if shared else agent, []).append(agent)
-    with torch.no_grad():
-        for module_id, agents in by_module.items():
-            keys = observations[agents[0]].keys()
-            obs = {k: torch.as_tensor(np.stack([observations[a][k] for a in agents])) for k in keys}
-            logits = modules[module_id].forward_inference({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
-            for agent, row in zip(agents, logits.double().numpy(), strict=True):
-                out[agent] = row
-    return out
+    0); a recurrent module: at an episode's first step."""
+    return ModulePolicy(modules, rng=rng)(observations)
 
 
 Policy = Callable[[dict[str, dict[str, np.ndarray]]], dict[str, int]]
@@ -127,12 +158,10 @@ def evaluate(
 ) -> Evaluation:
     """``episodes`` episodes of ``policy``; ``record_episode`` (an index) is rendered to ``frames``.
     Modules act greedily (the most likely allowed action), or with ``stochastic`` draw from their
-    distributions (seeded by ``seed_base``)."""
+    distributions (seeded by ``seed_base``), through :class:`ModulePolicy`. A policy with a
+    ``reset()`` method is reset at every episode start."""
     if isinstance(policy, MultiRLModule):
-        if stochastic:
-            policy = functools.partial(sampled_actions, policy, rng=np.random.default_rng(seed_base))
-        else:
-            policy = functools.partial(greedy_actions, policy)
+        policy = ModulePolicy(policy, rng=np.random.default_rng(seed_base) if stochastic else None)
     result = Evaluation()
     envs: dict[bool, tuple[ParallelEnvAdapter, Shield | None]] = {}  # one plain, one rendering
     for k in range(episodes):
@@ -142,6 +171,8 @@ def evaluate(
             envs[recording] = env, Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
         env, shield = envs[recording]
         observations, infos = env.reset(seed=seed_base + k)
+        if hasattr(policy, "reset"):
+            policy.reset()
         score = EpisodeScore(spec, env.possible_agents, record_robustness=recording)
         score.start(infos)
         while env.agents:

@@ -4,17 +4,30 @@ Input: the observation dicts of :class:`stlmarl.rllib.env.ParallelEnvAdapter` (`
 ``state`` = global state ++ one-hot agent id) plus, with the shield, ``action_mask`` from
 :class:`stlmarl.rllib.shield_connector.ShieldConnector`. The actor maps ``observation`` to logits
 and adds ``log(action_mask)`` (clamped to the smallest float, so a masked action has probability
-0 but no NaN appears) in exploration, inference *and* training, so PPO's ratio and entropy are
-computed under the mask the sampler used. The critic reads ``state`` (``central_critic=True``,
-MAPPO) or the agent's own ``observation`` (``False``: independent PPO). On env runners
-(``inference_only``) the critic is not built.
+0 but no NaN appears, also on the all-zero masks of zero-padded rows) in exploration, inference
+*and* training, so PPO's ratio and entropy are computed under the mask the sampler used. The
+critic reads ``state`` (``central_critic=True``, MAPPO) or the agent's own ``observation``
+(``False``: independent PPO).
 
 ``model_config`` keys (defaults in :data:`DEFAULTS`): ``actor_hidden``, ``critic_hidden`` (layer
-widths), ``activation`` (``tanh`` or ``relu``), ``central_critic``. An RNN option comes later.
+widths), ``activation`` (``tanh`` or ``relu``), ``central_critic``, and the recurrent option:
+
+- ``recurrent``: ``None`` (MLPs) or ``"gru"``: actor and critic each become hidden layers -> a GRU
+  of width ``rnn_hidden`` -> a linear head, as the paper's MAPPO (an RNN policy and critic).
+- ``max_seq_len`` (RLlib's own key, default 20): the learner trains on sequences of this many
+  steps, zero-padded, each started from the state the sampler had there.
+
+State (recurrent only): ``Columns.STATE_IN`` / ``STATE_OUT`` = ``{"actor": [B, H], "critic": [B, H]}``;
+:meth:`get_initial_state` gives zeros (numpy, no batch axis), the state of an agent's first step.
+Inputs then carry a time axis, ``[B, T, ...]`` (RLlib's ``AddTimeDimToBatchAndZeroPad``). The
+critic's GRU state is sampled with the actor's, so that the learner can start each sequence's
+value estimate from it: on env runners (``inference_only``) a recurrent module keeps its critic
+(an MLP module drops it).
 
 How to use (RLlib's own PPO learner trains it)::
 
     RLModuleSpec(module_class=MaskedActorCritic, model_config={"actor_hidden": [64, 64]})
+    RLModuleSpec(module_class=MaskedActorCritic, model_config=MODELS["gru"])
 """
 
 from __future__ import annotations
@@ -22,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.apis import InferenceOnlyAPI, ValueFunctionAPI
@@ -40,39 +54,86 @@ DEFAULTS: dict[str, Any] = {
     "critic_hidden": (128, 128),
     "activation": "tanh",
     "central_critic": True,
+    "recurrent": None,
+    "rnn_hidden": 64,
+}
+#: named model configs (``jobs.train --model``)
+MODELS: dict[str, dict[str, Any]] = {
+    "mlp": {},
+    "gru": {"recurrent": "gru", "rnn_hidden": 64, "max_seq_len": 20},
 }
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+_RECURRENT = (None, "gru")
 _RLLIB_MODEL_KEYS = frozenset(f.name for f in dataclasses.fields(DefaultModelConfig))
+
+
+def _linear(n_in: int, n_out: int, gain: float) -> nn.Linear:
+    layer = nn.Linear(n_in, n_out)
+    nn.init.orthogonal_(layer.weight, gain=gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def _hidden_layers(n_in: int, hidden: tuple[int, ...], activation: str) -> tuple[list[nn.Module], int]:
+    layers: list[nn.Module] = []
+    width = n_in
+    for h in hidden:
+        layers += [_linear(width, h, 2**0.5), _ACTIVATIONS[activation]()]
+        width = h
+    return layers, width
 
 
 def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str, out_gain: float) -> nn.Sequential:
     """An MLP with orthogonal init (gain sqrt(2) inside, ``out_gain`` on the last layer)."""
-    layers: list[nn.Module] = []
-    width = n_in
-    for h in hidden:
-        layer = nn.Linear(width, h)
-        nn.init.orthogonal_(layer.weight, gain=2**0.5)
-        nn.init.zeros_(layer.bias)
-        layers += [layer, _ACTIVATIONS[activation]()]
-        width = h
-    head = nn.Linear(width, n_out)
-    nn.init.orthogonal_(head.weight, gain=out_gain)
-    nn.init.zeros_(head.bias)
-    return nn.Sequential(*layers, head)
+    layers, width = _hidden_layers(n_in, hidden, activation)
+    return nn.Sequential(*layers, _linear(width, n_out, out_gain))
+
+
+class RecurrentNet(nn.Module):
+    """Hidden layers -> GRU (width ``rnn_hidden``) -> linear head; orthogonal init, zero biases.
+
+    :meth:`forward` maps inputs ``[B, T, n_in]`` and a state ``[B, H]`` to outputs
+    ``[B, T, n_out]`` and the state after the last step ``[B, H]``."""
+
+    def __init__(
+        self, n_in: int, hidden: tuple[int, ...], *, rnn_hidden: int, n_out: int, activation: str, out_gain: float
+    ):
+        super().__init__()
+        layers, width = _hidden_layers(n_in, hidden, activation)
+        self.encoder = nn.Sequential(*layers)
+        self.gru = nn.GRU(width, rnn_hidden, batch_first=True)
+        for name, weight in self.gru.named_parameters():
+            if name.startswith("weight"):
+                nn.init.orthogonal_(weight)
+            else:
+                nn.init.zeros_(weight)
+        self.head = _linear(rnn_hidden, n_out, out_gain)
+
+    def core(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The GRU's outputs ``[B, T, H]`` and last state ``[B, H]`` (no head)."""
+        out, last = self.gru(self.encoder(x), state.unsqueeze(0).contiguous())
+        return out, last.squeeze(0)
+
+    def forward(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out, last = self.core(x, state)
+        return self.head(out), last
 
 
 class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
-    """Actor-critic with action masking and an optional centralized critic (see the module doc)."""
+    """Actor-critic with action masking, an optional centralized critic and an optional GRU (see
+    the module doc)."""
 
     @override(RLModule)
     def setup(self) -> None:
         config = {**DEFAULTS, **(self.model_config or {})}
-        # RLlib merges its own DefaultModelConfig keys in (vf_share_layers, ...): not ours to check
+        # RLlib merges its own DefaultModelConfig keys in (vf_share_layers, max_seq_len, ...)
         unknown = sorted(set(config) - set(DEFAULTS) - _RLLIB_MODEL_KEYS)
         if unknown:
-            raise ValueError(f"unknown model_config key(s) {unknown}; allowed: {sorted(DEFAULTS)}")
+            raise ValueError(f"unknown model_config key(s) {unknown}; allowed: {sorted(DEFAULTS)} and max_seq_len")
         if config["activation"] not in _ACTIVATIONS:
             raise ValueError(f"model_config 'activation' must be one of {sorted(_ACTIVATIONS)}")
+        if config["recurrent"] not in _RECURRENT:
+            raise ValueError(f"model_config 'recurrent' must be one of {list(_RECURRENT)}, got {config['recurrent']!r}")
         space = self.observation_space
         if OBSERVATION not in getattr(space, "spaces", {}):
             raise ValueError(f"observations must be dicts with {OBSERVATION!r} (ParallelEnvAdapter); got {space}")
@@ -81,18 +142,32 @@ class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         if critic_key not in space.spaces:
             raise ValueError(f"a central critic needs {STATE!r} in the observations (critic_state=True)")
         self._critic_key = critic_key
-        n_actions = self.action_space.n
-        self.actor = mlp(
-            space[OBSERVATION].shape[0], tuple(config["actor_hidden"]), n_actions, config["activation"], 0.01
-        )
-        self.critic = mlp(space[critic_key].shape[0], tuple(config["critic_hidden"]), 1, config["activation"], 1.0)
+        self.recurrent = config["recurrent"] is not None
+        n_actions, activation = self.action_space.n, config["activation"]
+        n_actor, n_critic = space[OBSERVATION].shape[0], space[critic_key].shape[0]
+        actor_hidden, critic_hidden = tuple(config["actor_hidden"]), tuple(config["critic_hidden"])
+        if self.recurrent:
+            self._rnn_hidden = int(config["rnn_hidden"])
+            recurrent = {"rnn_hidden": self._rnn_hidden, "activation": activation}
+            self.actor = RecurrentNet(n_actor, actor_hidden, n_out=n_actions, out_gain=0.01, **recurrent)
+            self.critic = RecurrentNet(n_critic, critic_hidden, n_out=1, out_gain=1.0, **recurrent)
+        else:
+            self.actor = mlp(n_actor, actor_hidden, n_actions, activation, 0.01)
+            self.critic = mlp(n_critic, critic_hidden, 1, activation, 1.0)
+
+    @override(RLModule)
+    def get_initial_state(self) -> dict[str, np.ndarray]:
+        if not self.recurrent:
+            return {}
+        zeros = np.zeros(self._rnn_hidden, dtype=np.float32)
+        return {"actor": zeros, "critic": zeros.copy()}
 
     @override(InferenceOnlyAPI)
     def get_non_inference_attributes(self) -> list[str]:
-        return ["critic"]
+        # a recurrent critic's state is advanced while sampling (see the module doc)
+        return [] if self.recurrent else ["critic"]
 
-    def _logits(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        logits = self.actor(obs[OBSERVATION])
+    def _masked(self, logits: torch.Tensor, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         mask = obs.get(ACTION_MASK)
         if mask is not None:
             logits = logits + torch.clamp(torch.log(mask), min=FLOAT_MIN)
@@ -100,8 +175,30 @@ class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     @override(RLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        return {Columns.ACTION_DIST_INPUTS: self._logits(batch[Columns.OBS])}
+        obs = batch[Columns.OBS]
+        if not self.recurrent:
+            return {Columns.ACTION_DIST_INPUTS: self._masked(self.actor(obs[OBSERVATION]), obs)}
+        state = batch[Columns.STATE_IN]
+        logits, actor_state = self.actor(obs[OBSERVATION], state["actor"])
+        _, critic_state = self.critic.core(obs[self._critic_key], state["critic"])
+        return {
+            Columns.ACTION_DIST_INPUTS: self._masked(logits, obs),
+            Columns.STATE_OUT: {"actor": actor_state, "critic": critic_state},
+        }
+
+    @override(RLModule)
+    def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        obs = batch[Columns.OBS]  # the learner needs no state out: the critic runs in compute_values
+        if not self.recurrent:
+            return {Columns.ACTION_DIST_INPUTS: self._masked(self.actor(obs[OBSERVATION]), obs)}
+        logits, _ = self.actor(obs[OBSERVATION], batch[Columns.STATE_IN]["actor"])
+        return {Columns.ACTION_DIST_INPUTS: self._masked(logits, obs)}
 
     @override(ValueFunctionAPI)
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
-        return self.critic(batch[Columns.OBS][self._critic_key]).squeeze(-1)
+        """Values ``[B]`` (MLP) or ``[B, T]`` (recurrent, from ``STATE_IN["critic"]``)."""
+        x = batch[Columns.OBS][self._critic_key]
+        if not self.recurrent:
+            return self.critic(x).squeeze(-1)
+        values, _ = self.critic(x, batch[Columns.STATE_IN]["critic"])
+        return values.squeeze(-1)

@@ -1,4 +1,5 @@
-"""Slow: STL-guided MAPPO learns to pass the narrow road (the paper's behavioural claim).
+"""Slow: STL-guided MAPPO learns to pass the narrow road (the paper's behavioural claim), and
+MAA2C learns it past a random policy.
 
 ``jobs.train`` with its defaults (Traffic-jam, STL reward, shield on, 300,000 env steps on 2 env
 runners x 8 envs, seed 0), then its own evaluation on 20 held-out episodes, greedy and sampled:
@@ -21,7 +22,9 @@ import pytest
 from mlflow import MlflowClient
 
 from envs.scenarios import get_scenario
-from jobs.train import TrainConfig, train
+from jobs.train import TrainConfig, parse_args, train
+from stlmarl.rllib.evaluation import EVAL_SEED_BASE, evaluate, random_policy
+from stlmarl.stl import load_spec
 
 GREEDY_BAR, SAMPLED_BAR = 0.7, 0.8  # arrivals / agents (the target, greedy, is 0.8: see the docstring)
 
@@ -50,3 +53,34 @@ def test_stl_guided_mappo_passes_the_narrow_road(ray_session, tmp_path, monkeypa
         history = [m.value for m in client.get_metric_history(run_id, key)]
         assert history
         assert np.all(np.asarray(history) == (0.0 if key == "train/collisions" else 1.0)), key
+
+
+MAA2C_STEPS = 60_000  # MAA2C (hand reward, shield) on Traffic-jam: see the test's docstring
+MAA2C_GREEDY_BAR = 0.5
+
+
+@pytest.mark.slow
+def test_maa2c_passes_the_narrow_road_past_a_random_policy(ray_session, tmp_path, monkeypatch):
+    """``jobs.train --method maa2c --env-steps 60000`` (seed 0), evaluated greedily on the 20
+    held-out episodes, against the random policy under the shield on the same episodes (which
+    gets no agent through: 0% on these seeds). Measured here: MAA2C passes 50% of agents within
+    MAA2C_HALF_STEPS env steps on seeds 0-2 (README, "results to expect")."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    config = parse_args(["--method", "maa2c", "--env-steps", str(MAA2C_STEPS), "--checkpoint-every", "0"])
+    config.output = str(tmp_path / "runs")
+    run_id = train(config)
+    metrics = MlflowClient(uri).get_run(run_id).data.metrics
+    scenario = get_scenario("traffic_jam")
+    spec = load_spec(scenario.spec_path)
+    floor = evaluate(
+        random_policy(8), scenario.make_env, spec, shield_spec=spec, episodes=20, seed_base=EVAL_SEED_BASE,
+        record_episode=None,
+    ).metrics()  # fmt: skip
+    print(
+        f"MAA2C greedy: arrival rate {metrics['eval/arrival_rate']:.2f}, collisions {metrics['eval/collisions']:.2f}; "
+        f"random under the shield: {floor['arrival_rate']:.2f}"
+    )
+    assert metrics["eval/arrival_rate"] >= MAA2C_GREEDY_BAR
+    assert metrics["eval/arrival_rate"] >= floor["arrival_rate"] + 0.3
+    assert metrics["eval/collisions"] == 0

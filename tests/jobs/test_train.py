@@ -100,6 +100,23 @@ def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
     assert "train/arrival_rate" in run.data.metrics
 
 
+def test_a_gru_policy_trains_evaluates_and_is_tagged(ray_session, store, tmp_path, capsys):
+    assert parse_args(["--model", "gru"]).model == "gru"
+    with pytest.raises(SystemExit):
+        parse_args(["--model", "lstm"])
+    assert "--model" in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"model: one of \['gru', 'mlp'\]"):
+        TrainConfig(model="lstm").validate()
+    run_id = train(tiny(tmp_path, model="gru", checkpoint_every=0))
+    run = MlflowClient(store).get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.tags["model"] == "gru"
+    assert run.data.params["ppo.model.recurrent"] == "gru"
+    # the evaluation restored the recurrent module from the checkpoint and stepped it
+    assert "eval/stl_return" in run.data.metrics
+    assert "eval_stochastic/stl_return" in run.data.metrics
+
+
 def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_path, monkeypatch):
     def broken_loop(*args, **kwargs):
         raise RuntimeError("env runner lost")

@@ -11,10 +11,19 @@ AGENTS = [f"agent_{i}" for i in range(3)]
 ENV_NAME = "traffic_jam_test"
 
 
-def small_config(*, shield: bool = True, reward: str = "stl", env_runners: int = 0, envs_per_runner: int = 2, **kw):
-    """A tiny MAPPO config on Traffic-jam (batch 256, 2 epochs) for fast tests."""
+def small_config(
+    *,
+    shield: bool = True,
+    reward: str = "stl",
+    env_runners: int = 0,
+    envs_per_runner: int = 2,
+    model: dict | None = None,
+    **kw,
+):
+    """A tiny MAPPO config on Traffic-jam (batch 256, 2 epochs) for fast tests; ``model``: the
+    module's model_config."""
     register_scenario_env(ENV_NAME, SCENARIO.make_env)
-    settings = PPOSettings(train_batch_size=256, minibatch_size=128, num_epochs=2)
+    settings = PPOSettings(train_batch_size=256, minibatch_size=128, num_epochs=2, model=dict(model or {}))
     return mappo_config(
         env=ENV_NAME,
         env_config={"run_seed": kw.pop("run_seed", 0)},
