@@ -173,26 +173,30 @@ class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
             logits = logits + torch.clamp(torch.log(mask), min=FLOAT_MIN)
         return logits
 
-    @override(RLModule)
-    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+    def _actor(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The masked logits and, recurrent, the actor's state after the last step (else None)."""
         obs = batch[Columns.OBS]
         if not self.recurrent:
-            return {Columns.ACTION_DIST_INPUTS: self._masked(self.actor(obs[OBSERVATION]), obs)}
-        state = batch[Columns.STATE_IN]
-        logits, actor_state = self.actor(obs[OBSERVATION], state["actor"])
-        _, critic_state = self.critic.core(obs[self._critic_key], state["critic"])
+            return self._masked(self.actor(obs[OBSERVATION]), obs), None
+        logits, state = self.actor(obs[OBSERVATION], batch[Columns.STATE_IN]["actor"])
+        return self._masked(logits, obs), state
+
+    @override(RLModule)
+    def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        logits, actor_state = self._actor(batch)
+        if not self.recurrent:
+            return {Columns.ACTION_DIST_INPUTS: logits}
+        critic_input = batch[Columns.OBS][self._critic_key]
+        _, critic_state = self.critic.core(critic_input, batch[Columns.STATE_IN]["critic"])
         return {
-            Columns.ACTION_DIST_INPUTS: self._masked(logits, obs),
+            Columns.ACTION_DIST_INPUTS: logits,
             Columns.STATE_OUT: {"actor": actor_state, "critic": critic_state},
         }
 
     @override(RLModule)
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        obs = batch[Columns.OBS]  # the learner needs no state out: the critic runs in compute_values
-        if not self.recurrent:
-            return {Columns.ACTION_DIST_INPUTS: self._masked(self.actor(obs[OBSERVATION]), obs)}
-        logits, _ = self.actor(obs[OBSERVATION], batch[Columns.STATE_IN]["actor"])
-        return {Columns.ACTION_DIST_INPUTS: self._masked(logits, obs)}
+        # the learner needs no state out: the critic runs in compute_values
+        return {Columns.ACTION_DIST_INPUTS: self._actor(batch)[0]}
 
     @override(ValueFunctionAPI)
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:

@@ -55,8 +55,9 @@ def test_stepping_one_step_at_a_time_carries_the_state_as_the_sequence_pass_does
     m, obs = gru(), sequence()
     with torch.no_grad():
         whole = m.forward_train({Columns.OBS: obs, Columns.STATE_IN: initial(m, 3)})[Columns.ACTION_DIST_INPUTS]
-        state, steps = initial(m, 3), []
+        state, steps, critic_states = initial(m, 3), [], []
         for t in range(obs[OBSERVATION].shape[1]):
+            critic_states.append(state["critic"])  # the state before step t
             out = m.forward_exploration(
                 {Columns.OBS: {k: v[:, t : t + 1] for k, v in obs.items()}, Columns.STATE_IN: state}
             )
@@ -67,23 +68,13 @@ def test_stepping_one_step_at_a_time_carries_the_state_as_the_sequence_pass_does
         next_values = m.compute_values(
             {
                 Columns.OBS: {k: v[:, -1:] for k, v in obs.items()},
-                Columns.STATE_IN: {"critic": stepped_before_last(m, obs)},
+                Columns.STATE_IN: {"critic": critic_states[-1]},
             }
         )
     torch.testing.assert_close(torch.cat(steps, dim=1), whole, rtol=0, atol=1e-6)
     assert values.shape == (3, 7)
     torch.testing.assert_close(next_values[:, 0], values[:, -1], rtol=0, atol=1e-6)
     assert not torch.equal(state["actor"], initial(m, 3)["actor"])
-
-
-def stepped_before_last(m: MaskedActorCritic, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The critic state after all but the last step, by stepping the exploration pass."""
-    state = initial(m, 3)
-    for t in range(obs[OBSERVATION].shape[1] - 1):
-        state = m.forward_exploration(
-            {Columns.OBS: {k: v[:, t : t + 1] for k, v in obs.items()}, Columns.STATE_IN: state}
-        )[Columns.STATE_OUT]
-    return state["critic"]
 
 
 def test_the_state_changes_the_action_distribution():
