@@ -2,11 +2,12 @@
 
 How to run:  .venv/bin/python -m bench.shield_overhead [--steps 3000]
 
-Runs Traffic-jam (3 agents) and Traffic-jam Expansion (6 agents) with a random policy over the
-allowed actions; on the same steps it times the env step (``TrafficJamParallelEnv.step``:
-simulation, observations, STL signals, rewards) and the shield (``Shield.mask`` on the new
+Runs Traffic-jam (3 agents), Traffic-jam Expansion (6 agents), Simple Coordination II and
+Simple Spread II (3 and 4 agents) with a random policy over the allowed actions; on the same
+steps it times the env step (the unshielded env's ``step``: simulation, observations, STL
+signals, rewards) and the shield (``Shield.mask`` on the new
 snapshot: predictions of every agent's every action, barriers, CBF check), without and with
-CBF-QP corrections, and batched: ``--batch`` envs masked in one ``Shield.mask_batch`` pass, as
+CBF-QP corrections (Traffic-jam only), and batched: ``--batch`` envs masked in one ``Shield.mask_batch`` pass, as
 the RLlib shield connector does for the envs of one env runner (times per env step). Prints
 microseconds per step and the shield's share of the env step. Target: <= 25%.
 """
@@ -14,15 +15,17 @@ microseconds per step and the shield's share of the env step. Target: <= 25%.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 
 import numpy as np
 
 from envs import traffic_jam
+from envs.mpe import simple_coordination2, simple_spread2
 
 
 def measure(factory, steps: int, correction: bool) -> tuple[float, float]:
-    env = factory(shield=True, shield_correction=correction)
+    env = factory(shield=True, shield_correction=True) if correction else factory(shield=True)
     inner, shield = env.env, env.shield
     rng = np.random.default_rng(0)
     env_time = shield_time = 0.0
@@ -64,7 +67,7 @@ def measure_batched(factory, steps: int, n_envs: int) -> tuple[float, float]:
                 seed += 1
                 continue
             mask = env._mask
-            actions = {a: int(rng.choice(np.flatnonzero(mask[inner.agent_index[a]]))) for a in inner.agents}
+            actions = {a: int(rng.choice(np.flatnonzero(mask[env.agent_index[a]]))) for a in inner.agents}
             observations[i], *_ = inner.step(actions)
         middle = time.perf_counter()
         masks, _ = shield.mask_batch([env.env.snapshot() for env in envs])
@@ -81,18 +84,27 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--batch", type=int, default=8, help="envs per batched shield pass")
     args = parser.parse_args()
-    print(f"{'agents':>6s} {'QP':>4s} {'envs':>5s} {'env step':>10s} {'shield':>10s} {'share':>7s}")
-    for n_agents, factory in ((3, traffic_jam.parallel_env), (6, traffic_jam.expansion_parallel_env)):
-        for correction in (False, True):
+    print(f"{'scenario':22s} {'agents':>6s} {'QP':>4s} {'envs':>5s} {'env step':>10s} {'shield':>10s} {'share':>7s}")
+    cases = [
+        ("traffic_jam", 3, traffic_jam.parallel_env, (False, True)),
+        ("traffic_jam_expansion", 6, traffic_jam.expansion_parallel_env, (False, True)),
+    ]
+    for name, module in (("simple_coordination2", simple_coordination2), ("simple_spread2", simple_spread2)):
+        for n in (3, 4):
+            cases.append((name, n, functools.partial(module.parallel_env, N=n), (False,)))
+    for name, n_agents, factory, corrections in cases:
+        for correction in corrections:
             env_t, shield_t = measure(factory, args.steps, correction)
             print(
-                f"{n_agents:6d} {'on' if correction else 'off':>4s} {1:5d} {env_t * 1e6:8.0f}us "
-                f"{shield_t * 1e6:8.0f}us {shield_t / env_t:6.0%}"
+                f"{name:22s} {n_agents:6d} {'on' if correction else 'off':>4s} {1:5d} {env_t * 1e6:8.0f}us "
+                f"{shield_t * 1e6:8.0f}us {shield_t / env_t:6.0%}",
+                flush=True,
             )
         env_t, shield_t = measure_batched(factory, args.steps, args.batch)
         print(
-            f"{n_agents:6d} {'off':>4s} {args.batch:5d} {env_t * 1e6:8.0f}us {shield_t * 1e6:8.0f}us "
-            f"{shield_t / env_t:6.0%}   (one mask_batch pass for {args.batch} envs, per env step)"
+            f"{name:22s} {n_agents:6d} {'off':>4s} {args.batch:5d} {env_t * 1e6:8.0f}us {shield_t * 1e6:8.0f}us "
+            f"{shield_t / env_t:6.0%}   (one mask_batch pass for {args.batch} envs, per env step)",
+            flush=True,
         )
 
 

@@ -1,6 +1,7 @@
 """The shield's guarantee, measured: collisions, fallbacks, barriers and arrivals per policy.
 
 How to run:  .venv/bin/python -m bench.shield_safety [--episodes 200] [--backends compiled highway]
+[--scenarios traffic_jam mpe]
 
 For Traffic-jam and Traffic-jam Expansion, on fixed seeds 0..episodes-1, six policies: uniformly
 random over all actions without the shield (the baseline), uniformly random over the actions the
@@ -11,6 +12,11 @@ throttle, ``go-open`` first heads for the open lane (right), then the fastest al
 Prints the share of episodes with a collision, the arrival rate, the shield's fallbacks and the
 least signed barrier value seen (negative: a barrier was violated at some step; the invariant
 itself is tested in tests/envs/test_traffic_jam_shield.py).
+
+For Simple Coordination II and Simple Spread II (3 and 4 agents): uniformly random without and
+with the shield, and the scripted expert of :mod:`envs.mpe.expert` without and with it. Prints
+the share of episodes with a collision (agents touching), of agents that visited their stage-1
+landmark and of agents covering their stage-2 landmark at the end, and the shield's fallbacks.
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import argparse
 import numpy as np
 
 from envs import traffic_jam
+from envs.mpe import simple_coordination2, simple_spread2
+from envs.mpe.expert import expert_policy as mpe_expert_policy
 from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 from envs.traffic_jam.expert import expert_policy
 
@@ -68,6 +76,49 @@ def run(factory, policy: str, episodes: int, backend: str = "compiled") -> dict:
     return out
 
 
+def run_mpe(module, n: int, policy: str, episodes: int) -> dict:
+    """One MPE row: ``policy`` is ``random`` or ``expert``, with ``-shielded`` for the shield."""
+    shielded = policy.endswith("-shielded")
+    env = module.parallel_env(N=n, shield=shielded)
+    expert = mpe_expert_policy(env) if policy.startswith("expert") else None
+    collided = visited = covered = 0
+    for seed in range(episodes):
+        rng = np.random.default_rng(seed)
+        obs, infos = env.reset(seed=seed)
+        while env.agents:
+            if expert is not None:
+                actions = expert(obs)
+            else:
+                allowed = {a: np.flatnonzero(obs[a]["action_mask"]) if shielded else np.arange(5) for a in env.agents}
+                actions = {a: int(rng.choice(allowed[a])) for a in env.agents}
+            obs, _, _, _, infos = env.step(actions)
+        collided += any(info["crashed"] for info in infos.values())
+        visited += sum(info["visited_first"] for info in infos.values())
+        covered += sum(info["covered_second"] for info in infos.values())
+    out = {"collision episodes": collided / episodes, "visited": visited / (n * episodes)}
+    out["covered"] = covered / (n * episodes)
+    if shielded:
+        out.update(fallbacks=env.shield.total.fallbacks, steps=env.shield.total.steps)
+    return out
+
+
+def main_mpe(episodes: int) -> None:
+    print(
+        f"{'scenario':21s} {'N':>2s} {'policy':17s} {'collisions':>10s} {'visited':>8s} {'covered':>8s} "
+        f"{'fallbacks':>12s}"
+    )
+    for name, module in (("simple_coordination2", simple_coordination2), ("simple_spread2", simple_spread2)):
+        for n in (3, 4):
+            for policy in ("random", "random-shielded", "expert", "expert-shielded"):
+                r = run_mpe(module, n, policy, episodes)
+                fallbacks = f"{r['fallbacks']}/{r['steps']}" if "fallbacks" in r else "-"
+                print(
+                    f"{name:21s} {n:2d} {policy:17s} {r['collision episodes']:10.1%} {r['visited']:8.1%} "
+                    f"{r['covered']:8.1%} {fallbacks:>12s}",
+                    flush=True,
+                )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200)
@@ -75,7 +126,12 @@ def main() -> None:
         "--backends", nargs="+", choices=("compiled", "highway"), default=["compiled"],
         help="Traffic-jam backends to run (several: each row once per backend, to compare them)",
     )  # fmt: skip
+    parser.add_argument("--scenarios", nargs="+", choices=("traffic_jam", "mpe"), default=["traffic_jam", "mpe"])
     args = parser.parse_args()
+    if "mpe" in args.scenarios:
+        main_mpe(args.episodes)
+    if "traffic_jam" not in args.scenarios:
+        return
     print(
         f"{'scenario':12s} {'policy':16s} {'backend':9s} {'collisions':>10s} {'arrivals':>9s} {'fallbacks':>14s} "
         f"{'min barrier':>11s}"

@@ -8,7 +8,7 @@
 A scenario env is a PettingZoo ``ParallelEnv`` with ``state()`` (the critic's global state) and
 infos carrying ``stl_signals`` (name -> value, per agent and step). A shieldable one also has
 ``snapshot()`` and ``scenario_model()`` (the :class:`stlmarl.shield.ScenarioModel` that predicts
-from a snapshot). The MPE scenarios join this table with their issue.
+from a snapshot).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from pathlib import Path
 from pettingzoo import ParallelEnv
 
 from envs import traffic_jam
+from envs.mpe import simple_coordination2, simple_spread2
 from envs.specs import spec_path
 
 
@@ -52,6 +53,11 @@ SCENARIOS: dict[str, Scenario] = {
     "traffic_jam_expansion": Scenario(
         "traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam", env_steps=600_000
     ),
+    # the paper's MPE budget: 30,000 episodes of 25 steps
+    "simple_coordination2": Scenario(
+        "simple_coordination2", simple_coordination2.parallel_env, "simple_coordination2", env_steps=750_000
+    ),
+    "simple_spread2": Scenario("simple_spread2", simple_spread2.parallel_env, "simple_spread2", env_steps=750_000),
 }
 
 

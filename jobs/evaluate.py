@@ -106,7 +106,16 @@ def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, s
 
 
 def _summary(metrics: dict[str, float]) -> str:
-    keys = ("stl_return", "safety_rate", "collisions", "arrivals", "arrival_rate", "shield/interventions")
+    keys = (
+        "stl_return",
+        "safety_rate",
+        "collisions",
+        "arrivals",
+        "arrival_rate",
+        "visited_first",
+        "covered_second",
+        "shield/interventions",
+    )
     lines = []
     for prefix, stochastic in MODES.items():
         shown = [f"{k} {metrics[f'{prefix}/{k}']:.2f}" for k in keys if f"{prefix}/{k}" in metrics]

@@ -258,10 +258,14 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
         value = metrics.get(key, math.nan)
         return format(value, fmt) if math.isfinite(value) else "-"
 
+    if "train/covered_second" in metrics:  # MPE: the stages
+        progress = f"visited {show('train/visited_first', '.0%')}  covered {show('train/covered_second', '.0%')}"
+    else:
+        progress = f"arrivals {show('train/arrivals', '.2f')} ({show('train/arrival_rate', '.0%')})"
     return (
         f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
-        f"safety {show('train/safety_rate', '.2f')}  arrivals {show('train/arrivals', '.2f')} "
-        f"({show('train/arrival_rate', '.0%')})  fallbacks {show('train/shield/fallback_share', '.1%')}  "
+        f"safety {show('train/safety_rate', '.2f')}  {progress}  "
+        f"fallbacks {show('train/shield/fallback_share', '.1%')}  "
         f"{show('time/env_steps_per_s', '.0f')} steps/s  {elapsed:.0f} s"
     )
 

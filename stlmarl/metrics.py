@@ -8,6 +8,8 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``crashed`` | optional bool: the agent has crashed |
 | ``arrived`` | optional bool: the agent reached its destination |
 | ``wait`` | optional number: steps the agent has waited so far |
+| ``visited_first`` | optional bool (MPE): the agent's stage-1 landmark visited so far |
+| ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
 over its signals up to and including ``t`` (step 0 is the reset). An agent that has left the
@@ -43,6 +45,8 @@ class ShieldTally:
 
 
 SHIELD_KEY = "shield"
+#: optional per-agent bools of the infos whose values at the episode's end are reported (share of agents)
+END_FLAGS = ("visited_first", "covered_second")
 
 
 class EpisodeScore:
@@ -65,6 +69,8 @@ class EpisodeScore:
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
         self.wait = np.zeros(n)
+        #: the END_FLAGS the infos carry, each agent's latest value
+        self.flags: dict[str, np.ndarray] = {}
         self.shield = ShieldTally()
 
     def start(self, infos: Mapping[str, Mapping]) -> None:
@@ -128,6 +134,9 @@ class EpisodeScore:
                 self.arrived[i] = True
             if "wait" in info:
                 self.wait[i] = info["wait"]
+            for flag in END_FLAGS:
+                if flag in info:
+                    self.flags.setdefault(flag, np.zeros(len(self.agents), dtype=bool))[i] = bool(info[flag])
         self.window.push(values)
         return present
 
@@ -156,6 +165,8 @@ class EpisodeScore:
             "shield/fallbacks": self.shield.fallbacks,
             "shield/removed": self.shield.removed,
         }
+        for flag, values in self.flags.items():  # share of agents, at the episode's end
+            out[flag] = float(values.mean())
         for agent, value in zip(self.agents, self.stl_return, strict=True):
             out[f"stl_return/{agent}"] = float(value)
         steps = max(int(self.steps.sum()), 1)

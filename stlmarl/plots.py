@@ -21,6 +21,8 @@ CURVES = {
     "train/safety_rate": "safety rate (episodes without collision)",
     "train/shield/interventions": "shield interventions (agent-steps / episode)",
 }
+#: a task's own progress metric, drawn instead of the arrival rate where the run logged it (MPE)
+PROGRESS = {"train/covered_second": "second stage covered, first visited (share of agents at the end)"}
 
 
 def robustness_figure(
@@ -56,7 +58,14 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
     ``(env steps, metrics)`` pair per training iteration (iterations without the metric, e.g. no
     episode ended, are skipped). Written to ``path`` (PNG)."""
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), squeeze=False)
-    for ax, (key, label) in zip(axes.ravel(), CURVES.items(), strict=True):
+    curves = dict(CURVES)
+    for key, label in PROGRESS.items():
+        if any(key in m for _, m in history):
+            curves = {
+                (key if k == "train/arrival_rate" else k): (label if k == "train/arrival_rate" else v)
+                for k, v in curves.items()
+            }
+    for ax, (key, label) in zip(axes.ravel(), curves.items(), strict=True):
         points = [(steps, m[key]) for steps, m in history if key in m and np.isfinite(m[key])]
         if points:
             x, y = zip(*points, strict=True)

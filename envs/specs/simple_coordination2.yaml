@@ -6,6 +6,12 @@ name: simple_coordination2
 description: Paired agents and landmarks, two stages, no collisions.
 window: 25
 bias: 0.0
+shield:
+  # The CBF condition h(x') >= (1 - gamma) h(x) with gamma = 1: the next coast gap >= D_safe. The
+  # particle model is exact (envs/mpe/model.py), so no margin for model error is needed; a smaller
+  # gamma makes agents near each other crawl (each answers for half the gap, so its own move
+  # counts twice).
+  gamma: 1.0
 constants:
   H: 24             # the paper's T over a 25-step episode
   eps_1: 0.1        # "visited" radius, first stage [world units]
@@ -16,6 +22,7 @@ signals:
   dist_second: distance from agent i to its second-stage landmark
   visited_first: 1 once agent i's first-stage landmark has been visited in this episode, else 0
   dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
+  coast_gap: the least distance between agent i's coasting capsule and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
 formulas:
   # phi_i1: eventually visit the first-stage landmark.
   - name: visit_first
@@ -34,9 +41,16 @@ formulas:
     weight: 1.0
     clip: 1.0
     formula: always[0, H] ((dist_second <= eps_2) -> (visited_first >= 0.5))
-  # phi_i3: keep the safe distance to every other agent.
+  # phi_i3: keep the safe distance to every other agent. The paper writes
+  # always |p_i - p_j| >= D_safe. A particle is a damped double integrator: the action changes its
+  # velocity, not its next position, so no shield can keep a pure distance one step at a time (an
+  # agent cannot stop within a step). We use the braking-distance form, as phi_i1 of Traffic-jam
+  # does: coast_gap is the distance between the segments two agents would slide along if neither
+  # pushed again (p to p + v dt / damping). It is never more than their distance, so the meaning
+  # holds (agents never closer than D_safe) and is kept by staying, which the shield can always
+  # do (envs/mpe/model.py, the dividing-line split between agents choosing at once).
   - name: no_collision
     role: safety
     weight: 1.0
     clip: 1.0
-    formula: always[0, H] (dist_nearest_agent >= D_safe)
+    formula: always[0, H] (coast_gap >= D_safe)

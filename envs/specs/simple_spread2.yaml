@@ -6,6 +6,12 @@ name: simple_spread2
 description: Unassigned landmarks, two stages, no collisions.
 window: 25
 bias: 0.0
+shield:
+  # The CBF condition h(x') >= (1 - gamma) h(x) with gamma = 1: the next coast gap >= D_safe. The
+  # particle model is exact (envs/mpe/model.py), so no margin for model error is needed; a smaller
+  # gamma makes agents near each other crawl (each answers for half the gap, so its own move
+  # counts twice).
+  gamma: 1.0
 constants:
   H: 24
   eps_1: 0.1
@@ -16,6 +22,7 @@ signals:
   cover_second: min over agents j of the distance from j to second-stage landmark i
   visited_first: 1 once first-stage landmark i has been covered in this episode, else 0
   dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
+  coast_gap: the least distance between agent i's coasting capsule and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
 formulas:
   - name: visit_first
     role: task
@@ -30,8 +37,16 @@ formulas:
     weight: 1.0
     clip: 1.0
     formula: always[0, H] ((cover_second <= eps_2) -> (visited_first >= 0.5))
+  # phi_i3: keep the safe distance to every other agent. The paper writes
+  # always |p_i - p_j| >= D_safe. A particle is a damped double integrator: the action changes its
+  # velocity, not its next position, so no shield can keep a pure distance one step at a time (an
+  # agent cannot stop within a step). We use the braking-distance form, as phi_i1 of Traffic-jam
+  # does: coast_gap is the distance between the segments two agents would slide along if neither
+  # pushed again (p to p + v dt / damping). It is never more than their distance, so the meaning
+  # holds (agents never closer than D_safe) and is kept by staying, which the shield can always
+  # do (envs/mpe/model.py, the dividing-line split between agents choosing at once).
   - name: no_collision
     role: safety
     weight: 1.0
     clip: 1.0
-    formula: always[0, H] (dist_nearest_agent >= D_safe)
+    formula: always[0, H] (coast_gap >= D_safe)

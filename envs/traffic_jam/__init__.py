@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import gymnasium
 
+from envs.shielded import ShieldedParallelEnv
+from envs.specs import spec_path
+
 from .config import DEFAULTS, EXPANSION, ConfigError
 from .core import TrafficJamEnv
 from .parallel import TrafficJamParallelEnv
 from .scene import Snapshot, global_state, observations, stl_signals
-from .shielded import ShieldedParallelEnv
 
 SPEC = "traffic_jam"  # envs/specs/traffic_jam.yaml
 
@@ -44,7 +46,7 @@ def parallel_env(
     env = TrafficJamParallelEnv(n_agents=n_agents, **config)
     if not shield:
         return env
-    return ShieldedParallelEnv(env, shield_spec, correction=shield_correction)
+    return ShieldedParallelEnv(env, shield_spec or spec_path(SPEC), correction=shield_correction)
 
 
 def expansion_parallel_env(**config) -> TrafficJamParallelEnv | ShieldedParallelEnv:

@@ -96,6 +96,11 @@ class TrafficJamParallelEnv(ParallelEnv):
         :class:`stlmarl.shield.Shield`; it predicts from :meth:`snapshot`."""
         return TrafficJamModel(self.core.config)
 
+    def apply_control(self, index: int, control: np.ndarray) -> None:
+        """Run agent ``index``'s next step with the constant (acceleration [m/s^2], steering [rad])
+        ``control`` instead of its controllers' (a CBF-QP correction of the shield)."""
+        self.core.control_overrides[index] = (float(control[0]), float(control[1]))
+
     def render(self):
         return self.core.render()
 

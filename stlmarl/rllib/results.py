@@ -24,6 +24,8 @@ EPISODE_KEYS = (
     "arrivals",
     "arrival_rate",
     "mean_wait",
+    "visited_first",
+    "covered_second",
     "shield/interventions",
     "shield/fallbacks",
     "shield/fallback_share",

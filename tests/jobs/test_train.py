@@ -128,3 +128,31 @@ def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_pat
     (experiment,) = [e for e in client.search_experiments() if e.name == "traffic_jam"]
     (run,) = client.search_runs([experiment.experiment_id])
     assert run.info.status == "FAILED"
+
+
+@pytest.mark.parametrize("scenario", ["simple_coordination2", "simple_spread2"])
+def test_mpe_scenarios_train_with_the_shield_and_log_their_stages(ray_session, store, tmp_path, scenario):
+    run_id = train(tiny(tmp_path, scenario=scenario, checkpoint_every=0, env_config={"N": 3}))
+    client = MlflowClient(store)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert client.get_experiment(run.info.experiment_id).name == scenario
+    metrics = run.data.metrics
+    for key in ("train/visited_first", "train/covered_second", "train/collisions", "train/stl_return"):
+        assert key in metrics, key
+    assert metrics["train/collisions"] == 0  # the shield
+    assert metrics["train/safety_rate"] == 1.0
+    for key in ("eval/covered_second", "eval/visited_first", "eval_stochastic/covered_second"):
+        assert key in metrics, key
+    assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif", "eval/robustness.png"}
+
+
+@pytest.mark.parametrize(
+    ("method", "scenario"), [("mappo_noshield", "simple_spread2"), ("maa2c", "simple_coordination2")]
+)
+def test_mpe_hand_reward_methods_train(ray_session, store, tmp_path, method, scenario):
+    run_id = train(tiny(tmp_path, method_args(method), scenario=scenario, eval_episodes=0, checkpoint_every=0))
+    run = MlflowClient(store).get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.tags["method"] == method
+    assert "train/covered_second" in run.data.metrics

@@ -117,3 +117,19 @@ def test_arrival_rate_fallback_share_and_the_robustness_history():
     assert env.env.core.arrived[0]
     assert history[arrival]["reach_destination"][0] >= 0.0  # within eps_2 of the destination
     assert EpisodeScore(SPEC, env.possible_agents).robustness_history is None
+
+
+def test_end_of_episode_flags_are_reported_as_shares_of_agents():
+    spec = load_spec(spec_path("simple_spread2"))
+    signals = {"cover_first": 1.0, "cover_second": 1.0, "visited_first": 0.0, "coast_gap": 1.0}
+    score = EpisodeScore(spec, ["a", "b"])
+    info = {"stl_signals": signals, "visited_first": False, "covered_second": False}
+    score.start({"a": info, "b": info})
+    score.step({"a": {**info, "visited_first": True, "covered_second": True}, "b": {**info, "visited_first": True}})
+    score.step({"a": {**info, "visited_first": True}, "b": {**info, "visited_first": True}})  # a left its landmark
+    summary = score.summary()
+    assert summary["visited_first"] == 1.0
+    assert summary["covered_second"] == 0.0  # at the end, not at some step
+    plain = EpisodeScore(spec, ["a"])
+    plain.start({"a": {"stl_signals": signals}})
+    assert "covered_second" not in plain.summary()  # only where the infos carry it

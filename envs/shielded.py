@@ -1,4 +1,8 @@
-"""Traffic-jam with the STL safety shield, in PettingZoo's action-mask convention.
+"""A scenario env with the STL safety shield, in PettingZoo's action-mask convention.
+
+The env is a PettingZoo ``ParallelEnv`` with ``snapshot()`` and ``scenario_model()``
+(:mod:`envs.scenarios`); for CBF-QP corrections also ``apply_control(i, control)``, which runs
+agent ``i``'s next step with that low-level control (Traffic-jam has it; the MPE envs do not).
 
 Each observation becomes ``{"observation": <the env's>, "action_mask": int8[n_actions]}``, 1 for
 the actions the shield certifies (:mod:`stlmarl.shield`), so that any policy can sample only
@@ -18,31 +22,35 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from envs.specs import spec_path
 from stlmarl.shield import Shield
 from stlmarl.stl import Spec, load_spec
 
-from .parallel import TrafficJamParallelEnv
-
 
 class ShieldedParallelEnv(ParallelEnv):
-    metadata: ClassVar[dict] = {"name": "traffic_jam_shielded_v0", "render_modes": ["rgb_array"]}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"]}
 
     def __init__(
         self,
-        env: TrafficJamParallelEnv,
-        spec: Spec | str | Path | None = None,
+        env: ParallelEnv,
+        spec: Spec | str | Path,
         *,
         correction: bool = False,
         gamma: float | None = None,
     ):
+        if correction and not hasattr(env, "apply_control"):
+            raise ValueError(f"shield correction: {type(env).__name__} cannot apply a corrected control")
         self.env = env
-        spec = spec if isinstance(spec, Spec) else load_spec(spec or spec_path("traffic_jam"))
+        spec = spec if isinstance(spec, Spec) else load_spec(spec)
         self.shield = Shield(spec, env.scenario_model(), correction=correction, gamma=gamma)
         self.possible_agents = list(env.possible_agents)
+        self.agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.render_mode = env.render_mode
-        self.metadata = {**self.metadata, "render_fps": env.metadata["render_fps"]}
+        self.metadata = {
+            **self.metadata,
+            "name": f"{env.metadata['name']}_shielded",
+            "render_fps": env.metadata["render_fps"],
+        }
         self.state_space = env.state_space
         n_actions = self.shield.model.n_actions
         self._observation_spaces = {
@@ -56,6 +64,10 @@ class ShieldedParallelEnv(ParallelEnv):
         }
         self._mask = np.ones((len(self.possible_agents), n_actions), dtype=bool)
 
+    @property
+    def unwrapped(self):
+        return self.env.unwrapped
+
     def observation_space(self, agent: str) -> spaces.Dict:
         return self._observation_spaces[agent]
 
@@ -66,7 +78,7 @@ class ShieldedParallelEnv(ParallelEnv):
         self._mask = self.shield.mask(self.env.snapshot())
 
     def _wrap(self, observations: dict) -> dict:
-        index = self.env.agent_index
+        index = self.agent_index
         return {
             a: {"observation": o, "action_mask": self._mask[index[a]].astype(np.int8)} for a, o in observations.items()
         }
@@ -78,7 +90,7 @@ class ShieldedParallelEnv(ParallelEnv):
         return self._wrap(observations), infos
 
     def step(self, actions: dict[str, int]):
-        index = self.env.agent_index
+        index = self.agent_index
         mask, removed = self._mask, (~self._mask).sum(axis=1)
         executed, overridden, corrected = {}, {}, {}
         for agent, action in actions.items():
@@ -91,7 +103,7 @@ class ShieldedParallelEnv(ParallelEnv):
             control = self.shield.corrections[i, a]
             corrected[agent] = bool(np.isfinite(control).all())
             if corrected[agent]:
-                self.env.core.control_overrides[i] = (float(control[0]), float(control[1]))
+                self.env.apply_control(i, control)
         fell_back, min_barrier = self.shield.fell_back.copy(), self.shield.last.min_barrier
         observations, rewards, terminations, truncations, infos = self.env.step(executed)
         self.agents = list(self.env.agents)

@@ -1,0 +1,61 @@
+"""Our MPE scenarios against mpe2's stock ``simple_spread_v4``, side by side in one process.
+
+How to run:  .venv/bin/python -m bench.mpe_env_speed [--seconds 2] [--rounds 3]
+
+Each env is mpe2's ``parallel_env`` (PettingZoo's AEC-to-parallel conversion) with the same N,
+stepped with uniformly random actions, ``state()`` read every step (the critic's input, as the
+RLlib adapter reads it). Ours also compute every STL signal (the coast gaps included) and the
+infos each step, and have twice the landmarks. Rounds alternate between the envs; the best round
+of each counts. Target: ours >= 0.8x stock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from mpe2 import simple_spread_v4
+
+from envs.mpe import simple_coordination2, simple_spread2
+
+
+def steps_per_second(env, seconds: float, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    steps, episode = 0, 0
+    env.reset(seed=episode)
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        if not env.agents:
+            episode += 1
+            env.reset(seed=episode)
+        env.step({agent: int(rng.integers(5)) for agent in env.agents})
+        env.state()
+        steps += 1
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=2.0, help="per env and round")
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args()
+    print(f"{'N':>2s} {'env':22s} {'steps/s':>9s} {'/ stock':>8s}")
+    for n in (3, 4):
+        envs = {
+            "simple_spread_v4": simple_spread_v4.parallel_env(N=n),
+            "simple_coordination2": simple_coordination2.parallel_env(N=n),
+            "simple_spread2": simple_spread2.parallel_env(N=n),
+        }
+        for env in envs.values():  # compile (numba) and warm up outside the timing
+            steps_per_second(env, 0.2)
+        best = dict.fromkeys(envs, 0.0)
+        for _ in range(args.rounds):
+            for name, env in envs.items():
+                best[name] = max(best[name], steps_per_second(env, args.seconds))
+        for name, rate in best.items():
+            print(f"{n:2d} {name:22s} {rate:9.0f} {rate / best['simple_spread_v4']:7.2f}x", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,362 @@
+"""What Simple Coordination II and Simple Spread II share: a two-stage mpe2 scenario, its raw env
+and its parallel env with the shield option.
+
+Each step the scenario computes every agent's quantities at once (:class:`Frame`, after mpe2's
+physics: :meth:`StagedWorld.step` calls :meth:`TwoStageScenario.post_step`); ``reward``,
+``observation`` and the infos read them. A scenario subclass says what "visiting" and
+"covering" mean (:meth:`TwoStageScenario.stage_distances`) and lays out the observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import EzPickle
+from mpe2._mpe_utils.core import Agent, Landmark, World
+from mpe2._mpe_utils.scenario import BaseScenario
+from mpe2._mpe_utils.simple_env import SimpleEnv
+from pettingzoo.utils.conversions import aec_to_parallel_wrapper
+
+from envs.shielded import ShieldedParallelEnv
+from envs.specs import spec_path
+
+from .model import MPEModel, dividing_lines, nearest_agent_distance
+
+AGENT_SIZE = 0.15  # mpe2's simple_spread agents; two touch below 0.3 between centres
+LANDMARK_SIZE = 0.05
+D_SAFE = 0.3  # the specs' D_safe: the least distance between agents, at spawn too
+EPS = 0.1  # the specs' eps_1 and eps_2: "visited" and "covered" radii
+SPAWN_TRIES = 1000
+
+
+@dataclass
+class Frame:
+    """The scenario's quantities at one step, per agent ``i`` (``[N]`` arrays; world units).
+
+    ``first`` / ``second``: the distances that decide whether agent ``i``'s stage-1 landmark is
+    visited and its stage-2 landmark covered (own landmark, or the nearest agent to landmark ``i``);
+    ``visited_first``: that stage-1 distance was <= eps at some step so far; ``goal`` / ``other``:
+    the current stage's distance and the other stage's; ``collisions``: other agents touching
+    ``i`` now (mpe2's size rule)."""
+
+    first: np.ndarray
+    second: np.ndarray
+    visited_first: np.ndarray
+    goal: np.ndarray
+    other: np.ndarray
+    collisions: np.ndarray
+    observations: np.ndarray  # [N, obs_dim] float32
+
+
+class StagedWorld(World):
+    """mpe2's world plus the scenario's stage memory, updated after the physics of every step."""
+
+    def __init__(self, scenario: TwoStageScenario) -> None:
+        super().__init__()
+        self.scenario = scenario
+        self.first_landmarks: list[Landmark] = []
+        self.second_landmarks: list[Landmark] = []
+        self.visited_first = np.zeros(0, dtype=bool)
+        self.collided = np.zeros(0, dtype=bool)  # touched another agent at some step so far
+        self.frame: Frame | None = None
+
+    def step(self) -> None:
+        super().step()
+        self.scenario.post_step(self)
+
+    def apply_environment_force(self, p_force: list) -> list:
+        """mpe2's contact forces, over the pairs of colliding entities only (landmarks do not
+        collide: mpe2's loop skips them too, after a call per pair)."""
+        colliders = [k for k, entity in enumerate(self.entities) if entity.collide]
+        entities = self.entities
+        for n, a in enumerate(colliders):
+            for b in colliders[n + 1 :]:
+                f_a, f_b = self.get_collision_force(entities[a], entities[b])
+                if f_a is not None:
+                    p_force[a] = f_a + (0.0 if p_force[a] is None else p_force[a])
+                if f_b is not None:
+                    p_force[b] = f_b + (0.0 if p_force[b] is None else p_force[b])
+        return p_force
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Agents' positions and velocities, stage-1 and stage-2 landmarks' positions, ``[N, 2]``."""
+        return (
+            np.array([a.state.p_pos for a in self.agents]),
+            np.array([a.state.p_vel for a in self.agents]),
+            np.array([lm.state.p_pos for lm in self.first_landmarks]),
+            np.array([lm.state.p_pos for lm in self.second_landmarks]),
+        )
+
+
+class TwoStageScenario(BaseScenario):
+    """N agents, N stage-1 and N stage-2 landmarks; the paper's baseline reward (its "MPE
+    Testbed"): ``global_reward = -c1 sum_i goal_i + c2 sum_i other_i`` and ``reward(agent) =
+    -collision_penalty x`` (others touching it), mixed by the env's ``local_ratio`` as mpe2
+    mixes them. ``c2`` and the penalty are arguments; the paper prints neither value of c."""
+
+    #: the spec's names of the stage-1 and stage-2 distance signals
+    SIGNALS: tuple[str, str] = ("", "")
+    COLORS = np.array([[0.85, 0.35, 0.35], [0.35, 0.75, 0.35], [0.35, 0.35, 0.85], [0.8, 0.65, 0.2], [0.6, 0.3, 0.8]])
+
+    def __init__(self, c1: float = 1.0, c2: float = 0.1, collision_penalty: float = 1.0) -> None:
+        self.c1, self.c2, self.collision_penalty = float(c1), float(c2), float(collision_penalty)
+
+    def make_world(self, N: int = 3) -> StagedWorld:  # noqa: N803 (mpe2's argument name)
+        if N < 1:
+            raise ValueError(f"N: the number of agents must be at least 1, got {N}")
+        world = StagedWorld(self)
+        world.dim_c = 2
+        world.collaborative = True
+        world.agents = [Agent() for _ in range(N)]
+        for i, agent in enumerate(world.agents):
+            agent.name = f"agent_{i}"
+            agent.collide = True
+            agent.silent = True
+            agent.size = AGENT_SIZE
+        world.first_landmarks = [Landmark() for _ in range(N)]
+        world.second_landmarks = [Landmark() for _ in range(N)]
+        for stage, landmarks in (("first", world.first_landmarks), ("second", world.second_landmarks)):
+            for i, landmark in enumerate(landmarks):
+                landmark.name = f"{stage} {i}"
+                landmark.collide = False
+                landmark.movable = False
+                landmark.size = LANDMARK_SIZE
+        world.landmarks = world.first_landmarks + world.second_landmarks
+        return world
+
+    def colors(self, world: StagedWorld) -> None:
+        """Agents and landmarks drawn in the scenario's colours (first stage light, second dark)."""
+        for agent in world.agents:
+            agent.color = np.array([0.35, 0.35, 0.85])
+        for lm in world.first_landmarks:
+            lm.color = np.array([0.7, 0.7, 0.7])
+        for lm in world.second_landmarks:
+            lm.color = np.array([0.25, 0.25, 0.25])
+
+    def reset_world(self, world: StagedWorld, np_random: np.random.Generator) -> None:
+        """Agents at rest, uniform in [-1, 1]^2, at least D_SAFE apart; each stage's landmarks
+        uniform in [-1, 1]^2, at least D_SAFE apart (so the agents can cover them all at once).
+        Every draw comes from ``np_random``."""
+        self.colors(world)
+        for group in (world.agents, world.first_landmarks, world.second_landmarks):
+            for entity, position in zip(group, _spaced_points(np_random, len(group), D_SAFE), strict=True):
+                entity.state.p_pos = position
+                entity.state.p_vel = np.zeros(world.dim_p)
+        for agent in world.agents:
+            agent.state.c = np.zeros(world.dim_c)
+        n = len(world.agents)
+        world.visited_first = np.zeros(n, dtype=bool)
+        world.collided = np.zeros(n, dtype=bool)
+        self.refresh(world)
+
+    def post_step(self, world: StagedWorld) -> None:
+        self.refresh(world)
+
+    def stage_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
+        """``(first, second)`` ``[N]``: what agent ``i``'s stage-1 visit and stage-2 cover are
+        measured by (scenario-specific)."""
+        raise NotImplementedError
+
+    def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+        """``[N, obs_dim]`` (scenario-specific)."""
+        raise NotImplementedError
+
+    def refresh(self, world: StagedWorld) -> Frame:
+        """Recompute ``world.frame`` from the entities' states and update the stage memory
+        (call it after moving entities by hand)."""
+        parts = world.positions()
+        position, _, first_pos, second_pos = parts
+        first, second = self.stage_distances(position, first_pos, second_pos)
+        world.visited_first = world.visited_first | (first <= EPS)
+        visited = world.visited_first
+        gaps = np.linalg.norm(position[:, None] - position[None, :], axis=-1)
+        sizes = np.array([a.size for a in world.agents])
+        touching = (gaps < sizes[:, None] + sizes[None, :]) & ~np.eye(len(position), dtype=bool)
+        collisions = touching.sum(axis=1)
+        world.collided = world.collided | (collisions > 0)
+        frame = Frame(
+            first=first,
+            second=second,
+            visited_first=visited.copy(),
+            goal=np.where(visited, second, first),
+            other=np.where(visited, first, second),
+            collisions=collisions,
+            observations=np.zeros(0),
+        )
+        frame.observations = self.observations(world, frame, parts).astype(np.float32)
+        world.frame = frame
+        return frame
+
+    def reward(self, agent: Agent, world: StagedWorld) -> float:
+        return -self.collision_penalty * float(world.frame.collisions[_index(agent)])
+
+    def global_reward(self, world: StagedWorld) -> float:
+        frame = world.frame
+        return float(-self.c1 * frame.goal.sum() + self.c2 * frame.other.sum())
+
+    def observation(self, agent: Agent, world: StagedWorld) -> np.ndarray:
+        return world.frame.observations[_index(agent)]
+
+    def infos(self, world: StagedWorld, signals: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
+        """Per agent: ``stl_signals`` (Python floats), ``collision`` (touching another now),
+        ``crashed`` (touched another at some step so far: what the episode's safety counts),
+        ``visited_first``, ``covered_second`` (covered now, having visited the first)."""
+        frame = world.frame
+        covered = (frame.second <= EPS) & frame.visited_first
+        values = {name: v.tolist() for name, v in signals.items()}
+        return {
+            agent.name: {
+                "stl_signals": {name: v[i] for name, v in values.items()},
+                "collision": bool(frame.collisions[i] > 0),
+                "crashed": bool(world.collided[i]),
+                "visited_first": bool(frame.visited_first[i]),
+                "covered_second": bool(covered[i]),
+            }
+            for i, agent in enumerate(world.agents)
+        }
+
+
+def others_relative(position: np.ndarray) -> np.ndarray:
+    """``[N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
+    own, in agent order (mpe2's ``other_pos``)."""
+    n = len(position)
+    return (position[None, :] - position[:, None])[~np.eye(n, dtype=bool)].reshape(n, 2 * (n - 1))
+
+
+def _index(agent: Agent) -> int:
+    return int(agent.name.rsplit("_", 1)[1])
+
+
+def _spaced_points(np_random: np.random.Generator, count: int, spacing: float) -> list[np.ndarray]:
+    """``count`` points uniform in [-1, 1]^2, each at least ``spacing`` from the ones before."""
+    points: list[np.ndarray] = []
+    for _ in range(count):
+        for _ in range(SPAWN_TRIES):
+            candidate = np_random.uniform(-1, +1, 2)
+            if all(np.linalg.norm(candidate - p) >= spacing for p in points):
+                points.append(candidate)
+                break
+        else:
+            raise ValueError(f"cannot place {count} points {spacing} apart in [-1, 1]^2")
+    return points
+
+
+class TwoStageEnv(SimpleEnv, EzPickle):
+    """mpe2's ``SimpleEnv`` with the scenario's infos after every reset and step, and the
+    shield's view: :meth:`snapshot` and :meth:`scenario_model`. Discrete actions only. A
+    scenario's ``raw_env`` names its ``Scenario`` class and its env name; the arguments are
+    its module docstring's."""
+
+    scenario_class: type[TwoStageScenario]
+    env_name: str
+
+    def __init__(
+        self,
+        N: int = 3,  # noqa: N803 (mpe2's argument name)
+        *,
+        local_ratio: float = 0.5,
+        max_cycles: int = 25,
+        c1: float = 1.0,
+        c2: float = 0.1,
+        collision_penalty: float = 1.0,
+        render_mode: str | None = None,
+        dynamic_rescaling: bool = True,
+    ) -> None:
+        if not 0.0 <= local_ratio <= 1.0:
+            raise ValueError(f"local_ratio is a proportion in [0, 1], got {local_ratio}")
+        if max_cycles < 1:
+            raise ValueError(f"max_cycles must be at least 1, got {max_cycles}")
+        EzPickle.__init__(
+            self,
+            N=N,
+            local_ratio=local_ratio,
+            max_cycles=max_cycles,
+            c1=c1,
+            c2=c2,
+            collision_penalty=collision_penalty,
+            render_mode=render_mode,
+            dynamic_rescaling=dynamic_rescaling,
+        )
+        scenario = self.scenario_class(c1=c1, c2=c2, collision_penalty=collision_penalty)
+        SimpleEnv.__init__(
+            self,
+            scenario=scenario,
+            world=scenario.make_world(N),
+            max_cycles=max_cycles,
+            render_mode=render_mode,
+            local_ratio=local_ratio,
+            dynamic_rescaling=dynamic_rescaling,
+        )
+        # an instance dict: mpe2's envs write their name into SimpleEnv's class-level one
+        self.metadata = {**SimpleEnv.metadata, "name": self.env_name, "render_modes": ["rgb_array"]}
+        self._model = MPEModel(
+            N,
+            sizes=np.array([a.size for a in self.world.agents]),
+            dt=self.world.dt,
+            damping=self.world.damping,
+            mass=self.world.agents[0].mass,
+            contact_force=self.world.contact_force,
+            contact_margin=self.world.contact_margin,
+        )
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
+        super().reset(seed=seed, options=options)
+        self._write_infos()
+
+    def _execute_world_step(self) -> None:
+        super()._execute_world_step()
+        self._write_infos()
+
+    def stl_signals(self) -> dict[str, np.ndarray]:
+        """The spec's signals now, ``[N]`` each: the scenario's stage-1 and stage-2 distances,
+        ``visited_first`` (0/1), ``coast_gap`` and ``dist_nearest_agent`` (:mod:`.model`)."""
+        frame = self.world.frame
+        first, second = self.scenario.SIGNALS
+        position, velocity, _, _ = self.world.positions()
+        gaps, _, _ = dividing_lines(position, velocity, self._model.coast)
+        return {
+            first: frame.first,
+            second: frame.second,
+            "visited_first": frame.visited_first.astype(float),
+            "coast_gap": gaps.min(axis=1),
+            "dist_nearest_agent": nearest_agent_distance(position),
+        }
+
+    def _write_infos(self) -> None:
+        self.infos = self.scenario.infos(self.world, self.stl_signals())
+
+    def snapshot(self):
+        """The agents' positions and velocities with their dividing lines
+        (:class:`envs.mpe.model.Snapshot`)."""
+        position, velocity, _, _ = self.world.positions()
+        return self._model.snapshot(position, velocity)
+
+    def scenario_model(self) -> MPEModel:
+        """The shield's model of this env (:class:`envs.mpe.model.MPEModel`)."""
+        return self._model
+
+
+class MPEParallelEnv(aec_to_parallel_wrapper):
+    """PettingZoo's AEC-to-parallel conversion, forwarding the shield's view of the raw env."""
+
+    def snapshot(self):
+        return self.unwrapped.snapshot()
+
+    def scenario_model(self) -> MPEModel:
+        return self.unwrapped.scenario_model()
+
+
+def parallel_wrapper_fn(env_fn, spec: str):
+    """PettingZoo's ``parallel_wrapper_fn`` plus the shield: ``parallel_env(shield=True)`` wraps
+    the env in :class:`envs.shielded.ShieldedParallelEnv` with the STL spec ``spec`` (or
+    ``shield_spec``, a path)."""
+
+    def parallel_env(*, shield: bool = False, shield_spec: str | None = None, **kwargs):
+        env = MPEParallelEnv(env_fn(**kwargs))
+        if not shield:
+            return env
+        return ShieldedParallelEnv(env, shield_spec or spec_path(spec))
+
+    return parallel_env

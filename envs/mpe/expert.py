@@ -1,0 +1,74 @@
+"""A scripted expert for Simple Coordination II and Simple Spread II: each agent heads for its
+stage-1 landmark, then its stage-2 landmark, and stops on it.
+
+>>> env = simple_spread2.parallel_env(N=3, shield=True)
+>>> policy = expert_policy(env)
+>>> obs, _ = env.reset(seed=0)
+>>> while env.agents:
+...     obs, *_ = env.step(policy(obs))
+
+The expert is the platform's upper reference for the MPE tasks. It reads the world and the
+shield's action masks (without them, every action is allowed) and only ever picks an allowed
+action: the one that puts the agent nearest its target two steps ahead (mpe2's update, staying
+in the second step). That accelerates, brakes in time and settles on the target. Targets:
+
+- Simple Coordination II: agent ``i``'s own stage-1 landmark until visited, then its own stage-2
+  landmark.
+- Simple Spread II: at the episode's first step, agents are assigned stage-1 landmarks (the
+  assignment of least total distance), and stage-1 landmarks are assigned stage-2 ones in the
+  same way (the agent at stage-1 landmark ``k`` goes on to the stage-2 landmark assigned to
+  ``k``). An agent heads for its stage-1 landmark until that landmark is visited.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+
+import numpy as np
+
+
+def least_total_assignment(cost: np.ndarray) -> np.ndarray:
+    """``[N]``: the column for each row that minimizes the summed ``cost`` ``[N, N]``
+    (exhaustive: N! permutations, for the handful of agents of these tasks)."""
+    n = len(cost)
+    if n > 7:
+        raise ValueError(f"exhaustive assignment of {n} agents is too slow; at most 7")
+    best = min(itertools.permutations(range(n)), key=lambda perm: cost[np.arange(n), perm].sum())
+    return np.array(best)
+
+
+def expert_policy(env) -> Callable[[dict], dict[str, int]]:
+    """The expert for an MPE ``parallel_env`` (with ``shield=True`` it keeps to the masks)."""
+    raw = env.unwrapped
+    model = raw.scenario_model()
+    spread = raw.scenario.SIGNALS[0] == "cover_first"
+    index = {agent: i for i, agent in enumerate(env.possible_agents)}
+    plan: dict[str, np.ndarray] = {}
+
+    def targets() -> np.ndarray:
+        world = raw.world
+        position, _, first, second = world.positions()
+        if not spread:
+            return np.where(world.visited_first[:, None], second, first)
+        if raw.steps == 0 or not plan:  # a new episode: assign the landmarks
+            dist = np.linalg.norm(position[:, None] - first[None], axis=-1)
+            plan["first"] = least_total_assignment(dist)
+            onward = least_total_assignment(np.linalg.norm(first[:, None] - second[None], axis=-1))
+            plan["second"] = onward[plan["first"]]
+        own_first = plan["first"]
+        return np.where(world.visited_first[own_first][:, None], second[plan["second"]], first[own_first])
+
+    def act(observations: dict) -> dict[str, int]:
+        position, velocity, _, _ = raw.world.positions()
+        goal = targets()
+        actions = {}
+        for agent, obs in observations.items():
+            i = index[agent]
+            allowed = np.flatnonzero(obs["action_mask"]) if isinstance(obs, dict) else np.arange(model.n_actions)
+            v_next = velocity[i] * (1 - model.damping) + model.forces[allowed] / model.mass * model.dt
+            ahead = position[i] + (velocity[i] + v_next) * model.dt  # [allowed, 2], two steps on
+            actions[agent] = int(allowed[np.argmin(np.linalg.norm(ahead - goal[i], axis=1))])
+        return actions
+
+    return act

@@ -1,0 +1,251 @@
+"""Simple Coordination II and Simple Spread II: PettingZoo conformance, seeding, the baseline
+reward against a hand computation, the stage rule on scripted trajectories, the STL signals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test, render_test
+
+from envs.mpe import simple_coordination2, simple_spread2
+from envs.mpe.core import D_SAFE
+from envs.scenarios import SCENARIOS, get_scenario
+from stlmarl.metrics import EpisodeScore
+from stlmarl.stl import load_spec
+
+MODULES = {"simple_coordination2": simple_coordination2, "simple_spread2": simple_spread2}
+
+
+@pytest.fixture(params=sorted(MODULES))
+def module(request):
+    return MODULES[request.param]
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_parallel_api(module, n):
+    parallel_api_test(module.parallel_env(N=n), num_cycles=60)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_parallel_seeding(module, n):
+    parallel_seed_test(lambda: module.parallel_env(N=n), num_cycles=60)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_renders_headless(module, n):
+    render_test(lambda render_mode=None: module.env(N=n, render_mode=render_mode))
+    env = module.parallel_env(N=n, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (700, 700, 3)
+    assert frame.std() > 0
+
+
+def episode(env, seed: int, actions_seed: int = 0) -> list:
+    rng = np.random.default_rng(actions_seed)
+    _, infos = env.reset(seed=seed)
+    trace = [infos]
+    while env.agents:
+        out = env.step({a: int(rng.integers(5)) for a in env.agents})
+        trace.append(out)
+    return trace
+
+
+def test_equal_seeds_give_equal_episodes_and_different_seeds_differ(module):
+    a, b, c = (module.parallel_env(N=3) for _ in range(3))
+    first, second = episode(a, seed=7), episode(b, seed=7)
+    assert repr(first) == repr(second)
+    assert repr(episode(c, seed=8)) != repr(first)
+
+
+def test_scenarios_are_registered():
+    for name in ("simple_coordination2", "simple_spread2"):
+        scenario = get_scenario(name)
+        assert scenario.spec_path.name == f"{name}.yaml"
+        assert scenario.env_steps == 750_000
+        env = scenario.make_env(N=4)
+        assert len(env.possible_agents) == 4
+        assert hasattr(env, "snapshot")
+    assert set(SCENARIOS) >= {"traffic_jam", "simple_coordination2", "simple_spread2"}
+
+
+def test_infos_carry_every_signal_the_spec_reads(module):
+    env = module.parallel_env(N=3)
+    name = env.metadata["name"].removesuffix("_v0")
+    spec = load_spec(get_scenario(name).spec_path)
+    _, infos = env.reset(seed=0)
+    for info in infos.values():
+        assert set(info["stl_signals"]) >= set(spec.signal_names)
+        assert set(info) >= {"collision", "crashed", "visited_first", "covered_second"}
+    spec_signals = set(spec.signal_names) | {"dist_nearest_agent"}
+    assert set(infos["agent_0"]["stl_signals"]) == spec_signals
+
+
+def test_agents_and_landmarks_start_apart(module):
+    env = module.parallel_env(N=4)
+    for seed in range(30):
+        env.reset(seed=seed)
+        world = env.unwrapped.world
+        for group in (world.agents, world.first_landmarks, world.second_landmarks):
+            p = np.array([e.state.p_pos for e in group])
+            gaps = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 9
+            assert gaps.min() >= D_SAFE
+
+
+# ---------------------------------------------------------------- built scenes
+
+
+def place(env, agents, first, second, velocity=None) -> None:
+    """Put the agents and landmarks at the given positions (``[N, 2]``) and recompute the frame."""
+    world = env.unwrapped.world
+    for entity, p in zip(world.agents, agents, strict=True):
+        entity.state.p_pos = np.array(p, dtype=float)
+        entity.state.p_vel = np.zeros(2)
+    for entity, p in zip(world.first_landmarks, first, strict=True):
+        entity.state.p_pos = np.array(p, dtype=float)
+    for entity, p in zip(world.second_landmarks, second, strict=True):
+        entity.state.p_pos = np.array(p, dtype=float)
+    if velocity is not None:
+        for entity, v in zip(world.agents, velocity, strict=True):
+            entity.state.p_vel = np.array(v, dtype=float)
+    world.visited_first[:] = False
+    world.collided[:] = False
+    env.unwrapped.scenario.refresh(world)
+
+
+AGENTS = [[0.0, 0.0], [0.5, 0.0], [0.0, 0.2]]  # agents 0 and 2 touch (0.2 < 0.3)
+FIRST = [[0.0, 0.05], [1.0, 0.0], [-0.5, -0.5]]  # agent 0 is within 0.1 of its first landmark
+SECOND = [[0.6, 0.0], [0.0, 1.0], [0.5, 0.5]]
+
+
+def test_coordination_baseline_reward_by_hand():
+    env = simple_coordination2.parallel_env(N=3, c1=1.0, c2=0.1, local_ratio=0.5)
+    env.reset(seed=0)
+    place(env, AGENTS, FIRST, SECOND)
+    scenario, world = env.unwrapped.scenario, env.unwrapped.world
+    # agent 0 has visited its first landmark: goal = its second (distance 0.6), other = first (0.05)
+    goal = [0.6, 0.5, np.hypot(0.5, 0.7)]
+    other = [0.05, np.hypot(0.5, 1.0), np.hypot(0.5, 0.3)]
+    expected_global = -1.0 * sum(goal) + 0.1 * sum(other)
+    assert scenario.global_reward(world) == pytest.approx(expected_global, abs=1e-12)
+    local = [scenario.reward(a, world) for a in world.agents]
+    assert local == [-1.0, 0.0, -1.0]  # 0 and 2 touch each other
+    # the env's reward: mpe2's mix, after a step in which nothing moves (all at rest, "stay")
+    _, rewards, *_ = env.step(dict.fromkeys(env.agents, 0))
+    contact = world.agents[0].state.p_pos - np.array(AGENTS[0])
+    assert np.linalg.norm(contact) < 0.01  # contact forces nudge the touching pair, a little
+    for i, agent in enumerate(env.possible_agents):
+        assert rewards[agent] == pytest.approx(0.5 * expected_global + 0.5 * local[i], abs=0.02)
+
+
+def test_spread_baseline_reward_by_hand():
+    env = simple_spread2.parallel_env(N=3, c1=2.0, c2=0.5)
+    env.reset(seed=0)
+    place(env, AGENTS, FIRST, SECOND)
+    scenario, world = env.unwrapped.scenario, env.unwrapped.world
+    p = np.array(AGENTS)
+
+    def cover(landmark):
+        return np.linalg.norm(p - np.array(landmark), axis=1).min()
+
+    # only stage-1 landmark 0 is covered (agent 0 at 0.05): its goal is stage-2 landmark 0
+    goal = [cover(SECOND[0]), cover(FIRST[1]), cover(FIRST[2])]
+    other = [cover(FIRST[0]), cover(SECOND[1]), cover(SECOND[2])]
+    assert goal[0] == pytest.approx(0.1)  # agent 1 sits 0.1 from stage-2 landmark 0
+    assert scenario.global_reward(world) == pytest.approx(-2.0 * sum(goal) + 0.5 * sum(other), abs=1e-12)
+
+
+def scripted(env, waypoints_per_agent) -> list[dict]:
+    """Teleport agent 0 through ``waypoints`` (the others stay where they are), one env step
+    each with every agent at rest and staying; the infos after each step."""
+    world = env.unwrapped.world
+    out = []
+    for p in waypoints_per_agent:
+        world.agents[0].state.p_pos = np.array(p, dtype=float)
+        world.agents[0].state.p_vel = np.zeros(2)
+        _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+        out.append(infos["agent_0"])
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_second_stage_counts_only_after_the_first(name):
+    env = MODULES[name].parallel_env(N=3)
+    env.reset(seed=0)
+    others = [[-0.9, 0.9], [0.9, -0.9]]
+    first, second = [[0.5, 0.5], [-0.9, -0.2], [-0.2, -0.9]], [[-0.5, -0.5], [0.9, 0.2], [0.2, 0.9]]
+    place(env, [[0.0, 0.0], *others], first, second)
+    on_second, on_first = second[0], first[0]
+    infos = scripted(env, [on_second, on_first, [0.0, 0.0], on_second])
+    # on the second landmark first: covered only in distance, not in the task
+    signals = infos[0]["stl_signals"]
+    assert signals[f"{'dist' if name == 'simple_coordination2' else 'cover'}_second"] < 0.1
+    assert (infos[0]["visited_first"], infos[0]["covered_second"]) == (False, False)
+    assert (infos[1]["visited_first"], infos[1]["covered_second"]) == (True, False)
+    assert (infos[2]["visited_first"], infos[2]["covered_second"]) == (True, False)  # memory
+    assert (infos[3]["visited_first"], infos[3]["covered_second"]) == (True, True)
+    assert [i["stl_signals"]["visited_first"] for i in infos] == [0.0, 1.0, 1.0, 1.0]
+    # the STL reward sees the order: first_before_second is violated by the first step only
+    spec = load_spec(get_scenario(name).spec_path)
+    score = EpisodeScore(spec, ["agent_0"])
+    score.start({"agent_0": infos[0]})
+    for info in infos[1:]:
+        score.step({"agent_0": info})
+    assert score.summary()["satisfaction/first_before_second"] == 0.0  # the window holds step 0
+    clean = EpisodeScore(spec, ["agent_0"])
+    clean.start({"agent_0": infos[1]})
+    for info in infos[2:]:
+        clean.step({"agent_0": info})
+    assert clean.summary()["satisfaction/first_before_second"] == 1.0
+
+
+def test_spread_landmark_may_be_covered_by_any_agent():
+    env = simple_spread2.parallel_env(N=2)
+    env.reset(seed=0)
+    place(env, [[0.0, 0.0], [0.8, 0.8]], first=[[0.8, 0.85], [0.0, 0.05]], second=[[-0.8, 0], [0.0, -0.8]])
+    _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+    # agent 1 visits landmark 0 and agent 0 visits landmark 1: both stage-1 landmarks count
+    assert infos["agent_0"]["visited_first"]
+    assert infos["agent_1"]["visited_first"]
+    coordination = simple_coordination2.parallel_env(N=2)
+    coordination.reset(seed=0)
+    place(coordination, [[0.0, 0.0], [0.8, 0.8]], first=[[0.8, 0.85], [0.0, 0.05]], second=[[-0.8, 0], [0.0, -0.8]])
+    _, _, _, _, infos = coordination.step(dict.fromkeys(coordination.agents, 0))
+    assert not infos["agent_0"]["visited_first"]
+    assert not infos["agent_1"]["visited_first"]
+
+
+def test_collision_and_crashed_follow_mpe2s_size_rule():
+    env = simple_coordination2.parallel_env(N=3)
+    env.reset(seed=0)
+    place(env, [[0.0, 0.0], [0.29, 0.0], [-0.9, 0.9]], FIRST, SECOND)
+    _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+    assert infos["agent_0"]["collision"]
+    assert infos["agent_1"]["collision"]
+    assert not infos["agent_2"]["collision"]
+    world = env.unwrapped.world
+    world.agents[1].state.p_pos = np.array([0.9, -0.9])
+    world.agents[1].state.p_vel = np.zeros(2)
+    _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 0))
+    assert not infos["agent_0"]["collision"]
+    assert infos["agent_0"]["crashed"]
+    assert infos["agent_0"]["stl_signals"]["dist_nearest_agent"] > 0.3
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="N"):
+        simple_spread2.parallel_env(N=0)
+    with pytest.raises(ValueError, match="local_ratio"):
+        simple_coordination2.parallel_env(local_ratio=1.5)
+    with pytest.raises(ValueError, match="max_cycles"):
+        simple_coordination2.parallel_env(max_cycles=0)
+
+
+def test_episodes_last_max_cycles(module):
+    env = module.parallel_env(N=3, max_cycles=7)
+    trace = episode(env, seed=0)
+    assert len(trace) == 8
+    assert not env.agents
+    _, _, terminations, truncations, _ = trace[-1]
+    assert all(truncations.values())
+    assert not any(terminations.values())
