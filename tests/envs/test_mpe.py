@@ -26,6 +26,15 @@ def test_parallel_api(module, n):
     parallel_api_test(module.parallel_env(N=n), num_cycles=60)
 
 
+@pytest.mark.parametrize("n", [2, 4])
+def test_parallel_api_with_the_shield(module, n):
+    env = module.parallel_env(N=n, shield=True)
+    parallel_api_test(env, num_cycles=60)
+    observations, _ = env.reset(seed=0)
+    assert set(observations["agent_0"]) == {"observation", "action_mask"}
+    assert env.metadata["name"].endswith("_v0_shielded")
+
+
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_parallel_seeding(module, n):
     parallel_seed_test(lambda: module.parallel_env(N=n), num_cycles=60)

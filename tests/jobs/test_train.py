@@ -130,8 +130,8 @@ def test_a_crash_during_training_ends_the_run_failed(ray_session, store, tmp_pat
     assert run.info.status == "FAILED"
 
 
-@pytest.mark.parametrize("scenario", ["simple_coordination2", "simple_spread2"])
-def test_mpe_scenarios_train_with_the_shield_and_log_their_stages(ray_session, store, tmp_path, scenario):
+def test_an_mpe_scenario_trains_with_the_shield_and_logs_its_stages(ray_session, store, tmp_path):
+    scenario = "simple_coordination2"
     run_id = train(tiny(tmp_path, scenario=scenario, checkpoint_every=0, env_config={"N": 3}))
     client = MlflowClient(store)
     run = client.get_run(run_id)
@@ -147,12 +147,10 @@ def test_mpe_scenarios_train_with_the_shield_and_log_their_stages(ray_session, s
     assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif", "eval/robustness.png"}
 
 
-@pytest.mark.parametrize(
-    ("method", "scenario"), [("mappo_noshield", "simple_spread2"), ("maa2c", "simple_coordination2")]
-)
-def test_mpe_hand_reward_methods_train(ray_session, store, tmp_path, method, scenario):
-    run_id = train(tiny(tmp_path, method_args(method), scenario=scenario, eval_episodes=0, checkpoint_every=0))
+def test_the_other_mpe_scenario_trains_another_cell_of_the_factor_table(ray_session, store, tmp_path):
+    method = "maa2c-baseline-noshield"  # every factor the other test does not take
+    run_id = train(tiny(tmp_path, method_args(method), scenario="simple_spread2", eval_episodes=0, checkpoint_every=0))
     run = MlflowClient(store).get_run(run_id)
     assert run.info.status == "FINISHED"
-    assert run.data.tags["method"] == method
+    assert (run.data.tags["method"], run.data.tags["shield"]) == (method, "off")
     assert "train/covered_second" in run.data.metrics
