@@ -4,6 +4,7 @@ How to run::
 
     python -m jobs.train --scenario traffic_jam --reward stl --shield on --seed 0 --env-steps 20000
     python -m jobs.train --method maa2c --model gru     # a paper method by name; GRU actor and critic
+    python -m jobs.train --scenario simple_spread2 --method mappo --eval-episodes 50   # an MPE task
     ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
 
 With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; otherwise it starts
