@@ -36,10 +36,15 @@ formulas:
     weight: 1.0
     formula: eventually[0, H] always[0, H] (dist_second <= eps_2)
   # Requirement (4), stated in the paper's text only: no second-stage landmark before the first.
+  # Clipped at 0.1, the most its violation can weigh (a distance within eps_2 = 0.1). Its
+  # robustness when satisfied is the distance to the second landmark, and with clip 1 it paid up
+  # to 1 per step for staying away from it, cancelling cover_second's pull for distances between
+  # about 0.6 and 1.1: trained on it, agents visited their first landmark (69%) and hovered there
+  # (0% covering the second, Simple Coordination II, 300k env steps).
   - name: first_before_second
     role: task
     weight: 1.0
-    clip: 1.0
+    clip: 0.1
     formula: always[0, H] ((dist_second <= eps_2) -> (visited_first >= 0.5))
   # phi_i3: keep the safe distance to every other agent. The paper writes
   # always |p_i - p_j| >= D_safe. A particle is a damped double integrator: the action changes its
