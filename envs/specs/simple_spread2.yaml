@@ -16,6 +16,7 @@ constants:
   H: 24
   eps_1: 0.1
   eps_2: 0.1
+  M: 3.0            # more than any distance in [-1, 1]^2 (2.83)
   D_safe: 0.3
 signals:
   cover_first: min over agents j of the distance from j to first-stage landmark i
@@ -32,16 +33,19 @@ formulas:
     role: task
     weight: 1.0
     formula: eventually[0, H] always[0, H] (cover_second <= eps_2)
-  # Clipped at 0.1, the most its violation can weigh (a distance within eps_2 = 0.1). Its
-  # robustness when satisfied is the distance to the second landmark, and with clip 1 it paid up
-  # to 1 per step for staying away from it, cancelling cover_second's pull for distances between
-  # about 0.6 and 1.1: trained on it, agents visited their first landmark (69%) and hovered there
-  # (0% covering the second, Simple Coordination II, 300k env steps).
+  # The flag's side of the implication is scaled to +-M/2 and the formula clipped at M/2 (M:
+  # more than any distance in the arena). Then, once visited, its robustness is the constant M/2:
+  # it no longer pays for distance to the second landmark. With the plain (visited_first >= 0.5),
+  # +-0.5, and clip 1 it paid up to 1 per step for staying 0.6-1.1 away from it, cancelling
+  # cover_second's pull there: trained on it, agents visited their first landmark (69%) and hovered
+  # (0% covering the second, Simple Coordination II, 300k env steps). Before the visit it still
+  # pays for staying away from the second landmark (up to M/2), as the requirement intends, and
+  # its sign is unchanged: negative exactly when the second is within eps_2 before the visit.
   - name: first_before_second
     role: task
     weight: 1.0
-    clip: 0.1
-    formula: always[0, H] ((cover_second <= eps_2) -> (visited_first >= 0.5))
+    clip: 1.5
+    formula: always[0, H] ((cover_second <= eps_2) -> (M * (visited_first - 0.5) >= 0))
   # phi_i3: keep the safe distance to every other agent. The paper writes
   # always |p_i - p_j| >= D_safe. A particle is a damped double integrator: the action changes its
   # velocity, not its next position, so no shield can keep a pure distance one step at a time (an
