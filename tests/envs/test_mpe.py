@@ -258,3 +258,30 @@ def test_episodes_last_max_cycles(module):
     _, _, terminations, truncations, _ = trace[-1]
     assert all(truncations.values())
     assert not any(terminations.values())
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_stage_order_term_pays_nothing_for_distance_to_the_second_landmark_once_visited(name):
+    """The reward's first_before_second: after the visit its clipped robustness is one constant,
+    whatever the distance to the second landmark (it must not cancel cover_second's pull);
+    before the visit it is negative within eps_2 of the second landmark and grows with distance."""
+    spec = load_spec(get_scenario(name).spec_path)
+    second = "dist_second" if name == "simple_coordination2" else "cover_second"
+    (term,) = [f for f in spec.formulas if f.name == "first_before_second"]
+
+    def clipped(d_second, visited):
+        steps = len(d_second)
+        signals = {
+            "dist_first" if name == "simple_coordination2" else "cover_first": np.ones(steps),
+            second: np.array(d_second),
+            "visited_first": np.array(visited, dtype=float),
+            "coast_gap": np.ones(steps),
+        }
+        rho = spec.robustness(signals)["first_before_second"]
+        return float(np.clip(rho, -term.clip, term.clip))
+
+    after = [clipped([1.2, 0.2, d], [0, 1, 1]) for d in (1.1, 0.8, 0.5, 0.05)]
+    assert len(set(after)) == 1
+    assert after[0] > 0
+    before = [clipped([d], [0]) for d in (0.05, 0.3, 0.8)]
+    assert before[0] < 0 < before[1] < before[2]
