@@ -21,13 +21,12 @@ from pettingzoo.utils.conversions import aec_to_parallel_wrapper
 
 from envs.shielded import ShieldedParallelEnv
 from envs.specs import spec_path
+from stlmarl.stl import load_spec
 
 from .model import MPEModel, dividing_lines, nearest_agent_distance
 
 AGENT_SIZE = 0.15  # mpe2's simple_spread agents; two touch below 0.3 between centres
 LANDMARK_SIZE = 0.05
-D_SAFE = 0.3  # the specs' D_safe: the least distance between agents, at spawn too
-EPS = 0.1  # the specs' eps_1 and eps_2: "visited" and "covered" radii
 SPAWN_TRIES = 1000
 
 
@@ -94,14 +93,27 @@ class TwoStageScenario(BaseScenario):
     """N agents, N stage-1 and N stage-2 landmarks; the paper's baseline reward (its "MPE
     Testbed"): ``global_reward = -c1 sum_i goal_i + c2 sum_i other_i`` and ``reward(agent) =
     -collision_penalty x`` (others touching it), mixed by the env's ``local_ratio`` as mpe2
-    mixes them. ``c2`` and the penalty are arguments; the paper prints neither value of c."""
+    mixes them. ``c2`` and the penalty are arguments; the paper prints neither value of c.
+    ``eps_first`` / ``eps_second`` (the "visited" and "covered" radii) and ``spacing`` (the least
+    distance between agents at spawn, and between a stage's landmarks) are the spec's ``eps_1``,
+    ``eps_2`` and ``D_safe``: :class:`TwoStageEnv` reads them from its spec file."""
 
     #: the spec's names of the stage-1 and stage-2 distance signals
     SIGNALS: tuple[str, str] = ("", "")
     COLORS = np.array([[0.85, 0.35, 0.35], [0.35, 0.75, 0.35], [0.35, 0.35, 0.85], [0.8, 0.65, 0.2], [0.6, 0.3, 0.8]])
 
-    def __init__(self, c1: float = 1.0, c2: float = 0.1, collision_penalty: float = 1.0) -> None:
+    def __init__(
+        self,
+        *,
+        c1: float = 1.0,
+        c2: float = 0.1,
+        collision_penalty: float = 1.0,
+        eps_first: float = 0.1,
+        eps_second: float = 0.1,
+        spacing: float = 0.3,
+    ) -> None:
         self.c1, self.c2, self.collision_penalty = float(c1), float(c2), float(collision_penalty)
+        self.eps_first, self.eps_second, self.spacing = float(eps_first), float(eps_second), float(spacing)
 
     def make_world(self, N: int = 3) -> StagedWorld:  # noqa: N803 (mpe2's argument name)
         if N < 1:
@@ -136,12 +148,13 @@ class TwoStageScenario(BaseScenario):
             lm.color = np.array([0.25, 0.25, 0.25])
 
     def reset_world(self, world: StagedWorld, np_random: np.random.Generator) -> None:
-        """Agents at rest, uniform in [-1, 1]^2, at least D_SAFE apart; each stage's landmarks
-        uniform in [-1, 1]^2, at least D_SAFE apart (so the agents can cover them all at once).
+        """Agents at rest, uniform in [-1, 1]^2, at least ``spacing`` apart; each stage's
+        landmarks uniform in [-1, 1]^2, at least ``spacing`` apart (so the agents can cover them
+        all at once).
         Every draw comes from ``np_random``."""
         self.colors(world)
         for group in (world.agents, world.first_landmarks, world.second_landmarks):
-            for entity, position in zip(group, _spaced_points(np_random, len(group), D_SAFE), strict=True):
+            for entity, position in zip(group, _spaced_points(np_random, len(group), self.spacing), strict=True):
                 entity.state.p_pos = position
                 entity.state.p_vel = np.zeros(world.dim_p)
         for agent in world.agents:
@@ -169,7 +182,7 @@ class TwoStageScenario(BaseScenario):
         parts = world.positions()
         position, _, first_pos, second_pos = parts
         first, second = self.stage_distances(position, first_pos, second_pos)
-        world.visited_first = world.visited_first | (first <= EPS)
+        world.visited_first = world.visited_first | (first <= self.eps_first)
         visited = world.visited_first
         gaps = np.linalg.norm(position[:, None] - position[None, :], axis=-1)
         sizes = np.array([a.size for a in world.agents])
@@ -204,7 +217,7 @@ class TwoStageScenario(BaseScenario):
         ``crashed`` (touched another at some step so far: what the episode's safety counts),
         ``visited_first``, ``covered_second`` (covered now, having visited the first)."""
         frame = world.frame
-        covered = (frame.second <= EPS) & frame.visited_first
+        covered = (frame.second <= self.eps_second) & frame.visited_first
         values = {name: v.tolist() for name, v in signals.items()}
         return {
             agent.name: {
@@ -251,6 +264,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
 
     scenario_class: type[TwoStageScenario]
     env_name: str
+    spec: str  # the STL spec (envs/specs/<spec>.yaml) whose eps_1, eps_2 and D_safe the scenario uses
 
     def __init__(
         self,
@@ -279,7 +293,15 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             render_mode=render_mode,
             dynamic_rescaling=dynamic_rescaling,
         )
-        scenario = self.scenario_class(c1=c1, c2=c2, collision_penalty=collision_penalty)
+        constants = load_spec(spec_path(self.spec)).constants
+        scenario = self.scenario_class(
+            c1=c1,
+            c2=c2,
+            collision_penalty=collision_penalty,
+            eps_first=constants["eps_1"],
+            eps_second=constants["eps_2"],
+            spacing=constants["D_safe"],
+        )
         SimpleEnv.__init__(
             self,
             scenario=scenario,
@@ -350,8 +372,8 @@ class MPEParallelEnv(aec_to_parallel_wrapper):
 
 def parallel_wrapper_fn(env_fn, spec: str):
     """PettingZoo's ``parallel_wrapper_fn`` plus the shield: ``parallel_env(shield=True)`` wraps
-    the env in :class:`envs.shielded.ShieldedParallelEnv` with the STL spec ``spec`` (or
-    ``shield_spec``, a path)."""
+    the env in :class:`envs.shielded.ShieldedParallelEnv` with the STL spec ``spec`` (the raw
+    env's, or ``shield_spec``, a path)."""
 
     def parallel_env(*, shield: bool = False, shield_spec: str | None = None, **kwargs):
         env = MPEParallelEnv(env_fn(**kwargs))

@@ -70,6 +70,7 @@ class Scenario(TwoStageScenario):
 class raw_env(TwoStageEnv):  # noqa: N801 (mpe2's name)
     scenario_class = Scenario
     env_name = "simple_coordination2_v0"
+    spec = "simple_coordination2"
 
 
 env = make_env(raw_env)

@@ -66,6 +66,7 @@ class Scenario(TwoStageScenario):
 class raw_env(TwoStageEnv):  # noqa: N801 (mpe2's name)
     scenario_class = Scenario
     env_name = "simple_spread2_v0"
+    spec = "simple_spread2"
 
 
 env = make_env(raw_env)

@@ -8,10 +8,11 @@ import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test, render_test
 
 from envs.mpe import simple_coordination2, simple_spread2
-from envs.mpe.core import D_SAFE
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import load_spec
+
+D_SAFE = load_spec(get_scenario("simple_spread2").spec_path).constants["D_safe"]
 
 MODULES = {"simple_coordination2": simple_coordination2, "simple_spread2": simple_spread2}
 
@@ -86,6 +87,10 @@ def test_infos_carry_every_signal_the_spec_reads(module):
     for info in infos.values():
         assert set(info["stl_signals"]) >= set(spec.signal_names)
         assert set(info) >= {"collision", "crashed", "visited_first", "covered_second"}
+    scenario = env.unwrapped.scenario  # the radii and the spacing come from the spec, not a copy
+    assert (scenario.eps_first, scenario.eps_second, scenario.spacing) == tuple(
+        spec.constants[k] for k in ("eps_1", "eps_2", "D_safe")
+    )
     spec_signals = set(spec.signal_names) | {"dist_nearest_agent"}
     assert set(infos["agent_0"]["stl_signals"]) == spec_signals
 

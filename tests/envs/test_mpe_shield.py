@@ -10,12 +10,13 @@ from hypothesis import strategies as st
 from mpe2 import simple_spread_v4
 
 from envs.mpe import simple_coordination2, simple_spread2
-from envs.mpe.core import D_SAFE
 from envs.mpe.model import STAY, MPEModel, coast_gap, dividing_lines, nearest_agent_distance
 from envs.scenarios import get_scenario
 from envs.shielded import ShieldedParallelEnv
 from stlmarl.shield import Shield
 from stlmarl.stl import load_spec
+
+D_SAFE = load_spec(get_scenario("simple_spread2").spec_path).constants["D_safe"]
 
 SPEC = load_spec(get_scenario("simple_spread2").spec_path)
 
