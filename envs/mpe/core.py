@@ -23,7 +23,7 @@ from envs.shielded import ShieldedParallelEnv
 from envs.specs import spec_path
 from stlmarl.stl import load_spec
 
-from .model import MPEModel, dividing_lines, nearest_agent_distance
+from .model import MPEModel, nearest_agent_distance
 
 AGENT_SIZE = 0.15  # mpe2's simple_spread agents; two touch below 0.3 between centres
 LANDMARK_SIZE = 0.05
@@ -38,8 +38,10 @@ class Frame:
     visited and its stage-2 landmark covered (own landmark, or the nearest agent to landmark ``i``);
     ``visited_first``: that stage-1 distance was <= eps at some step so far; ``goal`` / ``other``:
     the current stage's distance and the other stage's; ``collisions``: other agents touching
-    ``i`` now (mpe2's size rule)."""
+    ``i`` now (mpe2's size rule); ``position``, ``velocity``: the agents' ``[N, 2]``."""
 
+    position: np.ndarray
+    velocity: np.ndarray
     first: np.ndarray
     second: np.ndarray
     visited_first: np.ndarray
@@ -180,7 +182,7 @@ class TwoStageScenario(BaseScenario):
         """Recompute ``world.frame`` from the entities' states and update the stage memory
         (call it after moving entities by hand)."""
         parts = world.positions()
-        position, _, first_pos, second_pos = parts
+        position, velocity, first_pos, second_pos = parts
         first, second = self.stage_distances(position, first_pos, second_pos)
         world.visited_first = world.visited_first | (first <= self.eps_first)
         visited = world.visited_first
@@ -190,6 +192,8 @@ class TwoStageScenario(BaseScenario):
         collisions = touching.sum(axis=1)
         world.collided = world.collided | (collisions > 0)
         frame = Frame(
+            position=position,
+            velocity=velocity,
             first=first,
             second=second,
             visited_first=visited.copy(),
@@ -322,6 +326,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             contact_force=self.world.contact_force,
             contact_margin=self.world.contact_margin,
         )
+        self._scene_of: Frame | None = None  # the frame whose scene _scene_cache holds
+        self._scene_cache: tuple = ()
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
         super().reset(seed=seed, options=options)
@@ -336,14 +342,13 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         ``visited_first`` (0/1), ``coast_gap`` and ``dist_nearest_agent`` (:mod:`.model`)."""
         frame = self.world.frame
         first, second = self.scenario.SIGNALS
-        position, velocity, _, _ = self.world.positions()
-        gaps, _, _ = dividing_lines(position, velocity, self._model.coast)
+        gaps, _ = self._scene()
         return {
             first: frame.first,
             second: frame.second,
             "visited_first": frame.visited_first.astype(float),
             "coast_gap": gaps.min(axis=1),
-            "dist_nearest_agent": nearest_agent_distance(position),
+            "dist_nearest_agent": nearest_agent_distance(frame.position),
         }
 
     def _write_infos(self) -> None:
@@ -352,8 +357,15 @@ class TwoStageEnv(SimpleEnv, EzPickle):
     def snapshot(self):
         """The agents' positions and velocities with their dividing lines
         (:class:`envs.mpe.model.Snapshot`)."""
-        position, velocity, _, _ = self.world.positions()
-        return self._model.snapshot(position, velocity)
+        return self._scene()[1]
+
+    def _scene(self):
+        """The current frame's capsule gaps and snapshot (:meth:`MPEModel.scene`), computed once
+        per frame: the infos and the shield read the same step's scene."""
+        frame = self.world.frame
+        if self._scene_of is not frame:
+            self._scene_of, self._scene_cache = frame, self._model.scene(frame.position, frame.velocity)
+        return self._scene_cache
 
     def scenario_model(self) -> MPEModel:
         """The shield's model of this env (:class:`envs.mpe.model.MPEModel`)."""

@@ -58,9 +58,6 @@ class Snapshot:
     normals: np.ndarray
     offsets: np.ndarray
 
-    def replace(self, **changes) -> Snapshot:
-        return dataclasses.replace(self, **changes)
-
 
 def dividing_lines(
     position: np.ndarray, velocity: np.ndarray, coast: float
@@ -149,10 +146,15 @@ class MPEModel:
 
     def snapshot(self, position: np.ndarray, velocity: np.ndarray) -> Snapshot:
         """A scene with its own dividing lines."""
+        return self.scene(position, velocity)[1]
+
+    def scene(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, Snapshot]:
+        """The capsules' pairwise distances ``[N, N]`` (+inf on the diagonal) and the scene with
+        its own dividing lines, from one pass of :func:`dividing_lines`."""
         position = np.asarray(position, dtype=np.float64)
         velocity = np.asarray(velocity, dtype=np.float64)
-        _, normals, offsets = dividing_lines(position, velocity, self.coast)
-        return Snapshot(position, velocity, normals, offsets)
+        gaps, normals, offsets = dividing_lines(position, velocity, self.coast)
+        return gaps, Snapshot(position, velocity, normals, offsets)
 
     def signals(self, snap: Snapshot, names=None) -> dict[str, np.ndarray]:
         """The safety signals ``coast_gap`` and ``dist_nearest_agent``, ``[..., N]``."""
