@@ -43,9 +43,10 @@ def run_evaluation(
 ) -> Evaluation:
     """Evaluate ``checkpoint`` on ``scenario_name`` (greedy, or sampled actions with
     ``stochastic``): an :class:`stlmarl.rllib.evaluation.Evaluation`. The greedy one records its
-    first episode (frames and robustness)."""
+    first episode (frames and robustness). ``env_config["spec"]``, a user's STL spec file, scores
+    and shields it (default: the scenario's)."""
     scenario = get_scenario(scenario_name)
-    spec = load_spec(scenario.spec_path)
+    spec = load_spec(env_config.get("spec") or scenario.spec_path)
 
     def make_env(**extra):
         return scenario.make_env(**{**env_config, **extra})
@@ -96,7 +97,7 @@ def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, s
     """The end of :func:`jobs.train.train`: evaluate its final checkpoint into its run, greedy
     (``eval/...``) and sampled (``eval_stochastic/...``) on the same held-out seeds."""
     evaluations = run_evaluations(
-        checkpoint, config.scenario, shield=config.shield, episodes=config.eval_episodes, env_config=config.env_config
+        checkpoint, config.scenario, shield=config.shield, episodes=config.eval_episodes, env_config=config.env_kwargs
     )
     metrics = {}
     for prefix, evaluation in evaluations.items():
@@ -131,13 +132,15 @@ def main(argv: list[str] | None = None) -> None:
     source.add_argument("--checkpoint", type=Path, help="an algorithm checkpoint directory")
     parser.add_argument("--scenario", choices=sorted(SCENARIOS), help="with --checkpoint")
     parser.add_argument("--shield", choices=["on", "off"], default="on", help="with --checkpoint")
+    parser.add_argument("--spec", metavar="PATH", help="with --checkpoint: the STL spec file it was trained on")
     parser.add_argument("--episodes", type=int, default=10)
     args = parser.parse_args(argv)
     if args.checkpoint is not None:
         if args.scenario is None:
             parser.error("--checkpoint needs --scenario")
+        env_config = {"spec": args.spec} if args.spec else {}
         evaluations = run_evaluations(
-            args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config={}
+            args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config=env_config
         )
         print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}))
         return
@@ -148,12 +151,12 @@ def main(argv: list[str] | None = None) -> None:
         config = yaml.safe_load(Path(client.download_artifacts(args.run_id, "config.yaml", tmp)).read_text())
         checkpoint = client.download_artifacts(args.run_id, "checkpoint", tmp)
         step = int(max((m.step for m in client.get_metric_history(args.run_id, "train/stl_return")), default=0))
+        env_config = dict(config.get("env_config") or {})
+        if config.get("spec"):  # a user's spec: the copy logged with the run (the file may be gone)
+            spec_dir = Path(client.download_artifacts(args.run_id, "spec", tmp))
+            env_config["spec"] = str(spec_dir / Path(config["spec"]).name)
         evaluations = run_evaluations(
-            checkpoint,
-            config["scenario"],
-            shield=bool(config["shield"]),
-            episodes=args.episodes,
-            env_config=config.get("env_config") or {},
+            checkpoint, config["scenario"], shield=bool(config["shield"]), episodes=args.episodes, env_config=env_config
         )
         tracked = TrackedRun(client, run.info.run_id)
         metrics = {}

@@ -41,9 +41,11 @@ from callbacks.stl import stl_callbacks
 from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
 from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
+from stlmarl.metrics import EpisodeScore
 from stlmarl.plots import learning_curves
 from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env
 from stlmarl.rllib.results import env_steps, flat_metrics
+from stlmarl.stl import STLError, load_spec
 from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
 
 
@@ -65,6 +67,7 @@ class TrainConfig:
     eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
     experiment: str = ""  # MLflow experiment; default: the scenario name
+    spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
     env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
     ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields
 
@@ -83,6 +86,16 @@ class TrainConfig:
                 continue
             if value < (0 if key == "env_runners" else 1):
                 raise ValueError(f"{key}: must be positive, got {value}")
+
+    @property
+    def spec_file(self) -> Path:
+        """The STL spec this run trains, shields and scores with."""
+        return Path(self.spec) if self.spec else get_scenario(self.scenario).spec_path
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The scenario env's keywords: ``env_config``, plus ``spec`` when a user's spec is given."""
+        return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)
 
     @property
     def method(self) -> str:
@@ -117,6 +130,13 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes)
     parser.add_argument("--output", default=defaults.output)
     parser.add_argument("--experiment", default=defaults.experiment)
+    parser.add_argument(
+        "--spec",
+        default=defaults.spec,
+        metavar="PATH",
+        help="train on your own STL spec file (YAML): the reward, the shield and the scenario's constants follow it "
+        "(default: envs/specs/<scenario>.yaml)",
+    )
     parser.add_argument("--train-batch-size", type=int, default=ppo.train_batch_size, help="env steps per iteration")
     parser.add_argument("--lr", type=float, default=ppo.lr)
     args = parser.parse_args(argv)
@@ -146,6 +166,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         eval_episodes=args.eval_episodes,
         output=args.output,
         experiment=args.experiment,
+        spec=args.spec,
         ppo={"train_batch_size": args.train_batch_size, "lr": args.lr},
     )
     try:
@@ -153,6 +174,22 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     except ValueError as exc:
         parser.error(str(exc))
     return config
+
+
+def check_spec(spec_file: Path, env) -> list[str]:
+    """Load ``spec_file`` and score it on ``env``'s first step, so that a bad spec fails here, on
+    the driver, with its located error (:class:`stlmarl.stl.STLError`: line and column of a
+    malformed formula, the known signals for an unknown one), before any worker starts.
+    Returns the env's agents."""
+    spec = load_spec(spec_file)
+    _, infos = env.reset(seed=0)
+    try:
+        score = EpisodeScore(spec, env.possible_agents)
+        score.start(infos)
+        score.window.score()
+    except STLError as exc:
+        raise STLError(f"{spec_file}: {exc}") from None
+    return list(env.possible_agents)
 
 
 def init_ray() -> None:
@@ -175,20 +212,21 @@ def train(config: TrainConfig) -> str:
     scenario = get_scenario(config.scenario)
     if config.env_steps is None:
         config = dataclasses.replace(config, env_steps=scenario.env_steps)
+    spec_file = config.spec_file
+    agents = check_spec(spec_file, scenario.make_env(**config.env_kwargs))  # before any worker starts
     uri = tracking_uri()
-    prepare_store(uri)  # before any worker starts
+    prepare_store(uri)
     init_ray()
     register_scenario_env(scenario.name, scenario.make_env)
-    agents = list(scenario.make_env(**config.env_config).possible_agents)
     ppo = dict(config.ppo)
     model = {**MODELS[config.model], **ppo.pop("model", {})}
     settings = PPOSettings(**ppo, model=model)
     algo_config = mappo_config(
         env=scenario.name,
-        env_config={**config.env_config, "run_seed": config.seed},
+        env_config={**config.env_kwargs, "run_seed": config.seed},
         agents=agents,
-        callbacks=stl_callbacks(scenario.spec_path, reward=config.reward),
-        shield_spec=scenario.spec_path if config.shield else None,
+        callbacks=stl_callbacks(spec_file, reward=config.reward),
+        shield_spec=spec_file if config.shield else None,
         shared_policy=config.shared_policy,
         seed=config.seed * 1000,
         env_runners=config.env_runners,
@@ -196,7 +234,12 @@ def train(config: TrainConfig) -> str:
         settings=settings,
         algorithm=config.algorithm,
     )
-    resolved = {**dataclasses.asdict(config), "ppo": dataclasses.asdict(settings), "agents": agents}
+    resolved = {
+        **dataclasses.asdict(config),
+        "spec_file": str(spec_file),
+        "ppo": dataclasses.asdict(settings),
+        "agents": agents,
+    }
     run_name = f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     out_dir = Path(config.output) / run_name
     tags = {
@@ -214,6 +257,7 @@ def train(config: TrainConfig) -> str:
             path = Path(tmp) / "config.yaml"
             path.write_text(yaml.safe_dump(resolved, sort_keys=False))
             run.log_artifact(path)
+        run.log_artifact(spec_file, "spec")  # the spec as trained on, whatever happens to the file later
         algo = algo_config.build_algo()
         history: list[tuple[int, dict]] = []
         try:

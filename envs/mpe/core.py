@@ -10,6 +10,7 @@ physics: :meth:`StagedWorld.step` calls :meth:`TwoStageScenario.post_step`); ``r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,7 +22,7 @@ from pettingzoo.utils.conversions import aec_to_parallel_wrapper
 
 from envs.shielded import ShieldedParallelEnv
 from envs.specs import spec_path
-from stlmarl.stl import load_spec
+from stlmarl.stl import STLError, load_spec
 
 from .model import MPEModel, nearest_agent_distance
 
@@ -260,6 +261,10 @@ def _spaced_points(np_random: np.random.Generator, count: int, spacing: float) -
     return points
 
 
+#: the spec constants a scenario reads: the visited and covered radii, the least spawn spacing
+SPEC_CONSTANTS = ("eps_1", "eps_2", "D_safe")
+
+
 class TwoStageEnv(SimpleEnv, EzPickle):
     """mpe2's ``SimpleEnv`` with the scenario's infos after every reset and step, and the
     shield's view: :meth:`snapshot` and :meth:`scenario_model`. Discrete actions only. A
@@ -268,7 +273,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
 
     scenario_class: type[TwoStageScenario]
     env_name: str
-    spec: str  # the STL spec (envs/specs/<spec>.yaml) whose eps_1, eps_2 and D_safe the scenario uses
+    spec: str  # the default STL spec (envs/specs/<spec>.yaml) whose eps_1, eps_2 and D_safe the scenario uses
 
     def __init__(
         self,
@@ -281,6 +286,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         collision_penalty: float = 1.0,
         render_mode: str | None = None,
         dynamic_rescaling: bool = True,
+        spec: str | Path | None = None,
     ) -> None:
         if not 0.0 <= local_ratio <= 1.0:
             raise ValueError(f"local_ratio is a proportion in [0, 1], got {local_ratio}")
@@ -296,8 +302,16 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             collision_penalty=collision_penalty,
             render_mode=render_mode,
             dynamic_rescaling=dynamic_rescaling,
+            spec=spec,
         )
-        constants = load_spec(spec_path(self.spec)).constants
+        spec_file = spec or spec_path(self.spec)
+        constants = load_spec(spec_file).constants
+        missing = [name for name in SPEC_CONSTANTS if name not in constants]
+        if missing:
+            raise STLError(
+                f"{spec_file}: {self.env_name} reads the constant(s) {', '.join(missing)} from its spec; "
+                f"the spec defines {', '.join(sorted(constants)) or 'none'}"
+            )
         scenario = self.scenario_class(
             c1=c1,
             c2=c2,
@@ -382,15 +396,18 @@ class MPEParallelEnv(aec_to_parallel_wrapper):
         return self.unwrapped.scenario_model()
 
 
-def parallel_wrapper_fn(env_fn, spec: str):
+def parallel_wrapper_fn(env_fn, default_spec: str):
     """PettingZoo's ``parallel_wrapper_fn`` plus the shield: ``parallel_env(shield=True)`` wraps
-    the env in :class:`envs.shielded.ShieldedParallelEnv` with the STL spec ``spec`` (the raw
-    env's, or ``shield_spec``, a path)."""
+    the env in :class:`envs.shielded.ShieldedParallelEnv`. ``parallel_env(spec=PATH)`` reads the
+    scenario's constants and the shield from a user's STL spec file (default
+    ``envs/specs/<default_spec>.yaml``); ``shield_spec`` overrides the shield's alone."""
 
-    def parallel_env(*, shield: bool = False, shield_spec: str | None = None, **kwargs):
-        env = MPEParallelEnv(env_fn(**kwargs))
+    def parallel_env(
+        *, shield: bool = False, shield_spec: str | Path | None = None, spec: str | Path | None = None, **kwargs
+    ):
+        env = MPEParallelEnv(env_fn(spec=spec, **kwargs))
         if not shield:
             return env
-        return ShieldedParallelEnv(env, shield_spec or spec_path(spec))
+        return ShieldedParallelEnv(env, shield_spec or spec or spec_path(default_spec))
 
     return parallel_env

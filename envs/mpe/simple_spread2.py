@@ -30,7 +30,7 @@ Infos per agent: `stl_signals` (`cover_first`, `cover_second`, `visited_first`, 
 
 ``` python
 simple_spread2.parallel_env(N=3, local_ratio=0.5, max_cycles=25, c1=1.0, c2=0.1,
-                            collision_penalty=1.0, render_mode=None, shield=False)
+                            collision_penalty=1.0, render_mode=None, shield=False, spec=None)
 ```
 
 As for Simple Coordination II (`envs.mpe.simple_coordination2`).

@@ -16,6 +16,8 @@ observations as pure numpy functions: :mod:`envs.traffic_jam.scene`.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium
 
 from envs.shielded import ShieldedParallelEnv
@@ -34,19 +36,21 @@ def parallel_env(
     *,
     shield: bool = False,
     shield_correction: bool = False,
-    shield_spec: str | None = None,
+    shield_spec: str | Path | None = None,
+    spec: str | Path | None = None,
     **config,
 ) -> TrafficJamParallelEnv | ShieldedParallelEnv:
     """Traffic-jam as a PettingZoo ParallelEnv; ``config`` keys: :data:`DEFAULTS`.
 
     ``shield=True`` adds the STL safety shield (:class:`ShieldedParallelEnv`: observations with
-    an ``action_mask``), built from ``shield_spec`` (default ``envs/specs/traffic_jam.yaml``);
+    an ``action_mask``), built from the STL spec file ``spec`` (default
+    ``envs/specs/traffic_jam.yaml``; the env itself reads no constant of it) or ``shield_spec``;
     ``shield_correction`` turns on its CBF-QP control corrections.
     """
     env = TrafficJamParallelEnv(n_agents=n_agents, **config)
     if not shield:
         return env
-    return ShieldedParallelEnv(env, shield_spec or spec_path(SPEC), correction=shield_correction)
+    return ShieldedParallelEnv(env, shield_spec or spec or spec_path(SPEC), correction=shield_correction)
 
 
 def expansion_parallel_env(**config) -> TrafficJamParallelEnv | ShieldedParallelEnv:

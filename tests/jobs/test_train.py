@@ -154,3 +154,74 @@ def test_the_other_mpe_scenario_trains_another_cell_of_the_factor_table(ray_sess
     assert run.info.status == "FINISHED"
     assert (run.data.tags["method"], run.data.tags["shield"]) == (method, "off")
     assert "train/covered_second" in run.data.metrics
+
+
+def constant_reward_spec(path, reward_per_step: float):
+    """A user's spec for the MPE tasks: one task formula whose robustness is the constant ``K``,
+    so each agent's STL reward is ``K`` at every step. The scenario's constants (eps_1, eps_2,
+    D_safe) as the env reads them."""
+    path.write_text(
+        "name: constant\nwindow: 25\n"
+        f"constants: {{K: {reward_per_step}, eps_1: 0.1, eps_2: 0.1, D_safe: 0.3}}\n"
+        "formulas:\n"
+        "  - {name: flat, role: task, weight: 1.0, formula: 'always[0, 24] (0 * visited_first >= -K)'}\n"
+    )
+    return path
+
+
+def test_a_users_spec_file_is_the_reward_trained_on(ray_session, store, tmp_path):
+    reward_per_step = 2.5  # a formula of the user's (the default spec's reward is never a constant)
+    spec = constant_reward_spec(tmp_path / "mine.yaml", reward_per_step)
+    config = parse_args(["--scenario", "simple_coordination2", "--method", "mappo-stl-noshield", "--spec", str(spec)])
+    assert config.spec_file == spec
+    overrides = {"scenario": config.scenario, "spec": config.spec, "eval_episodes": 1, "checkpoint_every": 0}
+    run_id = train(tiny(tmp_path, method_args("mappo-stl-noshield"), **overrides))
+    client = MlflowClient(store)
+    run = client.get_run(run_id)
+    episode_return = 3 * 25 * reward_per_step  # 3 agents x 25 rewarded steps (the reset is not rewarded)
+    assert run.data.metrics["train/stl_return"] == pytest.approx(episode_return)
+    assert run.data.metrics["eval/stl_return"] == pytest.approx(episode_return)  # evaluation scores with it too
+    assert run.data.params["spec_file"] == str(spec)
+    (logged,) = client.list_artifacts(run_id, "spec")
+    assert logged.path == "spec/mine.yaml"
+    # evaluating the run later uses the spec logged with it, not the (now deleted) file
+    spec.unlink()
+    evaluate_job.main(["--run-id", run_id, "--episodes", "1"])
+    history = client.get_metric_history(run_id, "eval/stl_return")
+    assert [m.value for m in history] == pytest.approx([episode_return] * 2)
+
+
+def test_a_users_spec_sets_the_mpe_constants_and_the_shield(tmp_path):
+    from envs.mpe import simple_coordination2
+
+    text = (train_job.get_scenario("simple_coordination2").spec_path).read_text()
+    wide = tmp_path / "wide.yaml"
+    wide.write_text(text.replace("eps_1: 0.1 ", "eps_1: 0.5 ").replace("D_safe: 0.3 ", "D_safe: 0.45 "))
+    env = simple_coordination2.parallel_env(spec=wide, shield=True)
+    assert env.unwrapped.scenario.eps_first == 0.5
+    assert env.shield.spec.constants["D_safe"] == 0.45
+
+
+def test_a_bad_spec_fails_located_before_any_worker_starts(store, tmp_path, monkeypatch):
+    def no_ray():
+        raise AssertionError("Ray started for a bad spec")
+
+    monkeypatch.setattr(train_job, "init_ray", no_ray)
+    good = (train_job.get_scenario("simple_coordination2").spec_path).read_text()
+    malformed = tmp_path / "malformed.yaml"
+    malformed.write_text(good.replace("eventually[0, H] (dist_first <= eps_1)", "eventually[0, H] (dist_first <=)"))
+    with pytest.raises(train_job.STLError, match=r"line \d+, column \d+"):
+        train(tiny(tmp_path, scenario="simple_coordination2", spec=str(malformed)))
+    undeclared = tmp_path / "undeclared.yaml"
+    undeclared.write_text(good.replace("(dist_first <= eps_1)", "(dist_frist <= eps_1)"))
+    with pytest.raises(train_job.STLError, match=r"undeclared.yaml: .*'visit_first' reads undeclared .*'dist_frist'"):
+        train(tiny(tmp_path, scenario="simple_coordination2", spec=str(undeclared)))
+    unknown = tmp_path / "unknown.yaml"  # declared, but not a signal of this env
+    unknown.write_text(good.replace("dist_first", "dist_frist"))
+    with pytest.raises(train_job.STLError, match=r"unknown.yaml: .*lack 'dist_frist'.*given: .*dist_first"):
+        train(tiny(tmp_path, scenario="simple_coordination2", spec=str(unknown)))
+    no_constant = tmp_path / "no_constant.yaml"
+    no_constant.write_text(good.replace("  D_safe: 0.3 ", "  D_far: 0.3 ").replace(">= D_safe", ">= D_far"))
+    with pytest.raises(train_job.STLError, match=r"reads the constant\(s\) D_safe"):
+        train(tiny(tmp_path, scenario="simple_coordination2", spec=str(no_constant)))
+    assert not (tmp_path / "mlflow.db").exists()  # nor was the MLflow store touched

@@ -1,0 +1,148 @@
+"""Experiment files (jobs.experiment): the shipped ones load, bad ones fail at their key's line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from jobs.experiment import ExperimentError, load_experiment, main
+from stlmarl.methods import METHODS
+
+ROOT = Path(__file__).resolve().parents[2]
+SHIPPED = sorted((ROOT / "experiments").glob("*.yaml"))
+
+
+def test_the_paper_rows_are_shipped():
+    names = {p.stem for p in SHIPPED}
+    assert {
+        "traffic_jam",
+        "traffic_jam_quick",
+        "traffic_jam_expansion",
+        "simple_coordination2",
+        "simple_spread2",
+    } <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_experiment_loads(path):
+    experiment = load_experiment(path)
+    cells = experiment.cells()
+    assert len(cells) == len(experiment.methods) * len(experiment.seeds)
+    assert {c.method for c in cells} <= set(METHODS)  # the paper's methods, by name
+    for config in cells:
+        config.validate()
+        assert config.scenario == experiment.scenario
+
+
+def test_cells_carry_every_setting(tmp_path):
+    spec = tmp_path / "specs" / "mine.yaml"
+    spec.parent.mkdir()
+    spec.write_text((ROOT / "envs/specs/simple_spread2.yaml").read_text())
+    path = tmp_path / "exp.yaml"
+    path.write_text(
+        "scenario: simple_spread2\nspec: specs/mine.yaml\nmethods: [stl_guided, maa2c-baseline-noshield]\n"
+        "seeds: [3, 4]\nenv_steps: 5000\neval_episodes: 0\n"
+        "train: {envs_per_runner: 2, env_config: {N: 4}}\nppo: {lr: 0.001, rollout_fragment_length: 25}\n"
+    )
+    experiment = load_experiment(path)
+    assert experiment.name == "exp"
+    cells = experiment.cells()
+    assert [(c.method, c.seed) for c in cells] == [
+        ("stl_guided", 3),
+        ("stl_guided", 4),
+        ("maa2c-baseline-noshield", 3),
+        ("maa2c-baseline-noshield", 4),
+    ]
+    last = cells[-1]
+    assert (last.algorithm, last.reward, last.shield) == ("maa2c", "baseline", False)
+    assert (last.env_steps, last.eval_episodes, last.envs_per_runner, last.env_config) == (5000, 0, 2, {"N": 4})
+    assert last.ppo == {"lr": 0.001, "rollout_fragment_length": 25}
+    assert Path(last.spec) == spec  # relative to the experiment file
+    assert last.env_kwargs["spec"] == last.spec
+
+
+def test_the_budget_defaults_to_the_scenarios(tmp_path):
+    path = tmp_path / "exp.yaml"
+    path.write_text("scenario: traffic_jam_expansion\nmethods: [mappo]\nseeds: [0]\n")
+    (cell,) = load_experiment(path).cells()
+    assert cell.env_steps == 600_000
+
+
+GOOD = "scenario: traffic_jam\nmethods: [stl_guided, mappo]\nseeds: [0, 1]\n"
+# (file text, the key the error names, its line)
+BAD = {
+    "unknown key": (GOOD + "budget: 5\n", "budget", 4, "allowed: name, scenario"),
+    "missing seeds": ("scenario: traffic_jam\nmethods: [mappo]\n", "seeds", 1, "missing"),
+    "unknown scenario": (
+        "scenario: carla\nmethods: [mappo]\nseeds: [0]\n",
+        "scenario",
+        1,
+        "known: simple_coordination2",
+    ),
+    "unknown method": (
+        "scenario: traffic_jam\nmethods:\n  - mappo\n  - mapo\nseeds: [0]\n",
+        r"methods\[1\]",
+        4,
+        "known: \\['maa2c'",
+    ),
+    "a method twice": (
+        "scenario: traffic_jam\nmethods: [stl_guided, mappo-stl-shield]\nseeds: [0]\n",
+        r"methods\[1\]",
+        2,
+        "already listed",
+    ),
+    "empty methods": ("scenario: traffic_jam\nmethods: []\nseeds: [0]\n", "methods", 2, "non-empty"),
+    "a seed not a number": (
+        "scenario: traffic_jam\nmethods: [mappo]\nseeds: [0, one]\n",
+        r"seeds\[1\]",
+        3,
+        "integer",
+    ),
+    "a seed twice": ("scenario: traffic_jam\nmethods: [mappo]\nseeds:\n  - 1\n  - 1\n", r"seeds\[1\]", 5, "twice"),
+    "no budget": (GOOD + "env_steps: 0\n", "env_steps", 4, ">= 1"),
+    "a bool budget": (GOOD + "env_steps: true\n", "env_steps", 4, "integer"),
+    "train sets a seed": (GOOD + "train:\n  seed: 3\n", "train.seed", 5, "not a setting here"),
+    "train unknown": (GOOD + "train: {runners: 3}\n", "train.runners", 4, "allowed: env_runners"),
+    "train wrong type": (GOOD + "train:\n  env_runners: two\n", "train.env_runners", 5, "must be int"),
+    "train bad value": (GOOD + "train:\n  env_runners: -1\n", "train.env_runners", 5, "positive"),
+    "ppo unknown": (GOOD + "ppo:\n  learning_rate: 0.1\n", "ppo.learning_rate", 5, "allowed: train_batch_size"),
+    "ppo wrong type": (GOOD + "ppo:\n  lr: fast\n", "ppo.lr", 5, "must be float"),
+    "ppo bool for int": (GOOD + "ppo:\n  num_epochs: yes\n", "ppo.num_epochs", 5, "must be int"),
+    "a key twice": (GOOD + "ppo: {lr: 0.1, lr: 0.2}\n", "ppo.lr", 4, "twice"),
+    "no spec file": (GOOD + "spec: nowhere.yaml\n", "spec", 4, "cannot read spec file"),
+    "not YAML": (GOOD + "ppo: {lr: [\n", "file", 5, "not valid YAML"),
+    "not a mapping": ("- scenario\n", "file", 1, "mapping"),
+}
+
+
+@pytest.mark.parametrize("case", BAD, ids=list(BAD))
+def test_a_bad_experiment_names_its_key_and_line(tmp_path, case):
+    text, key, line, message = BAD[case]
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ExperimentError, match=rf"bad.yaml:{line}:\d+: {key}: .*{message}"):
+        load_experiment(path)
+
+
+def test_a_malformed_formula_in_the_spec_is_located_in_both_files(tmp_path):
+    spec = tmp_path / "spec.yaml"
+    good = (ROOT / "envs/specs/traffic_jam.yaml").read_text()
+    spec.write_text(good.replace("eventually[0, H] (dist_dest <= eps_2)", "eventually[0, H] (dist_dest <=)"))
+    path = tmp_path / "exp.yaml"
+    path.write_text(GOOD + "spec: spec.yaml\n")
+    with pytest.raises(ExperimentError, match=r"exp.yaml:4:7: spec: .*spec.yaml.*line \d+, column \d+"):
+        load_experiment(path)
+
+
+def test_the_cli_lists_the_trainings_and_rejects_a_bad_file(tmp_path, capsys):
+    main([str(ROOT / "experiments" / "traffic_jam_quick.yaml")])
+    out = capsys.readouterr().out
+    assert "8 trainings, 240,000 env steps in all" in out
+    assert "mappo_noshield             seed 1" in out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(BAD["unknown method"][0])
+    with pytest.raises(SystemExit) as exit_info:
+        main([str(bad)])
+    assert exit_info.value.code == 2
+    assert "bad.yaml:4:5: methods[1]: unknown 'mapo'" in capsys.readouterr().err
