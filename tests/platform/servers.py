@@ -33,10 +33,11 @@ def wait_for_port(port: int, process: subprocess.Popen, timeout: float) -> None:
 
 
 @contextlib.contextmanager
-def serving(script: str, env: dict, port: int, log: Path, *, timeout: float = 120) -> Iterator[subprocess.Popen]:
-    """``platform/<script>`` running until the block ends, once ``port`` accepts connections.
-    Stopped with SIGTERM to its process group (``ray start --block`` tears its node down on
-    SIGTERM), SIGKILL after 60 s; never ``ray stop``."""
+def serving(
+    script: str, env: dict, port: int, log: Path, *, timeout: float = 120, group_first: bool = False
+) -> Iterator[subprocess.Popen]:
+    """``platform/<script>`` running until the block ends, once ``port`` accepts connections,
+    then stopped by its PID (:func:`stop`); never ``ray stop``."""
     with open(log, "w") as out:
         process = subprocess.Popen(
             ["bash", str(ROOT / "platform" / script)],
@@ -49,9 +50,38 @@ def serving(script: str, env: dict, port: int, log: Path, *, timeout: float = 12
         wait_for_port(port, process, timeout)
         yield process
     finally:
-        os.killpg(process.pid, signal.SIGTERM)
+        stop(process, group_first=group_first)
+
+
+def stop(process: subprocess.Popen, *, group_first: bool = False, grace: float = 30) -> None:
+    """SIGTERM to the server process, then to whatever is left of its process group, then
+    SIGKILL, each after up to ``grace`` seconds. ``group_first`` skips the first: the whole group
+    at once. Measured here: ``ray start --block`` tears its node down in 2 s when signalled alone,
+    34 s when its processes are signalled with it; ``mlflow server`` stops in 1.4 s with its
+    group, 8.6 s alone."""
+    if not group_first:
+        process.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            process.wait(timeout=grace)
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        if not _group_alive(process.pid):
+            break
+        os.killpg(process.pid, sig)
+        deadline = time.monotonic() + grace
+        while _group_alive(process.pid) and time.monotonic() < deadline:
+            process.poll()  # reap the leader, else its zombie keeps the group alive
+            time.sleep(0.2)
+    process.wait()
+
+
+def _group_alive(pgid: int) -> bool:
+    """Whether a process of group ``pgid`` still runs (zombies do not count: in a container
+    nothing may reap orphans)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            process.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[2]) == pgid and fields[0] not in "ZX":
+            return True
+    return False

@@ -26,7 +26,7 @@ def server(tmp_path):
         "MLFLOW_BACKEND_STORE_URI": f"sqlite:///{tmp_path / 'server.db'}",
         "MLFLOW_ARTIFACTS_DESTINATION": str(tmp_path / "artifacts"),
     }
-    with serving("start_mlflow_server.sh", env, port, tmp_path / "server.log"):
+    with serving("start_mlflow_server.sh", env, port, tmp_path / "server.log", group_first=True):
         yield f"http://127.0.0.1:{port}", port, tmp_path
 
 
