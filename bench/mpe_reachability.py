@@ -1,0 +1,141 @@
+"""How many agents *can* do Simple Coordination II's two stages in time: an upper bound, beside the expert.
+
+How to run:  .venv/bin/python -m bench.mpe_reachability [--episodes 50] [--N 3]
+
+For every agent of the held-out evaluation episodes (seeds ``2**31 + k``, the ones the learning
+target is measured on) it decides whether *any* sequence of controls could visit the agent's
+stage-1 landmark (within ``eps_1``) and end the episode on its stage-2 landmark (within ``eps_2``)
+after ``max_cycles`` steps, alone in the arena. It relaxes the task three ways, so the share it
+prints is an upper bound on what any policy reaches, shielded or not:
+
+- controls: mpe2's Discrete(5) pushes one axis at a time (``u`` in {0, +-e_x, +-e_y}); the bound
+  lets ``u`` range over their convex hull, the L1 ball ``|u_x| + |u_y| <= 1``;
+- the radii: a disc of radius ``eps`` is replaced by the octagon around it;
+- the other agents: ignored (no avoidance, no detours; their contact forces cannot push an agent
+  under the shield, which keeps them apart, and are left out).
+
+Dynamics (mpe2's, exact): ``p' = p + v dt``, ``v' = (1 - d) v + sensitivity u dt / m`` from rest,
+so every position is linear in the controls and each question is one linear feasibility problem
+(per agent and visiting step; scipy's HiGHS). The expert (``envs.mpe.expert``) runs the same
+episodes, with and without the shield, for comparison.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from scipy.optimize import linprog
+
+from envs.mpe import simple_coordination2
+from envs.mpe.expert import expert_policy
+from stlmarl.rllib.evaluation import EVAL_SEED_BASE
+
+OCTAGON = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
+OCTAGON_SCALE = np.linalg.norm(OCTAGON, axis=1)  # n . (p - c) <= eps |n| holds on the disc
+L1_BALL = OCTAGON[4:]  # +-u_x +-u_y <= 1
+
+
+def position_map(steps: int, dt: float, damping: float, gain: float) -> np.ndarray:
+    """``C [steps + 1, steps]``: ``p_t = p_0 + sum_j C[t, j] u_j`` for an agent starting at rest
+    (``gain``: force per unit control over mass; ``u_j`` moves ``v`` by ``gain u_j dt``)."""
+    c = np.zeros((steps + 1, steps))
+    for t in range(steps + 1):
+        for j in range(t - 1):
+            c[t, j] = dt * (gain * dt) * sum((1 - damping) ** (s - 1 - j) for s in range(j + 1, t))
+    return c
+
+
+def can_do_both_stages(c: np.ndarray, start, first, second, *, eps_first: float, eps_second: float) -> bool:
+    """Whether controls in the L1 ball reach ``first`` (octagon of ``eps_first``) at some step and
+    end on ``second`` (octagon of ``eps_second``) at the last step, from ``start`` at rest."""
+    steps = c.shape[1]
+    rows, bounds = [], []
+    for j in range(steps):  # the controls' L1 ball
+        for n in L1_BALL:
+            row = np.zeros(2 * steps)
+            row[j], row[steps + j] = n
+            rows.append(row)
+            bounds.append(1.0)
+
+    def within(t: int, centre, eps: float):
+        return (
+            [np.concatenate([n[0] * c[t], n[1] * c[t]]) for n in OCTAGON],
+            [eps * s - n @ (start - centre) for n, s in zip(OCTAGON, OCTAGON_SCALE, strict=True)],
+        )
+
+    end_rows, end_bounds = within(steps, second, eps_second)
+    for visit in range(1, steps + 1):
+        visit_rows, visit_bounds = within(visit, first, eps_first)
+        result = linprog(
+            np.zeros(2 * steps),
+            A_ub=np.array(rows + visit_rows + end_rows),
+            b_ub=np.array(bounds + visit_bounds + end_bounds),
+            bounds=(None, None),
+            method="highs",
+        )
+        if result.status == 0:
+            return True
+    return False
+
+
+def expert_covered(n_agents: int, episodes: int, shield: bool) -> float:
+    """The expert's share of agents covering their stage-2 landmark at the end, on the same seeds."""
+    env = simple_coordination2.parallel_env(N=n_agents, shield=shield)
+    policy = expert_policy(env)
+    covered = []
+    for k in range(episodes):
+        observations, infos = env.reset(seed=EVAL_SEED_BASE + k)
+        while env.agents:
+            observations, _, _, _, infos = env.step(policy(observations))
+        covered += [bool(infos[a]["covered_second"]) for a in env.possible_agents]
+    return float(np.mean(covered))
+
+
+def model_error(c: np.ndarray, n_agents: int, seed: int = 0) -> float:
+    """Largest gap between mpe2's positions after random discrete actions and ``c``'s prediction."""
+    env = simple_coordination2.parallel_env(N=n_agents)
+    env.reset(seed=seed)
+    start = env.unwrapped.world.positions()[0]
+    actions = np.random.default_rng(seed).integers(0, 5, size=(c.shape[1], n_agents))
+    for step in actions:
+        env.step({agent: int(a) for agent, a in zip(env.possible_agents, step, strict=True)})
+    directions = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float)  # mpe2's Discrete(5)
+    predicted = start + np.einsum("j,jik->ik", c[-1], directions[actions])
+    return float(np.abs(env.unwrapped.world.positions()[0] - predicted).max())
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--N", type=int, default=3)
+    args = parser.parse_args(argv)
+    env = simple_coordination2.parallel_env(N=args.N)
+    raw = env.unwrapped
+    world, scenario = raw.world, raw.scenario
+    agent = world.agents[0]
+    c = position_map(raw.max_cycles, world.dt, world.damping, (agent.accel or 5.0) / agent.mass)
+    feasible = []
+    for k in range(args.episodes):
+        env.reset(seed=EVAL_SEED_BASE + k)
+        position, _, first, second = world.positions()
+        feasible += [
+            can_do_both_stages(
+                c, position[i], first[i], second[i], eps_first=scenario.eps_first, eps_second=scenario.eps_second
+            )
+            for i in range(args.N)
+        ]
+    agents = len(feasible)
+    print(
+        f"Simple Coordination II, N={args.N}, {args.episodes} held-out episodes ({agents} agents), "
+        f"{raw.max_cycles} steps:"
+    )
+    print(f"  the bound's dynamics against mpe2's step: {model_error(c, args.N):.1e} (max position error)")
+    print(f"  upper bound (relaxed, alone):      {np.mean(feasible):6.1%} can visit, then cover at the end")
+    for shield in (False, True):
+        share = expert_covered(args.N, args.episodes, shield)
+        print(f"  scripted expert, shield {'on ' if shield else 'off'}:      {share:6.1%} cover at the end")
+
+
+if __name__ == "__main__":
+    main()

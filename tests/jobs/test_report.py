@@ -1,0 +1,134 @@
+"""jobs.report on a fabricated MLflow store with known numbers."""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import numpy as np
+import pytest
+from mlflow import MlflowClient
+
+from jobs import report
+
+# (method, seed) -> final STL return (the agents' total) and per-agent returns
+STL = {("stl_guided", 0): 5.0, ("stl_guided", 1): 6.0, ("stl_guided", 2): 7.0, ("stl_guided", 3): 30.0}
+STL |= {("mappo", 0): 1.0, ("mappo", 1): 2.0, ("mappo", 2): 8.0}
+
+
+def log_run(
+    client, experiment_id, method, seed, total, *, status="FINISHED", sweep="s1", safety=1.0, env_steps=1000, **tags
+):
+    tags = {"method": method, "seed": str(seed), "sweep": sweep, **tags}
+    run_id = client.create_run(experiment_id, tags=tags).info.run_id
+    client.log_param(run_id, "env_steps", str(env_steps))
+    metrics = {"eval/stl_return": total, "eval/safety_rate": safety, "eval/arrival_rate": 0.5}
+    if tags.get("scenario") == "simple_spread2":
+        metrics["eval/covered_second"] = 0.4
+    metrics |= {f"eval/stl_return/agent_{i}": total * (i + 1) / 6 for i in range(3)}  # 1/6, 2/6, 3/6
+    metrics["eval/shield/interventions"] = 10.0 * seed
+    for key, value in metrics.items():
+        client.log_metric(run_id, key, value, step=1000)
+    for step in (0, 500, 1000):
+        client.log_metric(run_id, "train/stl_return", total * step / 1000, step=step)
+        client.log_metric(run_id, "train/safety_rate", 1.0, step=step)
+    client.set_terminated(run_id, status=status)
+    time.sleep(0.002)  # distinct start times: the latest run of a (method, seed) wins
+    return run_id
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    client = MlflowClient(uri)
+    experiment_id = client.create_experiment("traffic_jam")
+    log_run(client, experiment_id, "mappo", 0, -99.0)  # an older duplicate: left out
+    for (method, seed), total in STL.items():
+        log_run(client, experiment_id, method, seed, total, safety=0.0 if (method, seed) == ("mappo", 2) else 1.0)
+    log_run(client, experiment_id, "mappo", 3, 50.0, status="FAILED")  # not finished: left out
+    log_run(client, experiment_id, "maa2c", 0, 3.0, sweep="other")  # another sweep
+    log_run(client, experiment_id, "stl_guided", 0, -4.0, scenario="simple_spread2")  # another scenario's table
+    log_run(client, experiment_id, "mappo", 0, 40.0, env_steps=2000)  # another budget: its own row
+    return client
+
+
+def test_scores_keep_the_latest_finished_run_of_each_method_and_seed(store):
+    scores, duplicates = report.load_scores(store, "traffic_jam", sweep="s1")
+    assert duplicates == 1
+    traffic_jam = [s for s in scores if s.scenario == "traffic_jam" and s.env_steps == 1000]
+    assert {(s.method, s.seed): s.metrics["eval/stl_return"] for s in traffic_jam} == STL
+    others = [(s.scenario, s.method, s.env_steps) for s in scores if s not in traffic_jam]
+    assert others == [("simple_spread2", "stl_guided", 1000), ("traffic_jam", "mappo", 2000)]
+    assert [s.method for s in scores][:4] == ["stl_guided"] * 4  # the paper's order
+    everything, _ = report.load_scores(store, "traffic_jam")
+    assert {s.method for s in everything} == {"stl_guided", "mappo", "maa2c"}
+
+
+def test_the_table_against_a_hand_computation(store, tmp_path):
+    files = report.write_report(store, "traffic_jam", tmp_path / "out", sweep="s1")
+    names = {"table.md", "table.csv", "intervals.csv"}
+    assert {f.name for f in files} == names | {f"learning_curves_{s}.png" for s in ("traffic_jam", "simple_spread2")}
+    with open(tmp_path / "out" / "table.csv") as f:
+        table = list(csv.DictReader(f))
+    (spread,) = [row for row in table if row["scenario"] == "simple_spread2"]
+    assert (spread["return (all agents)"], spread["covered second"]) == ("-4.0 ± 0.0", "40.0% ± 0.0%")
+    assert spread["paper: return"] == "-120.5"
+    rows = {row["method"]: row for row in table if row["scenario"] == "traffic_jam" and row["env steps"] == "1,000"}
+    (longer,) = [row for row in table if row["env steps"] == "2,000"]
+    assert (longer["method"], longer["seeds"], longer["return agent 1"]) == ("mappo", "0", f"{40 / 6:.1f} ± 0.0")
+    mappo = rows["mappo"]
+    assert mappo["seeds"] == "0, 1, 2"
+    agent_3 = np.array([1.0, 2.0, 8.0]) * 3 / 6  # the per-agent returns, agent 3
+    assert mappo["return agent 3"] == f"{agent_3.mean():.1f} ± {agent_3.std(ddof=1):.1f}"  # 1.8 ± 1.6
+    assert mappo["safety rate"] == f"{200 / 3:.1f}% ± {np.std([100, 100, 0], ddof=1):.1f}%"
+    assert mappo["arrival rate"] == "50.0% ± 0.0%"
+    assert mappo["shield interventions"] == "10.0 ± 10.0"
+    assert mappo["paper: return"] == "1244.1 / 1839.0 / 2245.1"
+    assert mappo["paper: safety rate"] == "74%"
+    assert rows["stl_guided"]["paper: safety rate"] == "97%"
+    assert "| stl_guided | 1,000 | 0, 1, 2, 3 |" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test_interval_estimates_against_a_hand_computation(store, tmp_path):
+    report.write_report(store, "traffic_jam", tmp_path / "out", sweep="s1")
+    with open(tmp_path / "out" / "intervals.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert not [r for r in rows if r["env steps"] == "2,000" and r["statistic"].startswith("P(")]  # no reference there
+    rows = [r for r in rows if r["scenario"] == "traffic_jam" and r["env steps"] == "1,000"]
+    iqm = {r["method"]: r for r in rows if r["statistic"] == "IQM STL return"}
+    # stl_guided 5, 6, 7, 30: the middle half is 6 and 7; mappo 1, 2, 8: nothing trimmed (3 runs)
+    assert float(iqm["stl_guided"]["estimate"]) == pytest.approx(6.5)
+    assert float(iqm["mappo"]["estimate"]) == pytest.approx(11 / 3, abs=1e-3)
+    (improvement,) = [r for r in rows if r["statistic"].startswith("P(")]
+    # pairs (x, y): x in 5, 6, 7, 30 beats y in 1, 2 always, y = 8 only for x = 30: 9/12
+    assert improvement["baseline"] == "mappo"
+    assert float(improvement["estimate"]) == pytest.approx(9 / 12)
+    for row in rows:
+        low, estimate, high = float(row["ci_low"]), float(row["estimate"]), float(row["ci_high"])
+        assert low <= estimate <= high, row
+        assert low < high, row  # the seeds differ: a real interval
+
+
+def test_estimators_equal_rliables_definitions():
+    x = np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0])
+    middle = np.sort(x)[2:6]  # the 25%-trimmed mean of 8 runs keeps the middle four
+    assert report.iqm(x) == pytest.approx(middle.mean())
+    assert report.probability_of_improvement(np.array([1.0, 2.0]), np.array([2.0])) == pytest.approx(0.25)
+    point, low, high = report.interval(report.iqm, np.array([4.0]))
+    assert point == low == high == 4.0  # one seed: no interval
+
+
+def test_an_unknown_experiment_lists_the_known_ones(store, tmp_path):
+    with pytest.raises(SystemExit, match=r"experiments: .*traffic_jam"):
+        report.write_report(store, "traffic_jm", tmp_path / "out")
+    with pytest.raises(SystemExit, match="tagged sweep='nope'"):
+        report.write_report(store, "traffic_jam", tmp_path / "out", sweep="nope")
+
+
+def test_the_cli_writes_the_report(store, tmp_path, capsys):
+    report.main(["--experiment", "traffic_jam", "--sweep", "s1", "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert "| method | env steps | seeds | return agent 1 |" in out
+    assert "## simple_spread2" in out
+    assert (tmp_path / "r" / "learning_curves_traffic_jam.png").stat().st_size > 10_000
