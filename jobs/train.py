@@ -42,8 +42,8 @@ from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
 from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
 from stlmarl.metrics import EpisodeScore
-from stlmarl.plots import learning_curves
-from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env
+from stlmarl.plots import CURVES, PROGRESS, learning_curves
+from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.stl import STLError, load_spec
 from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
@@ -104,6 +104,52 @@ class TrainConfig:
         return Method(self.algorithm, self.reward, self.shield).name
 
 
+@dataclass
+class Resume:
+    """Where an unfinished run stopped (:func:`resumable`)."""
+
+    run_id: str
+    run_name: str
+    checkpoint: Path | None  # its last checkpoint; None: start over (in the same run)
+    iteration: int  # the checkpoint's iteration (0: none)
+    checkpoint_steps: int  # env steps sampled when it was saved
+    logged_steps: int  # env steps of its last logged iteration: later ones are logged again, earlier not
+    history: list[tuple[int, dict]] = field(default_factory=list)  # the logged curves, for the plot
+
+
+def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
+    """The config of the unfinished ``jobs.train`` run ``run_id`` (its ``config.yaml``) and where
+    it stopped: its last checkpoint under ``<output>/<run name>/`` (run from the directory it was
+    started in) and its last logged step."""
+    client = client or prepare_store()
+    run = client.get_run(run_id)  # an unknown id raises MLflow's own clear error
+    if run.info.status == "FINISHED":
+        raise ValueError(f"run {run_id} is FINISHED: nothing to resume")
+    with tempfile.TemporaryDirectory() as tmp:
+        data = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml", tmp)).read_text())
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    config = TrainConfig(**{k: v for k, v in data.items() if k in names})
+    out_dir = Path(config.output) / run.info.run_name
+    checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
+    checkpoint = checkpoints[-1] if checkpoints else None
+    points: dict[int, dict] = {}
+    for key in (*CURVES, *PROGRESS, "time/env_steps_per_s"):
+        for point in client.get_metric_history(run_id, key):
+            points.setdefault(point.step, {})[key] = point.value
+    iteration = int(checkpoint.name.split("_")[1]) if checkpoint else 0
+    logged = sorted(points)  # one point per iteration: the iteration-th is the checkpoint's
+    resume = Resume(
+        run_id=run_id,
+        run_name=run.info.run_name,
+        checkpoint=checkpoint,
+        iteration=iteration,
+        checkpoint_steps=logged[iteration - 1] if 0 < iteration <= len(logged) else 0,
+        logged_steps=max(points, default=0),
+        history=sorted(points.items()),
+    )
+    return config, resume
+
+
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser = argparse.ArgumentParser(prog="python -m jobs.train", description=__doc__.split("\n\n")[0])
     defaults, ppo = TrainConfig, PPOSettings  # one place for every default: the dataclasses
@@ -136,6 +182,12 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         metavar="PATH",
         help="train on your own STL spec file (YAML): the reward, the shield and the scenario's constants follow it "
         "(default: envs/specs/<scenario>.yaml)",
+    )
+    parser.add_argument(
+        "--resume",
+        metavar="RUN_ID",
+        help="continue an unfinished run (crashed, killed) from its last checkpoint, in the same MLflow run, "
+        "with its own config (run from the directory it was started in)",
     )
     parser.add_argument("--train-batch-size", type=int, default=ppo.train_batch_size, help="env steps per iteration")
     parser.add_argument("--lr", type=float, default=ppo.lr)
@@ -206,8 +258,10 @@ def init_ray() -> None:
         ray.init(address="local", num_cpus=2, include_dashboard=False)
 
 
-def train(config: TrainConfig) -> str:
-    """Run ``config``; returns the MLflow run id."""
+def train(config: TrainConfig, resume: Resume | None = None) -> str:
+    """Run ``config``; returns the MLflow run id. With ``resume`` (:func:`resumable`), continue
+    that run: from its last checkpoint, in the same MLflow run, logging only the iterations past
+    its last logged one."""
     config.validate()
     scenario = get_scenario(config.scenario)
     if config.env_steps is None:
@@ -240,7 +294,11 @@ def train(config: TrainConfig) -> str:
         "ppo": dataclasses.asdict(settings),
         "agents": agents,
     }
-    run_name = f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    run_name = (
+        resume.run_name
+        if resume
+        else f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     out_dir = Path(config.output) / run_name
     tags = {
         "scenario": config.scenario,
@@ -251,17 +309,22 @@ def train(config: TrainConfig) -> str:
         "seed": str(config.seed),
         "model": config.model,
     }
-    with start_run(config.experiment or config.scenario, run_name, params=resolved, tags=tags, uri=uri) as run:
-        print(f"MLflow run {run.run_id} in {uri} (experiment {config.experiment or config.scenario})", flush=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "config.yaml"
-            path.write_text(yaml.safe_dump(resolved, sort_keys=False))
-            run.log_artifact(path)
-        run.log_artifact(spec_file, "spec")  # the spec as trained on, whatever happens to the file later
+    experiment = config.experiment or config.scenario
+    with start_run(experiment, run_name, params=resolved, tags=tags, uri=uri, run_id=resume and resume.run_id) as run:
+        print(f"MLflow run {run.run_id} in {uri} (experiment {experiment})", flush=True)
+        if resume is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "config.yaml"
+                path.write_text(yaml.safe_dump(resolved, sort_keys=False))
+                run.log_artifact(path)
+            run.log_artifact(spec_file, "spec")  # the spec as trained on, whatever happens to the file later
         algo = algo_config.build_algo()
-        history: list[tuple[int, dict]] = []
+        history: list[tuple[int, dict]] = list(resume.history) if resume else []
         try:
-            checkpoint, steps = _train_loop(algo, config, run, out_dir, history)
+            if resume and resume.checkpoint:
+                print(f"resuming from {resume.checkpoint} (logged up to {resume.logged_steps} env steps)", flush=True)
+                restore(algo, resume.checkpoint)
+            checkpoint, steps = _train_loop(algo, config, run, out_dir, history, resume=resume)
         finally:
             algo.stop()
         run.log_artifact(checkpoint, "checkpoint")
@@ -274,10 +337,19 @@ def train(config: TrainConfig) -> str:
 
 
 def _train_loop(
-    algo, config: TrainConfig, run: TrackedRun, out_dir: Path, history: list[tuple[int, dict]]
+    algo,
+    config: TrainConfig,
+    run: TrackedRun,
+    out_dir: Path,
+    history: list[tuple[int, dict]],
+    *,
+    resume: Resume | None = None,
 ) -> tuple[Path, int]:
-    """Train to ``config.env_steps``; each iteration's (env steps, metrics) go to ``history`` too."""
-    iteration, steps, start = 0, 0, time.perf_counter()
+    """Train to ``config.env_steps``; each iteration's (env steps, metrics) go to ``history`` too
+    (after ``resume``: from its checkpoint's iteration, logging only past its last logged step)."""
+    iteration = resume.iteration if resume else 0
+    logged = resume.logged_steps if resume else 0
+    steps, start = (resume.checkpoint_steps if resume else 0), time.perf_counter()
     checkpoint = out_dir / "checkpoint_final"
     while steps < config.env_steps:
         tic = time.perf_counter()
@@ -289,8 +361,9 @@ def _train_loop(
         metrics["time/iteration_s"] = seconds
         metrics["time/env_steps_per_s"] = (new_steps - steps) / seconds
         steps = new_steps
-        run.log_metrics(metrics, step=steps)
-        history.append((steps, metrics))
+        if steps > logged:  # an iteration redone after a resume was logged the first time
+            run.log_metrics(metrics, step=steps)
+            history.append((steps, metrics))
         print(_progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start), flush=True)
         if config.checkpoint_every and iteration % config.checkpoint_every == 0:
             algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
@@ -316,7 +389,15 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    train(parse_args(argv))
+    resume = argparse.ArgumentParser(add_help=False)
+    resume.add_argument("--resume", metavar="RUN_ID")
+    known, rest = resume.parse_known_args(argv)
+    if known.resume is None:
+        train(parse_args(argv))
+        return
+    if rest:
+        raise SystemExit(f"--resume continues the run with its own config; drop {' '.join(rest)}")
+    train(*resumable(known.resume))
 
 
 if __name__ == "__main__":

@@ -143,10 +143,20 @@ def start_run(
     params: Mapping[str, Any] | None = None,
     tags: Mapping[str, str] | None = None,
     uri: str | None = None,
+    run_id: str | None = None,
 ) -> Iterator[TrackedRun]:
-    """A new run in ``experiment``; ends FINISHED, FAILED (exception) or KILLED (Ctrl-C, SIGTERM)."""
+    """A new run in ``experiment`` (or, with ``run_id``, that unfinished run again: RUNNING, its
+    params kept, ``params`` not logged again); ends FINISHED, FAILED (exception) or KILLED
+    (Ctrl-C, SIGTERM)."""
     client = prepare_store(uri)
-    run = client.create_run(experiment_id(client, experiment), run_name=run_name, tags=dict(tags or {}))
+    if run_id is None:
+        run = client.create_run(experiment_id(client, experiment), run_name=run_name, tags=dict(tags or {}))
+    else:
+        run = client.get_run(run_id)
+        client.update_run(run_id, status=RunStatus.to_string(RunStatus.RUNNING))
+        for key, value in (tags or {}).items():
+            client.set_tag(run_id, key, value)
+        params = None
     tracked = TrackedRun(client, run.info.run_id)
 
     def on_sigterm(signum, frame):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 from mlflow import MlflowClient
 
@@ -225,3 +227,49 @@ def test_a_bad_spec_fails_located_before_any_worker_starts(store, tmp_path, monk
     with pytest.raises(train_job.STLError, match=r"reads the constant\(s\) D_safe"):
         train(tiny(tmp_path, scenario="simple_coordination2", spec=str(no_constant)))
     assert not (tmp_path / "mlflow.db").exists()  # nor was the MLflow store touched
+
+
+def test_a_crashed_run_resumes_from_its_checkpoint_in_the_same_run(ray_session, store, tmp_path, monkeypatch, capsys):
+    """Iteration 1 checkpointed, iteration 2 logged, then a crash before its checkpoint: the
+    resumed training restores checkpoint 1, redoes iteration 2 without logging it again and
+    finishes in the same MLflow run, each env step logged once."""
+    progress = train_job._progress
+    calls = []
+
+    def crash_in_iteration_2(iteration, *args):
+        calls.append(iteration)
+        if len(calls) == 2:
+            raise RuntimeError("driver lost")
+        return progress(iteration, *args)
+
+    config = tiny(tmp_path, scenario="simple_coordination2", env_steps=768, eval_episodes=1, checkpoint_every=1)
+    monkeypatch.setattr(train_job, "_progress", crash_in_iteration_2)
+    with pytest.raises(RuntimeError, match="driver lost"):
+        train(config)
+    monkeypatch.setattr(train_job, "_progress", progress)
+    client = MlflowClient(store)
+    (experiment,) = [e for e in client.search_experiments() if e.name == "simple_coordination2"]
+    (crashed,) = client.search_runs([experiment.experiment_id])
+    assert crashed.info.status == "FAILED"
+    assert [p.step for p in client.get_metric_history(crashed.info.run_id, "time/env_steps_per_s")] == [256, 512]
+    capsys.readouterr()
+
+    resumed_config, resume = train_job.resumable(crashed.info.run_id, client)
+    assert dataclasses.replace(resumed_config, ppo={}) == dataclasses.replace(config, ppo={})
+    assert resumed_config.ppo.items() >= config.ppo.items()  # the resolved settings: every field
+    assert (resume.iteration, resume.checkpoint_steps, resume.logged_steps) == (1, 256, 512)
+    train_job.main(["--resume", crashed.info.run_id])
+    out = capsys.readouterr().out
+    assert "checkpoint_00001 (logged up to 512 env steps)" in out
+    iterations = [int(line.split()[1]) for line in out.splitlines() if line.startswith("iter ")]
+    assert iterations == [2, 3]  # from the checkpoint on
+    (run,) = client.search_runs([experiment.experiment_id])  # no second run
+    assert run.info.run_id == crashed.info.run_id
+    assert run.info.status == "FINISHED"
+    history = client.get_metric_history(run.info.run_id, "time/env_steps_per_s")
+    assert sorted(p.step for p in history) == [256, 512, 768]  # each once
+    assert "eval/covered_second" in run.data.metrics
+    with pytest.raises(ValueError, match="FINISHED: nothing to resume"):
+        train_job.resumable(run.info.run_id, client)
+    with pytest.raises(SystemExit, match="drop --seed 3"):
+        train_job.main(["--resume", run.info.run_id, "--seed", "3"])
