@@ -258,10 +258,10 @@ def init_ray() -> None:
         ray.init(address="local", num_cpus=2, include_dashboard=False)
 
 
-def train(config: TrainConfig, resume: Resume | None = None) -> str:
+def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, str] | None = None) -> str:
     """Run ``config``; returns the MLflow run id. With ``resume`` (:func:`resumable`), continue
     that run: from its last checkpoint, in the same MLflow run, logging only the iterations past
-    its last logged one."""
+    its last logged one. ``tags`` go on the run besides its own (a sweep's)."""
     config.validate()
     scenario = get_scenario(config.scenario)
     if config.env_steps is None:
@@ -308,6 +308,7 @@ def train(config: TrainConfig, resume: Resume | None = None) -> str:
         "shield": "on" if config.shield else "off",
         "seed": str(config.seed),
         "model": config.model,
+        **(tags or {}),
     }
     experiment = config.experiment or config.scenario
     with start_run(experiment, run_name, params=resolved, tags=tags, uri=uri, run_id=resume and resume.run_id) as run:

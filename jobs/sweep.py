@@ -1,0 +1,189 @@
+"""Run an experiment file's trainings on Ray, one MLflow child run each, resumable; then its report.
+
+How to run::
+
+    python -m jobs.sweep experiments/traffic_jam_quick.yaml       # here: local Ray, 2 CPUs
+    python -m jobs.sweep experiments/traffic_jam_quick.yaml       # again: only what is unfinished
+    ray job submit --working-dir . -- python -m jobs.sweep experiments/traffic_jam.yaml  # a cluster
+
+Each (method, seed) of the experiment (:mod:`jobs.experiment`) is a *cell*: one
+:func:`jobs.train.train` run in a Ray task inside its own placement group (:func:`cell_bundles`:
+1 CPU per env runner; the learner shares them, as in ``jobs.train`` alone). Ray's scheduler starts a
+cell once its bundles fit: on 2 cores one training at a time, on a cluster as many as fit, each
+on one node (``STRICT_PACK``). No scheduler of ours: all cells are submitted at once.
+
+MLflow (the scenario's experiment, tagged ``mlflow.experimentKind=custom_model_development`` so
+that MLflow 3's UI opens it as runs): a parent run named after the sweep (tag ``sweep``), and a
+child run per cell (``mlflow.parentRunId``; tags ``sweep``, ``cell``, ``method``,
+``algorithm``, ``reward``, ``shield``, ``seed``, ``ray_node``). A cell's identity ``cell`` is a
+hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL: a
+cell whose child run is FINISHED is skipped, an unfinished one continues from its last checkpoint
+in the same run (:func:`jobs.train.resumable`), a missing one starts; no cell is trained twice.
+Checkpoints go to ``<train.output>/<run>``, resolved on the driver: resuming a cell on another
+node needs that directory on a shared filesystem. At the end the sweep's report
+(:mod:`jobs.report`) goes to ``reports/<sweep>/`` and to the parent run's artifacts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+
+from mlflow import MlflowClient
+from tqdm import tqdm
+
+from jobs.experiment import Experiment, ExperimentError, load_experiment
+from jobs.report import write_report
+from jobs.train import TrainConfig, init_ray, resumable, train
+from stlmarl.tracking import experiment_id, prepare_store, tracking_uri
+
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+PARENT = "mlflow.parentRunId"
+LEARNER_MEMORY = 512 * 2**20  # bytes reserved for a cell's learner process
+
+
+def cell_id(config: TrainConfig) -> str:
+    """A cell's identity: a hash of its resolved config (the seed included), 16 hex digits."""
+    text = json.dumps(dataclasses.asdict(config), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def parent_run(client: MlflowClient, experiment: str, sweep: str) -> str:
+    """The sweep's parent run in ``experiment`` (the one a previous attempt made, else a new one)."""
+    exp_id = experiment_id(client, experiment)
+    for key, value in EXPERIMENT_KIND.items():
+        client.set_experiment_tag(exp_id, key, value)
+    found = client.search_runs([exp_id], filter_string=f"tags.sweep = '{sweep}' and tags.role = 'sweep'")
+    if found:
+        run_id = found[0].info.run_id
+        client.update_run(run_id, status="RUNNING")
+        return run_id
+    return client.create_run(exp_id, run_name=sweep, tags={"sweep": sweep, "role": "sweep"}).info.run_id
+
+
+def child_runs(client: MlflowClient, experiment: str, parent: str) -> dict[str, tuple[str, str]]:
+    """The sweep's child runs: cell id -> (run id, status), the latest of each cell."""
+    found = client.get_experiment_by_name(experiment)
+    runs = client.search_runs(
+        [found.experiment_id], filter_string=f"tags.`{PARENT}` = '{parent}'", order_by=["attributes.start_time ASC"]
+    )
+    return {r.data.tags["cell"]: (r.info.run_id, r.info.status) for r in runs if "cell" in r.data.tags}
+
+
+def cell_bundles(config: TrainConfig) -> list[dict[str, float]]:
+    """A cell's placement group, laid out as RLlib places an algorithm in one: bundle 0 for the
+    learner (the driver of the training), bundle ``i`` for env runner ``i``. The learner shares
+    the runners' cores, as in ``jobs.train`` alone (2 runners on 2 CPUs), so its bundle holds
+    memory, not a CPU; with no remote runners the learner samples itself and takes the CPU."""
+    if config.env_runners == 0:
+        return [{"CPU": 1}]
+    return [{"memory": LEARNER_MEMORY}] + [{"CPU": 1}] * config.env_runners
+
+
+def run_cell(config: TrainConfig, tags: dict[str, str], resume_run: str | None) -> str:
+    """One cell, in its Ray task: a new training, or ``resume_run`` continued. Returns its run id."""
+    import ray
+
+    tags = {**tags, "ray_node": ray.get_runtime_context().get_node_id()}
+    if resume_run is None:
+        return train(config, tags=tags)
+    resumed_config, resume = resumable(resume_run)
+    return train(resumed_config, resume, tags=tags)
+
+
+def sweep(experiment: Experiment, *, uri: str | None = None) -> dict[str, str]:
+    """Run every cell of ``experiment`` not yet finished; returns cell id -> run id (all cells).
+    Raises :class:`RuntimeError` naming the cells that failed (the others still ran)."""
+    import ray
+    from ray.util.placement_group import placement_group
+    from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
+
+    uri = uri or tracking_uri()
+    client = prepare_store(uri)
+    mlflow_experiment = experiment.train.get("experiment") or experiment.scenario  # the cells' (jobs.train's)
+    parent = parent_run(client, mlflow_experiment, experiment.name)
+    cells = {cell_id(c): _absolute_output(c) for c in experiment.cells()}
+    existing = child_runs(client, mlflow_experiment, parent)
+    done = {cid: existing[cid][0] for cid in cells if cid in existing and existing[cid][1] == "FINISHED"}
+    print(f"sweep {experiment.name}: {len(cells)} cells, {len(done)} finished before (parent run {parent})", flush=True)
+    init_ray()
+    remote = ray.remote(num_cpus=0)(run_cell)  # its CPUs: the placement group's bundles
+    pending, groups = {}, {}
+    for cid, config in cells.items():
+        if cid in done:
+            continue
+        tags = {PARENT: parent, "sweep": experiment.name, "cell": cid}
+        group = groups[cid] = placement_group(cell_bundles(config), strategy="STRICT_PACK")
+        strategy = PlacementGroupSchedulingStrategy(
+            group, placement_group_bundle_index=0, placement_group_capture_child_tasks=True
+        )
+        env = {"MLFLOW_TRACKING_URI": uri}
+        options = {"scheduling_strategy": strategy, "runtime_env": {"env_vars": env}, "max_retries": 0}
+        resume_run = existing[cid][0] if cid in existing else None
+        pending[remote.options(**options).remote(config, tags, resume_run)] = cid
+    try:
+        failed = _wait(pending, groups, cells, done, total=len(cells), name=experiment.name)
+    except KeyboardInterrupt:
+        client.set_terminated(parent, status="KILLED")
+        raise
+    if not failed:
+        out = Path("reports") / experiment.name
+        for path in write_report(client, mlflow_experiment, out, sweep=experiment.name):
+            client.log_artifact(parent, str(path), "report")
+        print(f"report: {out}/table.md", flush=True)
+    client.set_terminated(parent, status="FAILED" if failed else "FINISHED")
+    if failed:
+        raise RuntimeError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; run the sweep again to resume them")
+    return done
+
+
+def _wait(pending: dict, groups: dict, cells: dict, done: dict, *, total: int, name: str) -> list[str]:
+    """Collect the cells as they finish (one line each, a progress bar); returns the failed ones."""
+    import ray
+    from ray.util.placement_group import remove_placement_group
+
+    failed = []
+    start = time.monotonic()
+    with tqdm(total=total, initial=len(done), desc=name, unit="cell", dynamic_ncols=True) as bar:
+        while pending:
+            (ready,), _ = ray.wait(list(pending), num_returns=1)
+            cid = pending.pop(ready)
+            config = cells[cid]
+            label = f"{config.method} seed {config.seed}"
+            try:
+                done[cid] = ray.get(ready)
+                bar.write(f"done    {label:<32} run {done[cid]}  ({time.monotonic() - start:.0f} s)")
+            except Exception as exc:  # a cell's own error: the others go on; its run is FAILED
+                failed.append(label)
+                cause = getattr(exc, "cause", None) or exc  # a RayTaskError wraps the cell's own
+                bar.write(f"FAILED  {label:<32} {type(cause).__name__}: {str(cause).strip().splitlines()[-1][:300]}")
+            remove_placement_group(groups[cid])
+            bar.update(1)
+    return failed
+
+
+def _absolute_output(config: TrainConfig) -> TrainConfig:
+    """Checkpoint directories resolved on the driver (a Ray worker's cwd is not the driver's)."""
+    return dataclasses.replace(config, output=str(Path(config.output).resolve()))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m jobs.sweep", description=__doc__.split("\n\n")[0])
+    parser.add_argument("file", type=Path, help="an experiment file (experiments/*.yaml)")
+    args = parser.parse_args(argv)
+    try:
+        experiment = load_experiment(args.file)
+    except ExperimentError as exc:
+        parser.exit(2, f"error: {exc}\n")
+    try:
+        sweep(experiment)
+    except RuntimeError as exc:
+        parser.exit(1, f"error: {exc}\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""jobs.sweep on the shared local Ray and a real MLflow store: parent and child runs, resume."""
+
+from __future__ import annotations
+
+import pytest
+from mlflow import MlflowClient
+
+from jobs.experiment import load_experiment
+from jobs.sweep import PARENT, cell_id, sweep
+
+EXPERIMENT = """\
+name: tiny
+scenario: simple_coordination2
+methods: [stl_guided, mappo]
+seeds: [0]
+env_steps: 256
+eval_episodes: 1
+train: {{env_runners: 1, envs_per_runner: 1, checkpoint_every: 1, output: {output}}}
+ppo: {{train_batch_size: 256, minibatch_size: 128, num_epochs: 1}}
+"""
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch) -> str:
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)  # reports/ goes here
+    return uri
+
+
+def runs(client: MlflowClient) -> list:
+    experiment = client.get_experiment_by_name("simple_coordination2")
+    return client.search_runs([experiment.experiment_id])
+
+
+def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, store, tmp_path, capsys):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
+    experiment = load_experiment(path)
+    cells = sweep(experiment, uri=store)
+    assert set(cells) == {cell_id(c) for c in experiment.cells()}
+    client = MlflowClient(store)
+    (parent,) = [r for r in runs(client) if r.data.tags.get("role") == "sweep"]
+    children = [r for r in runs(client) if r.data.tags.get(PARENT) == parent.info.run_id]
+    assert parent.info.status == "FINISHED"
+    assert parent.info.run_name == "tiny"
+    assert sorted(r.data.tags["method"] for r in children) == ["mappo", "stl_guided"]
+    for child in children:
+        tags = child.data.tags
+        assert child.info.status == "FINISHED"
+        assert (tags["sweep"], tags["seed"], tags["shield"]) == ("tiny", "0", "on")
+        assert cells[tags["cell"]] == child.info.run_id
+        assert tags["ray_node"]  # where it ran
+    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {
+        "report/table.md",
+        "report/intervals.csv",
+    }
+    assert (tmp_path / "reports" / "tiny" / "table.md").exists()
+    kind = client.get_experiment_by_name("simple_coordination2").tags
+    assert kind["mlflow.experimentKind"] == "custom_model_development"
+
+    # again: nothing to do
+    capsys.readouterr()
+    assert sweep(experiment, uri=store) == cells
+    assert "2 cells, 2 finished before" in capsys.readouterr().out
+    assert len(runs(client)) == 3
+
+    # a cell killed mid-training continues in its own run, the other is not touched
+    killed = children[0]
+    client.set_terminated(killed.info.run_id, status="KILLED")
+    before = {r.info.run_id: r.info.end_time for r in children}
+    assert sweep(experiment, uri=store) == cells
+    after = {r.info.run_id: r for r in runs(client) if r.data.tags.get(PARENT) == parent.info.run_id}
+    assert set(after) == set(before)  # no new child run
+    assert after[killed.info.run_id].info.status == "FINISHED"
+    (untouched,) = [r for r in children if r is not killed]
+    assert after[untouched.info.run_id].info.end_time == before[untouched.info.run_id]
