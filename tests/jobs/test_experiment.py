@@ -138,7 +138,7 @@ def test_a_malformed_formula_in_the_spec_is_located_in_both_files(tmp_path):
 def test_the_cli_lists_the_trainings_and_rejects_a_bad_file(tmp_path, capsys):
     main([str(ROOT / "experiments" / "traffic_jam_quick.yaml")])
     out = capsys.readouterr().out
-    assert "8 trainings, 240,000 env steps in all" in out
+    assert "8 trainings, 160,000 env steps in all" in out
     assert "mappo_noshield             seed 1" in out
     bad = tmp_path / "bad.yaml"
     bad.write_text(BAD["unknown method"][0])
@@ -146,3 +146,16 @@ def test_the_cli_lists_the_trainings_and_rejects_a_bad_file(tmp_path, capsys):
         main([str(bad)])
     assert exit_info.value.code == 2
     assert "bad.yaml:4:5: methods[1]: unknown 'mapo'" in capsys.readouterr().err
+
+
+def test_reproduce_runs_the_papers_sweeps(monkeypatch, capsys):
+    from jobs import reproduce
+
+    ran = []
+    monkeypatch.setattr(reproduce, "sweep", lambda experiment: ran.append(experiment.name))
+    reproduce.main(["--quick"])
+    assert ran == ["traffic_jam_quick"]
+    assert "about 0.2 h of training" in capsys.readouterr().out  # 8 trainings x 20,000 env steps
+    ran.clear()
+    reproduce.main([])
+    assert ran == ["traffic_jam", "traffic_jam_expansion", "simple_coordination2", "simple_spread2"]

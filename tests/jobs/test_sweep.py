@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import pytest
 from mlflow import MlflowClient
 
 from jobs.experiment import load_experiment
 from jobs.sweep import PARENT, cell_id, sweep
+from tests.platform.servers import group_alive
 
 EXPERIMENT = """\
 name: tiny
@@ -75,3 +82,38 @@ def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, stor
     assert after[killed.info.run_id].info.status == "FINISHED"
     (untouched,) = [r for r in children if r is not killed]
     assert after[untouched.info.run_id].info.end_time == before[untouched.info.run_id]
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_cell_resumes_without_duplicates(ray_session, store, tmp_path):
+    """The sweep's driver (and its local Ray) SIGKILLed once a cell has checkpointed: run again,
+    each cell ends FINISHED in a single child run, each env step logged once."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(EXPERIMENT.format(output=tmp_path / "runs").replace("env_steps: 256", "env_steps: 1280"))
+    driver = subprocess.Popen(
+        [sys.executable, "-m", "jobs.sweep", str(path)],
+        env={**os.environ, "MLFLOW_TRACKING_URI": store, "RAY_ADDRESS": ""},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "runs").glob("*/checkpoint_00002")):
+        assert driver.poll() is None, "the sweep ended before it could be killed"
+        assert time.monotonic() < deadline, "no checkpoint within 300 s"
+        time.sleep(0.2)
+    os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray it started: a crash
+    driver.wait()
+    while group_alive(driver.pid):
+        time.sleep(0.2)
+    client = MlflowClient(store)
+    unfinished = [r for r in runs(client) if r.data.tags.get("cell") and r.info.status != "FINISHED"]
+    assert unfinished  # killed mid-cell
+
+    cells = sweep(load_experiment(path), uri=store)
+    children = [r for r in runs(client) if r.data.tags.get("cell")]
+    assert sorted(r.info.run_id for r in children) == sorted(cells.values())  # one run per cell
+    for child in children:
+        assert child.info.status == "FINISHED"
+        steps = [p.step for p in client.get_metric_history(child.info.run_id, "time/env_steps_per_s")]
+        assert sorted(steps) == [256, 512, 768, 1024, 1280], child.data.tags["method"]

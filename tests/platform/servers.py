@@ -64,17 +64,17 @@ def stop(process: subprocess.Popen, *, group_first: bool = False, grace: float =
         with contextlib.suppress(subprocess.TimeoutExpired):
             process.wait(timeout=grace)
     for sig in (signal.SIGTERM, signal.SIGKILL):
-        if not _group_alive(process.pid):
+        if not group_alive(process.pid):
             break
         os.killpg(process.pid, sig)
         deadline = time.monotonic() + grace
-        while _group_alive(process.pid) and time.monotonic() < deadline:
+        while group_alive(process.pid) and time.monotonic() < deadline:
             process.poll()  # reap the leader, else its zombie keeps the group alive
             time.sleep(0.2)
     process.wait()
 
 
-def _group_alive(pgid: int) -> bool:
+def group_alive(pgid: int) -> bool:
     """Whether a process of group ``pgid`` still runs (zombies do not count: in a container
     nothing may reap orphans)."""
     for stat in Path("/proc").glob("[0-9]*/stat"):
