@@ -95,14 +95,17 @@ def run_cell(config: TrainConfig, tags: dict[str, str], resume_run: str | None) 
     return train(resumed_config, resume, tags=tags)
 
 
-def sweep(experiment: Experiment, *, uri: str | None = None) -> dict[str, str]:
+def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path = "reports") -> dict[str, str]:
     """Run every cell of ``experiment`` not yet finished; returns cell id -> run id (all cells).
-    Raises :class:`RuntimeError` naming the cells that failed (the others still ran)."""
+    The report goes to ``<reports>/<sweep>/`` and the parent run. Raises :class:`RuntimeError`
+    naming the cells that failed (the others still ran)."""
     import ray
     from ray.util.placement_group import placement_group
     from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
 
     uri = uri or tracking_uri()
+    out = Path(reports).resolve() / experiment.name  # resolved now: Ray may change the cwd meanwhile
+    out.mkdir(parents=True, exist_ok=True)
     client = prepare_store(uri)
     mlflow_experiment = experiment.train.get("experiment") or experiment.scenario  # the cells' (jobs.train's)
     parent = parent_run(client, mlflow_experiment, experiment.name)
@@ -131,7 +134,6 @@ def sweep(experiment: Experiment, *, uri: str | None = None) -> dict[str, str]:
         client.set_terminated(parent, status="KILLED")
         raise
     if not failed:
-        out = Path("reports") / experiment.name
         for path in write_report(client, mlflow_experiment, out, sweep=experiment.name):
             client.log_artifact(parent, str(path), "report")
         print(f"report: {out}/table.md", flush=True)

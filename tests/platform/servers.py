@@ -7,11 +7,13 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent  # the venv's ray and mlflow
 
 
 def free_port() -> int:
@@ -85,3 +87,27 @@ def group_alive(pgid: int) -> bool:
         if int(fields[2]) == pgid and fields[0] not in "ZX":
             return True
     return False
+
+
+def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    address = f"http://127.0.0.1:{env['RAY_DASHBOARD_PORT']}"
+    return subprocess.run(
+        [str(BIN / "ray"), "job", *args[:1], "--address", address, *args[1:]],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def submit(env: dict, *args: str) -> subprocess.CompletedProcess:
+    """``ray job submit``, retried while the head's job agent is still starting (the dashboard
+    answers before the agent registers: "No available agent to submit job")."""
+    for _ in range(20):
+        result = ray_cli(env, "submit", *args)
+        if "No available agent" not in result.stdout + result.stderr:
+            return result
+        time.sleep(3)
+    return result

@@ -8,17 +8,12 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
-import time
-from pathlib import Path
 
 import psutil
 import pytest
 from mlflow import MlflowClient
 
-from .servers import ROOT, free_port, serving
-
-BIN = Path(sys.executable).parent
+from .servers import BIN, free_port, ray_cli, serving, submit
 
 
 @pytest.fixture(scope="module")
@@ -37,30 +32,6 @@ def head(tmp_path_factory):
     env.pop("RAY_ADDRESS", None)
     with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log"):
         yield env, tmp
-
-
-def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    address = f"http://127.0.0.1:{env['RAY_DASHBOARD_PORT']}"
-    return subprocess.run(
-        [str(BIN / "ray"), "job", *args[:1], "--address", address, *args[1:]],
-        env=env,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
-
-
-def submit(env: dict, *args: str) -> subprocess.CompletedProcess:
-    """``ray job submit``, retried while the head's job agent is still starting (the dashboard
-    answers before the agent registers: "No available agent to submit job")."""
-    for _ in range(20):
-        result = ray_cli(env, "submit", *args)
-        if "No available agent" not in result.stdout + result.stderr:
-            return result
-        time.sleep(3)
-    return result
 
 
 def test_the_dashboard_binds_to_localhost_and_the_gcs_wants_the_token(head):

@@ -1,0 +1,104 @@
+"""A two-node Ray cluster on this machine (the platform's head and worker scripts, 1 CPU each,
+token auth), a sweep submitted with `ray job submit`: its cells run on different nodes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+
+import pytest
+from mlflow import MlflowClient
+
+from .servers import BIN, ROOT, free_port, ray_cli, serving, stop, submit
+
+EXPERIMENT = """\
+name: two_nodes
+scenario: simple_coordination2
+methods: [stl_guided, mappo]
+seeds: [0]
+env_steps: 256
+eval_episodes: 1
+train: {{env_runners: 1, envs_per_runner: 1, checkpoint_every: 0, output: {output}}}
+ppo: {{train_batch_size: 256, minibatch_size: 128, num_epochs: 1}}
+"""
+
+
+def alive_nodes(env: dict) -> int:
+    status = subprocess.run(
+        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    active = status.stdout.split("Active:")[-1].split("Pending:")[0]
+    return sum(1 for line in active.splitlines() if "node_" in line)
+
+
+@pytest.mark.slow
+def test_a_submitted_sweep_runs_its_cells_on_both_nodes(tmp_path):
+    env = {
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
+        "RAY_AUTH_TOKEN_PATH": str(tmp_path / "auth_token"),
+        "RAY_HEAD_PORT": str(free_port()),
+        "RAY_DASHBOARD_PORT": str(free_port()),
+        "RAY_CLIENT_SERVER_PORT": str(free_port()),
+        "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),
+        "RAY_NUM_CPUS": "1",
+    }
+    env.pop("RAY_ADDRESS", None)
+    experiment = tmp_path / "two_nodes.yaml"
+    experiment.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
+    db = tmp_path / "mlflow.db"
+    with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp_path / "head.log"):
+        worker_env = {
+            **env,
+            "RAY_HEAD_ADDRESS": f"127.0.0.1:{env['RAY_HEAD_PORT']}",
+            "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),
+        }
+        with open(tmp_path / "worker.log", "w") as log:
+            worker = subprocess.Popen(
+                ["bash", str(ROOT / "platform" / "start_ray_worker.sh")],
+                env=worker_env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        try:
+            deadline = time.monotonic() + 120
+            while alive_nodes(env) < 2:
+                assert worker.poll() is None, (tmp_path / "worker.log").read_text()[-2000:]
+                assert time.monotonic() < deadline, "the worker node never joined"
+                time.sleep(2)
+            runtime_env = json.dumps({"env_vars": {"MLFLOW_TRACKING_URI": f"sqlite:///{db}"}})
+            submitted = submit(
+                env,
+                "--submission-id",
+                "stlmarl-test-sweep",
+                "--working-dir",
+                ".",
+                "--runtime-env-json",
+                runtime_env,
+                "--",
+                "python",
+                "-m",
+                "jobs.sweep",
+                str(experiment),
+            )
+            status = ray_cli(env, "status", "stlmarl-test-sweep")
+            assert "succeeded" in (status.stdout + status.stderr).lower(), (
+                submitted.stdout[-3000:] + submitted.stderr[-3000:]
+            )
+        finally:
+            stop(worker)
+    client = MlflowClient(f"sqlite:///{db}")
+    (mlflow_experiment,) = [e for e in client.search_experiments() if e.name == "simple_coordination2"]
+    children = [r for r in client.search_runs([mlflow_experiment.experiment_id]) if "cell" in r.data.tags]
+    assert sorted(r.data.tags["method"] for r in children) == ["mappo", "stl_guided"]
+    assert all(r.info.status == "FINISHED" for r in children)
+    nodes = {r.data.tags["ray_node"] for r in children}
+    assert len(nodes) == 2, nodes  # one cell per node: each holds one CPU
