@@ -40,6 +40,7 @@ def runs(client: MlflowClient) -> list:
     return client.search_runs([experiment.experiment_id])
 
 
+@pytest.mark.slow
 def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, store, tmp_path, capsys):
     path = tmp_path / "tiny.yaml"
     path.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
