@@ -111,3 +111,31 @@ def submit(env: dict, *args: str) -> subprocess.CompletedProcess:
             return result
         time.sleep(3)
     return result
+
+
+def head_env(tmp: Path, num_cpus: int) -> dict[str, str]:
+    """The environment of ``platform/start_ray_head.sh`` on free ports, its token in ``tmp``."""
+    env = {
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",  # jobs run on the head's Python
+        "RAY_AUTH_TOKEN_PATH": str(tmp / "auth_token"),
+        "RAY_HEAD_PORT": str(free_port()),
+        "RAY_DASHBOARD_PORT": str(free_port()),
+        "RAY_CLIENT_SERVER_PORT": str(free_port()),
+        "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),  # the test session's own Ray holds 52365
+        "RAY_NUM_CPUS": str(num_cpus),
+    }
+    env.pop("RAY_ADDRESS", None)
+    return env
+
+
+def ray_status(env: dict, **overrides: str) -> subprocess.CompletedProcess:
+    """``ray status`` against the head of ``env`` (with ``overrides`` of its environment)."""
+    return subprocess.run(
+        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
+        env={**env, **overrides},
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )

@@ -4,14 +4,13 @@ token auth), a sweep submitted with `ray job submit`: its cells run on different
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import time
 
 import pytest
 from mlflow import MlflowClient
 
-from .servers import BIN, ROOT, free_port, ray_cli, serving, stop, submit
+from .servers import ROOT, free_port, head_env, ray_cli, ray_status, serving, stop, submit
 
 EXPERIMENT = """\
 name: two_nodes
@@ -26,31 +25,13 @@ ppo: {{train_batch_size: 256, minibatch_size: 128, num_epochs: 1}}
 
 
 def alive_nodes(env: dict) -> int:
-    status = subprocess.run(
-        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    active = status.stdout.split("Active:")[-1].split("Pending:")[0]
+    active = ray_status(env).stdout.split("Active:")[-1].split("Pending:")[0]
     return sum(1 for line in active.splitlines() if "node_" in line)
 
 
 @pytest.mark.slow
 def test_a_submitted_sweep_runs_its_cells_on_both_nodes(tmp_path):
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
-        "RAY_AUTH_TOKEN_PATH": str(tmp_path / "auth_token"),
-        "RAY_HEAD_PORT": str(free_port()),
-        "RAY_DASHBOARD_PORT": str(free_port()),
-        "RAY_CLIENT_SERVER_PORT": str(free_port()),
-        "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),
-        "RAY_NUM_CPUS": "1",
-    }
-    env.pop("RAY_ADDRESS", None)
+    env = head_env(tmp_path, num_cpus=1)
     experiment = tmp_path / "two_nodes.yaml"
     experiment.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
     db = tmp_path / "mlflow.db"

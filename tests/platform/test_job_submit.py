@@ -6,30 +6,17 @@ The head runs as a subprocess with its own ports and token file, and is stopped 
 
 from __future__ import annotations
 
-import os
-import subprocess
-
 import psutil
 import pytest
 from mlflow import MlflowClient
 
-from .servers import BIN, free_port, ray_cli, serving, submit
+from .servers import head_env, ray_cli, ray_status, serving, submit
 
 
 @pytest.fixture(scope="module")
 def head(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("head")
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",  # jobs run on the head's Python
-        "RAY_AUTH_TOKEN_PATH": str(tmp / "auth_token"),
-        "RAY_HEAD_PORT": str(free_port()),
-        "RAY_DASHBOARD_PORT": str(free_port()),
-        "RAY_CLIENT_SERVER_PORT": str(free_port()),
-        "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),  # the test session's own Ray holds 52365
-        "RAY_NUM_CPUS": "2",
-    }
-    env.pop("RAY_ADDRESS", None)
+    env = head_env(tmp, num_cpus=2)
     with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log"):
         yield env, tmp
 
@@ -45,23 +32,9 @@ def test_the_dashboard_binds_to_localhost_and_the_gcs_wants_the_token(head):
     # the head advertises 127.0.0.1 and token auth guards every call.
     wrong = tmp / "wrong_token_gcs"
     wrong.write_text("1" * 64)
-    status = subprocess.run(
-        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
-        env={**env, "RAY_AUTH_TOKEN_PATH": str(wrong)},
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    status = ray_status(env, RAY_AUTH_TOKEN_PATH=str(wrong))
     assert status.returncode != 0
-    good = subprocess.run(
-        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    good = ray_status(env)
     assert good.returncode == 0, good.stdout + good.stderr
 
 
