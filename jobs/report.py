@@ -6,7 +6,8 @@ How to run (the store is ``$MLFLOW_TRACKING_URI``, else ``sqlite:///mlflow.db`` 
     python -m jobs.report --experiment traffic_jam --sweep quick  # the runs tagged sweep=quick
 
 One run is one (method, budget, seed): its final greedy evaluation (``eval/...``) is its score; a
-seed trained twice counts once (the latest run). Rows are (method, budget in env steps). Written
+seed trained twice counts once (the latest run). Rows are (method, budget in env steps): runs that
+differ in other settings belong in different experiments (or sweeps). Written
 to ``reports/<name>/`` (``--out``):
 
 - ``table.md`` / ``table.csv``: the paper's layout for the scenario (Traffic-jam: mean episode
@@ -65,8 +66,11 @@ PAPER = {
     "simple_spread2": {"stl_guided": {"return": -120.47}, "mappo": {"return": -128.36}},
 }
 PER_AGENT = ("traffic_jam",)  # scenarios whose table shows each agent's return
-#: progress metrics, the first one a run has: (metric, column)
-PROGRESS = (("covered_second", "covered second"), ("arrival_rate", "arrival rate"))
+#: a task's progress columns, the first group the runs have: (metric, column) each
+PROGRESS = (
+    (("visited_first", "visited first"), ("covered_second", "covered second")),  # MPE
+    (("arrival_rate", "arrival rate"),),  # Traffic-jam
+)
 CURVES = ("train/stl_return", "train/arrival_rate", "train/visited_first", "train/covered_second", "train/safety_rate")
 
 
@@ -178,11 +182,11 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     groups = group(scores, "cell")
     n_agents = max((sum(k.startswith("eval/stl_return/") for k in s.metrics) for s in scores), default=0)
     per_agent = scenario in PER_AGENT and n_agents > 0
-    progress = next(((m, c) for m, c in PROGRESS if any(f"eval/{m}" in s.metrics for s in scores)), None)
+    progress = next((g for g in PROGRESS if any(f"eval/{g[-1][0]}" in s.metrics for s in scores)), ())
     paper = PAPER.get(scenario, {})
     header = ["method", "env steps", "seeds"]
     header += [f"return agent {i + 1}" for i in range(n_agents)] if per_agent else ["return (all agents)"]
-    header += ["safety rate"] + ([progress[1]] if progress else []) + ["shield interventions"]
+    header += ["safety rate"] + [column for _, column in progress] + ["shield interventions"]
     header += ["paper: return", "paper: safety rate"]
     rows = []
     for (method, budget), runs in groups.items():
@@ -196,8 +200,8 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
         else:
             row += [_mean_std(metric("eval/stl_return"))]
         row += [_mean_std(np.array(metric("eval/safety_rate")) * 100).replace(" ±", "% ±") + "%"]
-        if progress:
-            row += [_mean_std(np.array(metric(f"eval/{progress[0]}")) * 100).replace(" ±", "% ±") + "%"]
+        for name, _ in progress:
+            row += [_mean_std(np.array(metric(f"eval/{name}")) * 100).replace(" ±", "% ±") + "%"]
         row += [_mean_std(metric("eval/shield/interventions"))]
         theirs = paper.get(method, {})
         ret = theirs.get("return")

@@ -24,7 +24,7 @@ def log_run(
     client.log_param(run_id, "env_steps", str(env_steps))
     metrics = {"eval/stl_return": total, "eval/safety_rate": safety, "eval/arrival_rate": 0.5}
     if tags.get("scenario") == "simple_spread2":
-        metrics["eval/covered_second"] = 0.4
+        metrics |= {"eval/visited_first": 0.9, "eval/covered_second": 0.4}
     metrics |= {f"eval/stl_return/agent_{i}": total * (i + 1) / 6 for i in range(3)}  # 1/6, 2/6, 3/6
     metrics["eval/shield/interventions"] = 10.0 * seed
     for key, value in metrics.items():
@@ -73,6 +73,7 @@ def test_the_table_against_a_hand_computation(store, tmp_path):
         table = list(csv.DictReader(f))
     (spread,) = [row for row in table if row["scenario"] == "simple_spread2"]
     assert (spread["return (all agents)"], spread["covered second"]) == ("-4.0 ± 0.0", "40.0% ± 0.0%")
+    assert (spread["visited first"], spread["arrival rate"]) == ("90.0% ± 0.0%", "")  # MPE: its stages
     assert spread["paper: return"] == "-120.5"
     rows = {row["method"]: row for row in table if row["scenario"] == "traffic_jam" and row["env steps"] == "1,000"}
     (longer,) = [row for row in table if row["env steps"] == "2,000"]
