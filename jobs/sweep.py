@@ -39,9 +39,8 @@ from tqdm import tqdm
 from jobs.experiment import Experiment, ExperimentError, load_experiment
 from jobs.report import write_report
 from jobs.train import TrainConfig, init_ray, resumable, train
-from stlmarl.tracking import experiment_id, prepare_store, tracking_uri
+from stlmarl.tracking import EXPERIMENT_TAGS, experiment_id, prepare_store, tracking_uri
 
-EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
 PARENT = "mlflow.parentRunId"
 LEARNER_MEMORY = 512 * 2**20  # bytes reserved for a cell's learner process
 
@@ -55,7 +54,7 @@ def cell_id(config: TrainConfig) -> str:
 def parent_run(client: MlflowClient, experiment: str, sweep: str) -> str:
     """The sweep's parent run in ``experiment`` (the one a previous attempt made, else a new one)."""
     exp_id = experiment_id(client, experiment)
-    for key, value in EXPERIMENT_KIND.items():
+    for key, value in EXPERIMENT_TAGS.items():  # also on an experiment made before they were set
         client.set_experiment_tag(exp_id, key, value)
     found = client.search_runs([exp_id], filter_string=f"tags.sweep = '{sweep}' and tags.role = 'sweep'")
     if found:

@@ -3,14 +3,16 @@
 - Store: ``MLFLOW_TRACKING_URI`` if set, else the embedded ``sqlite:///mlflow.db`` in the working
   directory (:func:`tracking_uri`), created once, under a file lock, before any worker starts
   (:func:`prepare_store`; concurrent first creation of an SQLite store races).
-- One experiment per scenario; one run per training (:func:`start_run`) with the resolved config
-  as params, metrics with ``step`` = env steps sampled, artifacts (config, checkpoint, video).
+- One experiment per scenario (tagged :data:`EXPERIMENT_TAGS` for MLflow 3's UI); one run per
+  training (:func:`start_run`) with the resolved config as params, metrics with ``step`` = env
+  steps sampled, artifacts (config, checkpoint, video).
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
   SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit
   hook (runs are made with the client, not the fluent API).
 """
 
 from .store import (
+    EXPERIMENT_TAGS,
     TrackedRun,
     experiment_id,
     flatten_params,
@@ -19,4 +21,12 @@ from .store import (
     tracking_uri,
 )
 
-__all__ = ["TrackedRun", "experiment_id", "flatten_params", "prepare_store", "start_run", "tracking_uri"]
+__all__ = [
+    "EXPERIMENT_TAGS",
+    "TrackedRun",
+    "experiment_id",
+    "flatten_params",
+    "prepare_store",
+    "start_run",
+    "tracking_uri",
+]

@@ -57,15 +57,21 @@ def prepare_store(uri: str | None = None) -> MlflowClient:
     return client
 
 
+#: MLflow 3's UI opens an experiment without this tag in its GenAI view (a trace onboarding page,
+#: runs listed as "evaluation runs"); with it, as runs to compare
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
+
+
 def experiment_id(client: MlflowClient, name: str) -> str:
-    """The id of experiment ``name``, created if missing (artifacts beside an SQLite store)."""
+    """The id of experiment ``name``, created if missing (artifacts beside an SQLite store; tagged
+    :data:`EXPERIMENT_TAGS`)."""
     found = client.get_experiment_by_name(name)
     if found is not None:
         return found.experiment_id
     path = _sqlite_path(client.tracking_uri)
     location = (path.parent / "mlartifacts" / name).resolve().as_uri() if path is not None else None
     try:
-        return client.create_experiment(name, artifact_location=location)
+        return client.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
     except Exception:  # created meanwhile by another driver
         found = client.get_experiment_by_name(name)
         if found is None:

@@ -52,7 +52,9 @@ def test_a_run_logs_params_metrics_artifacts_and_finishes(uri, tmp_path):
     counts = client.get_metric_history(run.run_id, "tracking/non_finite")
     assert [(m.step, m.value) for m in counts] == [(100, 1.0), (200, 2.0)]
     assert [a.path for a in client.list_artifacts(run.run_id)] == ["config.yaml"]
-    assert client.get_experiment(got.info.experiment_id).name == "scenario_x"
+    experiment = client.get_experiment(got.info.experiment_id)
+    assert experiment.name == "scenario_x"
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"  # MLflow 3's UI: runs
 
 
 def test_an_exception_ends_the_run_failed(uri):
