@@ -255,7 +255,8 @@ def curve_figure(scores: Sequence[RunScore], path: Path, title: str) -> Path | N
         ax.set_xlabel("env steps")
         ax.set_title(metric.removeprefix("train/"))
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    if axes[0][0].get_legend_handles_labels()[0]:  # a curve needs 2 points: some runs may have none
+        axes[0][0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
