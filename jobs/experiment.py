@@ -251,14 +251,18 @@ def _type_name(hint: Any) -> str:
     )
 
 
+def load_or_exit(parser: argparse.ArgumentParser, path: Path) -> Experiment:
+    """:func:`load_experiment` for a command line: a bad file exits 2 with its located error."""
+    try:
+        return load_experiment(path)
+    except ExperimentError as exc:
+        parser.exit(2, f"error: {exc}\n")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m jobs.experiment", description=__doc__.split("\n\n")[0])
     parser.add_argument("file", type=Path, help="an experiment YAML file (experiments/*.yaml)")
-    args = parser.parse_args(argv)
-    try:
-        experiment = load_experiment(args.file)
-    except ExperimentError as exc:
-        parser.exit(2, f"error: {exc}\n")
+    experiment = load_or_exit(parser, parser.parse_args(argv).file)
     cells = experiment.cells()
     print(
         f"{experiment.name}: {experiment.scenario}, {len(experiment.methods)} methods x {len(experiment.seeds)} seeds"

@@ -173,6 +173,11 @@ def _mean_std(values: Sequence[float]) -> str:
     return f"{values.mean():.1f} ± {std:.1f}"
 
 
+def _percent_mean_std(shares: Sequence[float]) -> str:
+    """Shares in [0, 1] as ``mean% ± std%``."""
+    return _mean_std(np.asarray(shares, dtype=float) * 100).replace(" ±", "% ±") + "%"
+
+
 def _budget(env_steps: int | None) -> str:
     return f"{env_steps:,}" if env_steps else "-"
 
@@ -199,9 +204,9 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
             row += [_mean_std(metric(f"eval/stl_return/agent_{i}")) for i in range(n_agents)]
         else:
             row += [_mean_std(metric("eval/stl_return"))]
-        row += [_mean_std(np.array(metric("eval/safety_rate")) * 100).replace(" ±", "% ±") + "%"]
+        row += [_percent_mean_std(metric("eval/safety_rate"))]
         for name, _ in progress:
-            row += [_mean_std(np.array(metric(f"eval/{name}")) * 100).replace(" ±", "% ±") + "%"]
+            row += [_percent_mean_std(metric(f"eval/{name}"))]
         row += [_mean_std(metric("eval/shield/interventions"))]
         theirs = paper.get(method, {})
         ret = theirs.get("return")

@@ -36,7 +36,7 @@ from pathlib import Path
 from mlflow import MlflowClient
 from tqdm import tqdm
 
-from jobs.experiment import Experiment, ExperimentError, load_experiment
+from jobs.experiment import Experiment, load_or_exit
 from jobs.report import write_report
 from jobs.train import TrainConfig, init_ray, resumable, train
 from stlmarl.tracking import EXPERIMENT_TAGS, experiment_id, prepare_store, tracking_uri
@@ -175,11 +175,7 @@ def _absolute_output(config: TrainConfig) -> TrainConfig:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m jobs.sweep", description=__doc__.split("\n\n")[0])
     parser.add_argument("file", type=Path, help="an experiment file (experiments/*.yaml)")
-    args = parser.parse_args(argv)
-    try:
-        experiment = load_experiment(args.file)
-    except ExperimentError as exc:
-        parser.exit(2, f"error: {exc}\n")
+    experiment = load_or_exit(parser, parser.parse_args(argv).file)
     try:
         sweep(experiment)
     except RuntimeError as exc:

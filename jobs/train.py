@@ -113,8 +113,12 @@ class Resume:
     checkpoint: Path | None  # its last checkpoint; None: start over (in the same run)
     iteration: int  # the checkpoint's iteration (0: none)
     checkpoint_steps: int  # env steps sampled when it was saved
-    logged_steps: int  # env steps of its last logged iteration: later ones are logged again, earlier not
-    history: list[tuple[int, dict]] = field(default_factory=list)  # the logged curves, for the plot
+    history: list[tuple[int, dict]] = field(default_factory=list)  # the logged iterations, for the plot
+
+    @property
+    def logged_steps(self) -> int:
+        """Env steps of its last logged iteration: later ones are logged again, earlier not."""
+        return self.history[-1][0] if self.history else 0
 
 
 def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
@@ -144,7 +148,6 @@ def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
         checkpoint=checkpoint,
         iteration=iteration,
         checkpoint_steps=logged[iteration - 1] if 0 < iteration <= len(logged) else 0,
-        logged_steps=max(points, default=0),
         history=sorted(points.items()),
     )
     return config, resume

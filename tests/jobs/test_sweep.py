@@ -15,16 +15,7 @@ from jobs.experiment import load_experiment
 from jobs.sweep import PARENT, cell_id, sweep
 from tests.platform.servers import group_alive
 
-EXPERIMENT = """\
-name: tiny
-scenario: simple_coordination2
-methods: [stl_guided, mappo]
-seeds: [0]
-env_steps: 256
-eval_episodes: 1
-train: {{env_runners: 1, envs_per_runner: 1, checkpoint_every: 1, output: {output}}}
-ppo: {{train_batch_size: 256, minibatch_size: 128, num_epochs: 1}}
-"""
+from .experiments import tiny_experiment
 
 
 @pytest.fixture
@@ -42,8 +33,7 @@ def runs(client: MlflowClient) -> list:
 
 @pytest.mark.slow
 def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, store, tmp_path, capsys):
-    path = tmp_path / "tiny.yaml"
-    path.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
+    path = tiny_experiment(tmp_path, "tiny", checkpoint_every=1)
     experiment = load_experiment(path)
     cells = sweep(experiment, uri=store)
     assert set(cells) == {cell_id(c) for c in experiment.cells()}
@@ -89,8 +79,7 @@ def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, stor
 def test_a_sweep_killed_mid_cell_resumes_without_duplicates(ray_session, store, tmp_path):
     """The sweep's driver (and its local Ray) SIGKILLed once a cell has checkpointed: run again,
     each cell ends FINISHED in a single child run, each env step logged once."""
-    path = tmp_path / "tiny.yaml"
-    path.write_text(EXPERIMENT.format(output=tmp_path / "runs").replace("env_steps: 256", "env_steps: 1280"))
+    path = tiny_experiment(tmp_path, "tiny", checkpoint_every=1, env_steps=1280)
     driver = subprocess.Popen(
         [sys.executable, "-m", "jobs.sweep", str(path)],
         env={**os.environ, "MLFLOW_TRACKING_URI": store, "RAY_ADDRESS": ""},

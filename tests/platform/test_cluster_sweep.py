@@ -10,18 +10,9 @@ import time
 import pytest
 from mlflow import MlflowClient
 
-from .servers import ROOT, free_port, head_env, ray_cli, ray_status, serving, stop, submit
+from tests.jobs.experiments import tiny_experiment
 
-EXPERIMENT = """\
-name: two_nodes
-scenario: simple_coordination2
-methods: [stl_guided, mappo]
-seeds: [0]
-env_steps: 256
-eval_episodes: 1
-train: {{env_runners: 1, envs_per_runner: 1, checkpoint_every: 0, output: {output}}}
-ppo: {{train_batch_size: 256, minibatch_size: 128, num_epochs: 1}}
-"""
+from .servers import ROOT, free_port, head_env, ray_cli, ray_status, serving, stop, submit
 
 
 def alive_nodes(env: dict) -> int:
@@ -32,8 +23,7 @@ def alive_nodes(env: dict) -> int:
 @pytest.mark.slow
 def test_a_submitted_sweep_runs_its_cells_on_both_nodes(tmp_path):
     env = head_env(tmp_path, num_cpus=1)
-    experiment = tmp_path / "two_nodes.yaml"
-    experiment.write_text(EXPERIMENT.format(output=tmp_path / "runs"))
+    experiment = tiny_experiment(tmp_path, "two_nodes", checkpoint_every=0)
     db = tmp_path / "mlflow.db"
     with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp_path / "head.log"):
         worker_env = {
