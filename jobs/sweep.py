@@ -12,13 +12,15 @@ Each (method, seed) of the experiment (:mod:`jobs.experiment`) is a *cell*: one
 cell once its bundles fit: on 2 cores one training at a time, on a cluster as many as fit, each
 on one node (``STRICT_PACK``). No scheduler of ours: all cells are submitted at once.
 
-MLflow (the scenario's experiment, tagged ``mlflow.experimentKind=custom_model_development`` so
-that MLflow 3's UI opens it as runs): a parent run named after the sweep (tag ``sweep``), and a
-child run per cell (``mlflow.parentRunId``; tags ``sweep``, ``cell``, ``method``,
-``algorithm``, ``reward``, ``shield``, ``seed``, ``ray_node``). A cell's identity ``cell`` is a
-hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL: a
-cell whose child run is FINISHED is skipped, an unfinished one continues from its last checkpoint
-in the same run (:func:`jobs.train.resumable`), a missing one starts; no cell is trained twice.
+MLflow (the scenario's experiment, tagged ``mlflow.experimentKind=custom_model_development``): a
+parent run named after the sweep (tag ``sweep``), and a child run per cell
+(``mlflow.parentRunId``; tags ``sweep``, ``cell``, ``method``, ``algorithm``, ``reward``,
+``shield``, ``seed``, ``ray_node``); at the end the sweep prints the addresses of its runs and of
+their compare view in MLflow's UI (:mod:`stlmarl.tracking.dashboard`). A cell's identity ``cell``
+is a hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL:
+a cell whose child run is FINISHED is skipped, an unfinished one continues from its last
+checkpoint in the same run (:func:`jobs.train.resumable`), a missing one starts; no cell is
+trained twice.
 Checkpoints go to ``<train.output>/<run>``, resolved on the driver: resuming a cell on another
 node needs that directory on a shared filesystem. At the end the sweep's report
 (:mod:`jobs.report`) goes to ``reports/<sweep>/`` and to the parent run's artifacts.
@@ -39,7 +41,16 @@ from tqdm import tqdm
 from jobs.experiment import Experiment, load_or_exit
 from jobs.report import write_report
 from jobs.train import TrainConfig, init_ray, resumable, train
-from stlmarl.tracking import EXPERIMENT_TAGS, experiment_id, prepare_store, tracking_uri
+from stlmarl.tracking import (
+    EXPERIMENT_TAGS,
+    compare_page,
+    experiment_id,
+    experiment_page,
+    prepare_store,
+    serve_hint,
+    tracking_uri,
+    ui_address,
+)
 
 PARENT = "mlflow.parentRunId"
 LEARNER_MEMORY = 512 * 2**20  # bytes reserved for a cell's learner process
@@ -137,6 +148,7 @@ def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path
             client.log_artifact(parent, str(path), "report")
         print(f"report: {out}/table.md", flush=True)
     client.set_terminated(parent, status="FAILED" if failed else "FINISHED")
+    _print_dashboard(uri, experiment_id(client, mlflow_experiment), [done[c] for c in cells if c in done])
     if failed:
         raise RuntimeError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; run the sweep again to resume them")
     return done
@@ -165,6 +177,13 @@ def _wait(pending: dict, groups: dict, cells: dict, done: dict, *, total: int, n
             remove_placement_group(groups[cid])
             bar.update(1)
     return failed
+
+
+def _print_dashboard(uri: str, exp_id: str, run_ids: list[str]) -> None:
+    """Where to look at the sweep in MLflow's UI: its runs, and its cells side by side."""
+    ui, hint = ui_address(uri), serve_hint(uri)
+    print(f"dashboard: {experiment_page(ui, exp_id)}" + (f"  (serve the store: {hint})" if hint else ""), flush=True)
+    print(f"compare:   {compare_page(ui, exp_id, run_ids)}", flush=True)
 
 
 def _absolute_output(config: TrainConfig) -> TrainConfig:

@@ -46,7 +46,7 @@ from stlmarl.plots import CURVES, PROGRESS, learning_curves
 from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.stl import STLError, load_spec
-from stlmarl.tracking import TrackedRun, prepare_store, start_run, tracking_uri
+from stlmarl.tracking import TrackedRun, prepare_store, run_page, serve_hint, start_run, tracking_uri, ui_address
 
 
 @dataclass
@@ -336,7 +336,9 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
             run.log_artifact(learning_curves(history, Path(tmp) / "learning_curves.png", run_name))
         if config.eval_episodes > 0:
             evaluate_run_checkpoint(run, checkpoint, config, step=steps)
-    print(f"done: run {run.run_id}; look at it with: mlflow ui --backend-store-uri {uri}", flush=True)
+    hint = serve_hint(uri)
+    page = run_page(ui_address(uri), run.client.get_run(run.run_id).info.experiment_id, run.run_id)
+    print(f"done: run {run.run_id}; open {page}" + (f" after: {hint}" if hint else ""), flush=True)
     return run.run_id
 
 

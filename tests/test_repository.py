@@ -28,7 +28,7 @@ def quick_start_commands() -> list[str]:
 def test_quick_start_is_exactly_two_commands():
     commands = quick_start_commands()
     assert len(commands) == 2
-    assert " -m jobs.train " in commands[0]  # the main job: a short training with evaluation
+    assert commands[0].endswith(" -m jobs.reproduce --quick")  # the main job: the quick reproduction
     assert commands[1].endswith("-m pytest")
 
 
@@ -87,13 +87,46 @@ def test_ruff_lint_and_format_are_clean():
         assert result.returncode == 0, result.stdout + result.stderr
 
 
-def test_the_quick_start_main_job_trains_and_evaluates(tmp_path):
-    """The README's first command, after its install steps, in a fresh directory."""
+@pytest.mark.slow
+def test_the_quick_start_main_job_reproduces_the_quick_table(tmp_path):
+    """The README's first command, after its install steps, in a fresh directory (about 10
+    minutes): the quick sweep's eight trainings under one parent run, its report, the dashboard
+    addresses."""
     command = quick_start_commands()[0].split("&&")[-1].split()
-    assert command[:3] == [".venv/bin/python", "-m", "jobs.train"]
+    assert command[:3] == [".venv/bin/python", "-m", "jobs.reproduce"]
     env = {k: v for k, v in os.environ.items() if k not in {"RAY_ADDRESS", "MLFLOW_TRACKING_URI"}}
     result = subprocess.run(
-        [sys.executable, *command[1:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900, check=False
+        [sys.executable, *command[1:]], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1800, check=False
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("traffic_jam").experiment_id])
+    (parent,) = [r for r in runs if r.data.tags.get("role") == "sweep"]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    assert parent.info.status == "FINISHED"
+    assert len(children) == 8
+    assert {r.data.tags["method"] for r in children} == {"stl_guided", "mappo", "maa2c", "mappo_noshield"}
+    assert all(r.info.status == "FINISHED" and "eval/safety_rate" in r.data.metrics for r in children)
+    table = (tmp_path / "reports" / "traffic_jam_quick" / "table.md").read_text()
+    assert table.count("| 20,000 | 0, 1 |") == 4, table  # a row per method, both seeds
+    assert "dashboard: http://127.0.0.1:5000/#/experiments/" in result.stdout
+    assert "compare:   http://127.0.0.1:5000/#/compare-runs?" in result.stdout
+    print(table)  # the table of this run, for the record (pytest -s)
+
+
+@pytest.mark.slow
+def test_the_single_training_of_the_quick_start_text_runs(tmp_path):
+    """``jobs.train --env-steps 4096``, which the quick start names as the one-minute training."""
+    assert "`python -m jobs.train --env-steps 4096`" in (ROOT / "README.md").read_text()
+    env = {k: v for k, v in os.environ.items() if k not in {"RAY_ADDRESS", "MLFLOW_TRACKING_URI"}}
+    result = subprocess.run(
+        [sys.executable, "-m", "jobs.train", "--env-steps", "4096"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
     )
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "evaluation (greedy): stl_return" in result.stdout

@@ -6,11 +6,13 @@
 - One experiment per scenario (tagged :data:`EXPERIMENT_TAGS` for MLflow 3's UI); one run per
   training (:func:`start_run`) with the resolved config as params, metrics with ``step`` = env
   steps sampled, artifacts (config, checkpoint, video).
+- The UI's pages of a sweep (its runs, their compare view): :mod:`.dashboard`.
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
   SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit
   hook (runs are made with the client, not the fluent API).
 """
 
+from .dashboard import compare_page, experiment_page, run_page, serve_hint, ui_address
 from .store import (
     EXPERIMENT_TAGS,
     TrackedRun,
@@ -24,9 +26,14 @@ from .store import (
 __all__ = [
     "EXPERIMENT_TAGS",
     "TrackedRun",
+    "compare_page",
     "experiment_id",
+    "experiment_page",
     "flatten_params",
     "prepare_store",
+    "run_page",
+    "serve_hint",
     "start_run",
     "tracking_uri",
+    "ui_address",
 ]

@@ -57,8 +57,8 @@ def prepare_store(uri: str | None = None) -> MlflowClient:
     return client
 
 
-#: MLflow 3's UI opens an experiment without this tag in its GenAI view (a trace onboarding page,
-#: runs listed as "evaluation runs"); with it, as runs to compare
+#: MLflow 3 classes an experiment without this tag as a GenAI one (runs listed as "evaluation
+#: runs"). The UI's GenAI *mode* is a browser setting besides: see :mod:`.dashboard`
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 

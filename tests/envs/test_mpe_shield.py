@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from mpe2 import simple_spread_v4
 
@@ -73,6 +73,7 @@ def _brute_segment_distance(a0, a1, b0, b1, k: int = 801) -> float:
 
 @settings(max_examples=150, deadline=None)
 @given(st.lists(st.floats(-1, 1), min_size=8, max_size=8), st.booleans())
+@example([0.0, -1.0, 0.0, 0.0, 1.0, 1e-09, 0.0, 0.0], False)  # found by hypothesis: a tie (below)
 def test_capsule_distance_and_dividing_line(values, degenerate):
     position = np.array(values[:4]).reshape(2, 2)
     velocity = np.array(values[4:]).reshape(2, 2) * (0.0 if degenerate else 4.0)
@@ -85,12 +86,15 @@ def test_capsule_distance_and_dividing_line(values, degenerate):
     assert gaps[0, 1] >= brute - 5e-3
     assert gaps[0, 1] <= np.linalg.norm(position[0] - position[1]) + 1e-12  # capsules start at the agents
     if gaps[0, 1] > 1e-9:  # the line separates the capsules, each at half the gap
+        # up to rounding: where two candidate pairs of closest points tie to the last bit (the
+        # @example: an end point and a foot of perpendicular), the normal may be sqrt(eps) ~ 1e-8
+        # rad off the exact one, moving the far end of a 1.6-long capsule by ~2e-8
         n, m = normals[0, 1], offsets[0, 1]
         assert np.linalg.norm(n) == pytest.approx(1.0)
         assert np.allclose(normals[1, 0], -n)
         assert offsets[1, 0] == pytest.approx(-m)
-        assert max(position[0] @ n, ends[0] @ n) == pytest.approx(m - gaps[0, 1] / 2, abs=1e-9)
-        assert min(position[1] @ n, ends[1] @ n) == pytest.approx(m + gaps[0, 1] / 2, abs=1e-9)
+        assert max(position[0] @ n, ends[0] @ n) == pytest.approx(m - gaps[0, 1] / 2, abs=1e-7)
+        assert min(position[1] @ n, ends[1] @ n) == pytest.approx(m + gaps[0, 1] / 2, abs=1e-7)
 
 
 def random_safe_scene(rng: np.random.Generator, n: int, mpe: MPEModel):
