@@ -12,6 +12,10 @@ means over the episodes), ``eval_stochastic/...`` of the sampled one (as the env
 while training; same seeds), ``eval/episode.gif`` and ``eval/robustness.png`` (every agent's
 robustness of every formula per step of the greedy episode 0).
 With ``--checkpoint`` the metrics are printed only. Evaluation runs in this process, no Ray.
+
+A checkpoint is a pickle: loading one runs the code inside it. ``--checkpoint`` therefore takes a
+directory under ``runs/`` (where ``jobs.train`` writes them) or under the MLflow store's artifacts
+(``mlartifacts/`` beside an SQLite store), and anything else only with ``--trust-checkpoint``.
 """
 
 from __future__ import annotations
@@ -25,9 +29,13 @@ import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.plots import robustness_figure
-from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, save_gif
+from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, module_path, save_gif
 from stlmarl.stl import load_spec
-from stlmarl.tracking import TrackedRun, prepare_store
+from stlmarl.tracking import TrackedRun, prepare_store, tracking_uri
+
+#: where checkpoints come from without --trust-checkpoint: jobs.train's default output (relative to
+#: the working directory) and the artifacts beside an SQLite store
+TRUSTED_OUTPUT = "runs"
 
 MODES = {"eval": False, "eval_stochastic": True}  # metric prefix -> actions sampled (else greedy)
 
@@ -125,6 +133,30 @@ def _summary(metrics: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def trusted_roots(uri: str) -> list[Path]:
+    """The folders a checkpoint may come from without ``--trust-checkpoint``."""
+    roots = [Path(TRUSTED_OUTPUT).resolve()]
+    if uri.startswith("sqlite:///"):
+        roots.append((Path(uri[len("sqlite:///") :]).parent / "mlartifacts").resolve())
+    return roots
+
+
+def check_checkpoint(parser: argparse.ArgumentParser, checkpoint: Path, *, trust: bool) -> None:
+    """Exit 2 (argparse's way) for a folder that is not an algorithm checkpoint, or one from
+    outside :func:`trusted_roots` unless ``trust``: loading it would run its pickled code."""
+    try:
+        module_path(checkpoint)
+    except FileNotFoundError as exc:
+        parser.error(f"--checkpoint: {exc}")
+    roots = trusted_roots(tracking_uri())
+    if not trust and not any(checkpoint.resolve().is_relative_to(root) for root in roots):
+        shown = ", ".join(str(r) for r in roots)
+        parser.error(
+            f"--checkpoint {checkpoint} is outside {shown}: a checkpoint is a pickle and loading it runs "
+            "the code inside; pass --trust-checkpoint if you trust where it came from"
+        )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m jobs.evaluate", description=__doc__.split("\n\n")[0])
     source = parser.add_mutually_exclusive_group(required=True)
@@ -134,10 +166,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--shield", choices=["on", "off"], default="on", help="with --checkpoint")
     parser.add_argument("--spec", metavar="PATH", help="with --checkpoint: the STL spec file it was trained on")
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument(
+        "--trust-checkpoint", action="store_true", help="load a --checkpoint from outside runs/ and the MLflow store"
+    )
     args = parser.parse_args(argv)
     if args.checkpoint is not None:
         if args.scenario is None:
             parser.error("--checkpoint needs --scenario")
+        check_checkpoint(parser, args.checkpoint, trust=args.trust_checkpoint)
         env_config = {"spec": args.spec} if args.spec else {}
         evaluations = run_evaluations(
             args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config=env_config

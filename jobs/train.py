@@ -47,6 +47,7 @@ from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, registe
 from stlmarl.rllib.results import env_steps, flat_metrics
 from stlmarl.stl import STLError, load_spec
 from stlmarl.tracking import TrackedRun, prepare_store, run_page, serve_hint, start_run, tracking_uri, ui_address
+from stlmarl.tracking.provenance import provenance_tags
 
 
 @dataclass
@@ -304,6 +305,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     )
     out_dir = Path(config.output) / run_name
     tags = {
+        **(provenance_tags() if resume is None else {}),  # the code and packages it was started from
         "scenario": config.scenario,
         "method": config.method,
         "algorithm": config.algorithm,

@@ -25,6 +25,8 @@ position/heading cascade); observations: :func:`envs.traffic_jam.scene.observati
 from __future__ import annotations
 
 import functools
+import os
+import tempfile
 from typing import Any
 
 import numpy as np
@@ -145,8 +147,22 @@ class TrafficJamObservation(ObservationType):
         return tuple(scene.observations(self.env.snapshot(), self.env.config["obstacles_observed"]))
 
 
+def ensure_runtime_dir() -> None:
+    """Give SDL a private ``XDG_RUNTIME_DIR`` (mode 0700) where the session has none or a missing
+    one (containers, Ray workers): ``pygame.display.init`` in highway-env's viewer otherwise prints
+    "XDG_RUNTIME_DIR is invalid or not set". The video driver is left as it is (never
+    ``SDL_VIDEODRIVER=dummy``: the viewer then draws black frames)."""
+    current = os.environ.get("XDG_RUNTIME_DIR")
+    if not current or not os.path.isdir(current):
+        os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="stlmarl-xdg-")
+
+
 class AgentsViewer(EnvViewer):
     """highway-env's viewer with the camera on the centre of the agents still on the road."""
+
+    def __init__(self, env: AbstractEnv, config: dict | None = None) -> None:
+        ensure_runtime_dir()
+        super().__init__(env, config)
 
     def window_position(self) -> np.ndarray:
         active = [v.position for i, v in enumerate(self.env.controlled_vehicles) if not self.env.done[i]]

@@ -6,6 +6,7 @@
 - One experiment per scenario (tagged :data:`EXPERIMENT_TAGS` for MLflow 3's UI); one run per
   training (:func:`start_run`) with the resolved config as params, metrics with ``step`` = env
   steps sampled, artifacts (config, checkpoint, video).
+- What regenerates a run (git commit, dirty tree, package versions) as tags: :mod:`.provenance`.
 - The UI's pages of a sweep (its runs, their compare view): :mod:`.dashboard`.
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
   SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit

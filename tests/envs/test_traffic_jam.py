@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -284,6 +288,25 @@ def test_render_gives_non_blank_frames_and_the_camera_follows_the_agents():
     env.core.done[0] = True  # agent 0 out of the picture: the camera centres on the others
     np.testing.assert_allclose(viewer.window_position(), env.snapshot().position[1:3].mean(axis=0))
     env.close()
+
+
+RENDER_ONE_FRAME = """
+from envs import traffic_jam
+env = traffic_jam.parallel_env(render_mode="rgb_array")
+env.reset(seed=0)
+print(float(env.render().std()))
+"""
+
+
+def test_rendering_without_a_runtime_dir_says_nothing_and_still_draws():
+    """SDL's "XDG_RUNTIME_DIR is invalid or not set" (a session without one: containers, Ray
+    workers) is not printed during a GIF, and the frame is drawn (not SDL's dummy driver)."""
+    env = {k: v for k, v in os.environ.items() if k not in {"XDG_RUNTIME_DIR", "SDL_VIDEODRIVER"}}
+    result = subprocess.run(
+        [sys.executable, "-c", RENDER_ONE_FRAME], env=env, capture_output=True, text=True, timeout=300, check=True
+    )
+    assert "XDG_RUNTIME_DIR" not in result.stdout + result.stderr
+    assert float(result.stdout.split()[-1]) > 10  # not a black frame
 
 
 def test_a_random_policy_collides_in_a_noticeable_fraction_of_episodes():

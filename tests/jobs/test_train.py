@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import pytest
+import ray
+import torch
 from mlflow import MlflowClient
 
 import jobs.train as train_job
 from jobs import evaluate as evaluate_job
 from jobs.train import TrainConfig, parse_args, train
+from stlmarl.tracking.provenance import provenance_tags
 
 
 def method_args(name: str) -> dict:
@@ -52,7 +56,7 @@ def test_bad_flags_name_the_key(capsys):
         TrainConfig(scenario="carla").validate()
 
 
-def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
+def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatch, capsys):
     run_id = train(tiny(tmp_path))
     client = MlflowClient(store)
     run = client.get_run(run_id)
@@ -84,10 +88,26 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path):
     assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif", "eval/robustness.png"}
     assert "learning_curves.png" in {a.path for a in client.list_artifacts(run_id)}
     assert (tmp_path / "runs" / run.info.run_name / "checkpoint_00001").is_dir()  # every K iterations
+    # what regenerates it: the commit, the packages, the spec's text
+    assert tags["mlflow.source.git.commit"] == provenance_tags()["mlflow.source.git.commit"]
+    assert tags["version.ray"] == ray.__version__
+    assert tags["version.torch"] == torch.__version__
+    assert tags["git.dirty"] in {"true", "false"}
+    assert [a.path for a in client.list_artifacts(run_id, "spec")] == ["spec/traffic_jam.yaml"]
 
     evaluate_job.main(["--run-id", run_id, "--episodes", "1"])  # evaluation of a finished run, by id
     assert len(client.get_metric_history(run_id, "eval/stl_return")) == 2
     assert len(client.get_metric_history(run_id, "eval_stochastic/stl_return")) == 2
+
+    # a checkpoint copied elsewhere is loaded (it is a pickle) only when trusted
+    monkeypatch.chdir(tmp_path)
+    copied = shutil.copytree(tmp_path / "runs" / run.info.run_name / "checkpoint_00001", tmp_path / "copied")
+    args = ["--checkpoint", str(copied), "--scenario", "traffic_jam", "--episodes", "1"]
+    with pytest.raises(SystemExit):
+        evaluate_job.main(args)
+    capsys.readouterr()
+    evaluate_job.main([*args, "--trust-checkpoint"])
+    assert "evaluation (greedy): stl_return" in capsys.readouterr().out
 
 
 def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
