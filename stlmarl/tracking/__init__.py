@@ -6,6 +6,8 @@
 - One experiment per scenario (tagged :data:`EXPERIMENT_TAGS` for MLflow 3's UI); one run per
   training (:func:`start_run`) with the resolved config as params, metrics with ``step`` = env
   steps sampled, artifacts (config, checkpoint, video).
+- A store that stops answering mid-run loses no metric: :mod:`.outbox` keeps them in order and
+  delivers them when it is back, or leaves a file for ``python -m stlmarl.tracking.flush``.
 - What regenerates a run (git commit, dirty tree, package versions) as tags: :mod:`.provenance`.
 - The UI's pages of a sweep (its runs, their compare view): :mod:`.dashboard`.
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or

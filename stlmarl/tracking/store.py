@@ -18,9 +18,10 @@ from typing import Any
 from mlflow import MlflowClient
 from mlflow.entities import Metric, Param, RunStatus
 
+from .outbox import Outbox, quick_http_failures
+
 DEFAULT_DB = "mlflow.db"
 _PARAM_LIMIT = 6000  # MLflow's longest param value
-_BATCH = 900  # MLflow takes at most 1000 metrics per log_batch
 
 
 def tracking_uri() -> str:
@@ -43,6 +44,7 @@ def prepare_store(uri: str | None = None) -> MlflowClient:
     uri = uri or tracking_uri()
     path = _sqlite_path(uri)
     if path is None:
+        quick_http_failures()
         client = MlflowClient(tracking_uri=uri)
         client.search_experiments(max_results=1)
         return client
@@ -92,11 +94,14 @@ def flatten_params(config: Mapping[str, Any], prefix: str = "") -> dict[str, str
 
 
 class TrackedRun:
-    """One MLflow run: params, metrics per step, artifacts."""
+    """One MLflow run: params, metrics per step, artifacts. Metrics and artifacts go through its
+    :attr:`outbox`: a store that stops answering mid-run loses none of them (:mod:`.outbox`);
+    set ``outbox.directory`` to where its file should go (default: the working directory)."""
 
     def __init__(self, client: MlflowClient, run_id: str):
         self.client = client
         self.run_id = run_id
+        self.outbox = Outbox(client, run_id)
         #: metric name -> how many NaN/inf values were not logged (also logged as ``tracking/non_finite``)
         self.non_finite: collections.Counter[str] = collections.Counter()
 
@@ -123,15 +128,10 @@ class TrackedRun:
             self.non_finite[key] += 1
         if len(items) < len(metrics):
             items.append(Metric("tracking/non_finite", float(self.non_finite.total()), now, int(step)))
-        for start in range(0, len(items), _BATCH):
-            self.client.log_batch(self.run_id, metrics=items[start : start + _BATCH])
+        self.outbox.send(items)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        path = Path(path)
-        if path.is_dir():
-            self.client.log_artifacts(self.run_id, str(path), artifact_path)
-        else:
-            self.client.log_artifact(self.run_id, str(path), artifact_path)
+        self.outbox.log_artifact(path, artifact_path)
 
     def set_tag(self, key: str, value: Any) -> None:
         self.client.set_tag(self.run_id, key, str(value))
@@ -182,4 +182,4 @@ def start_run(
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
-        client.set_terminated(tracked.run_id, status=status)
+        tracked.outbox.close(status)  # else its file keeps the end for stlmarl.tracking.flush
