@@ -44,7 +44,7 @@ from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
 from stlmarl.metrics import EpisodeScore
 from stlmarl.plots import CURVES, PROGRESS, learning_curves
 from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
-from stlmarl.rllib.results import env_steps, flat_metrics
+from stlmarl.rllib.results import flat_metrics, progress
 from stlmarl.stl import STLError, load_spec
 from stlmarl.tracking import TrackedRun, prepare_store, run_page, serve_hint, start_run, tracking_uri, ui_address
 from stlmarl.tracking.provenance import provenance_tags
@@ -359,13 +359,14 @@ def _train_loop(
     iteration = resume.iteration if resume else 0
     logged = resume.logged_steps if resume else 0
     steps, start = (resume.checkpoint_steps if resume else 0), time.perf_counter()
+    stalled = None  # since when no new env step came (a failing env: stlmarl.rllib.results.progress)
     checkpoint = out_dir / "checkpoint_final"
     while steps < config.env_steps:
         tic = time.perf_counter()
         result = algo.train()
         seconds = time.perf_counter() - tic
         iteration += 1
-        new_steps = env_steps(result)
+        new_steps, stalled = progress(result, steps, stalled)
         metrics = flat_metrics(result)
         metrics["time/iteration_s"] = seconds
         metrics["time/env_steps_per_s"] = (new_steps - steps) / seconds

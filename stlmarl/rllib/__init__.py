@@ -8,6 +8,7 @@ and ``callbacks`` change.
 - :mod:`~stlmarl.rllib.algorithms`: ``PPOConfig`` builders and checkpoint restore.
 """
 
+from . import quiet  # noqa: F401  (first: RLlib's own deprecation message, dropped)
 from .a2c import A2C, A2CConfig, A2CTorchLearner
 from .algorithms import ALGORITHMS, SHARED_POLICY, PPOSettings, mappo_config, restore
 from .env import OBSERVATION, STATE, ParallelEnvAdapter, register_scenario_env

@@ -62,6 +62,15 @@ def _own(agent_id: Any, episode: Any = None, **kwargs) -> str:
     return str(agent_id)
 
 
+#: RLlib's fault tolerance (its defaults wait 60 s per restart and tolerate 100 failures in a row:
+#: an env that fails on every reset would retry for over an hour): a failed env runner is restarted
+#: after RESTART_DELAY_S, at most MAX_RESTARTS times in a training; CONSECUTIVE_FAILURES failed
+#: iterations in a row stop it with RLlib's error
+MAX_RESTARTS = 10
+RESTART_DELAY_S = 1.0
+CONSECUTIVE_FAILURES = 3
+
+
 def mappo_config(
     *,
     env: str,
@@ -127,6 +136,12 @@ def mappo_config(
             grad_clip=settings.grad_clip,
             use_kl_loss=False,
             **update,
+        )
+        .fault_tolerance(
+            restart_failed_env_runners=True,
+            max_num_env_runner_restarts=MAX_RESTARTS,
+            delay_between_env_runner_restarts_s=RESTART_DELAY_S,
+            num_consecutive_env_runner_failures_tolerance=CONSECUTIVE_FAILURES,
         )
         .callbacks(callbacks_class=callbacks)
         .debugging(seed=seed)

@@ -109,8 +109,10 @@ def test_the_dashboard_lists_the_sweep_and_compares_its_safety_rates(swept, ui, 
     expect(page.get_by_text(f"Comparing {len(children)} Runs")).to_be_visible()
     run_ids = page.locator("tr", has=page.get_by_text("Run ID:", exact=True)).locator("a")
     expect(run_ids).to_have_text([r.info.run_id for r in children])  # the columns, left to right
-    page.get_by_text("eval/safety_rate", exact=True).wait_for()
+    metric = page.get_by_text("eval/safety_rate", exact=True)
+    metric.wait_for()
     shown = page.evaluate(METRIC_ROW_JS, "eval/safety_rate")
     assert [float(v) for v in shown] == [round(r.data.metrics["eval/safety_rate"], 3) for r in children]
-    page.screenshot(path=tmp_path / "compare.png", full_page=True)
+    metric.scroll_into_view_if_needed()
+    page.screenshot(path=tmp_path / "compare.png")
     page.close()

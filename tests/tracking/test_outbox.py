@@ -35,6 +35,7 @@ def server(tmp_path, monkeypatch):
     return up, f"http://127.0.0.1:{port}"
 
 
+@pytest.mark.slow  # about a minute each: the server starts two or three times
 def test_metrics_logged_while_the_server_is_away_arrive_once_in_order(server, tmp_path):
     up, uri = server
     with up():
@@ -60,6 +61,7 @@ def test_metrics_logged_while_the_server_is_away_arrive_once_in_order(server, tm
     assert not run.outbox.path.exists()
 
 
+@pytest.mark.slow
 def test_a_server_still_away_at_the_end_leaves_a_file_that_flush_delivers(server, tmp_path):
     up, uri = server
     artifact = tmp_path / "curve.png"
