@@ -89,6 +89,17 @@ def group_alive(pgid: int) -> bool:
     return False
 
 
+def mlflow_env(port: int, store: str, artifacts: Path) -> dict[str, str]:
+    """The environment of ``platform/start_mlflow_server.sh`` on ``port`` for ``store``."""
+    return {
+        **os.environ,
+        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
+        "MLFLOW_PORT": str(port),
+        "MLFLOW_BACKEND_STORE_URI": store,
+        "MLFLOW_ARTIFACTS_DESTINATION": str(artifacts),
+    }
+
+
 def ray_cli(env: dict, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     address = f"http://127.0.0.1:{env['RAY_DASHBOARD_PORT']}"
     return subprocess.run(

@@ -8,7 +8,6 @@ Screenshots: ``experiment.png`` and ``compare.png`` in the test's ``tmp_path``."
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -20,7 +19,7 @@ from jobs.sweep import PARENT, sweep
 from stlmarl.tracking import compare_page, experiment_page
 from tests.jobs.experiments import tiny_experiment
 
-from .servers import BIN, free_port, serving
+from .servers import free_port, mlflow_env, serving
 
 CHROMIUM = Path("/usr/bin/chromium")
 #: no connections out of this closed network (else Chromium retries Google's hosts at every start)
@@ -65,13 +64,7 @@ def swept(ray_session, tmp_path, monkeypatch) -> tuple[str, list]:
 @pytest.fixture
 def ui(swept, tmp_path) -> str:
     port = free_port()
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
-        "MLFLOW_PORT": str(port),
-        "MLFLOW_BACKEND_STORE_URI": swept[0],
-        "MLFLOW_ARTIFACTS_DESTINATION": str(tmp_path / "artifacts"),
-    }
+    env = mlflow_env(port, swept[0], tmp_path / "artifacts")
     with serving("start_mlflow_server.sh", env, port, tmp_path / "server.log", group_first=True):
         yield f"http://127.0.0.1:{port}"
 

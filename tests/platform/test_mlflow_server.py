@@ -3,29 +3,19 @@ stlmarl.tracking exactly as jobs do with MLFLOW_TRACKING_URI set; stopped by its
 
 from __future__ import annotations
 
-import os
-import sys
-from pathlib import Path
-
 import psutil
 import pytest
 from mlflow import MlflowClient
 
 from stlmarl.tracking import start_run
 
-from .servers import free_port, serving
+from .servers import free_port, mlflow_env, serving
 
 
 @pytest.fixture
 def server(tmp_path):
     port = free_port()
-    env = {
-        **os.environ,
-        "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-        "MLFLOW_PORT": str(port),
-        "MLFLOW_BACKEND_STORE_URI": f"sqlite:///{tmp_path / 'server.db'}",
-        "MLFLOW_ARTIFACTS_DESTINATION": str(tmp_path / "artifacts"),
-    }
+    env = mlflow_env(port, f"sqlite:///{tmp_path / 'server.db'}", tmp_path / "artifacts")
     with serving("start_mlflow_server.sh", env, port, tmp_path / "server.log", group_first=True):
         yield f"http://127.0.0.1:{port}", port, tmp_path
 

@@ -4,7 +4,6 @@ still away at the end: the outbox file, delivered later by ``python -m stlmarl.t
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 
@@ -12,7 +11,7 @@ import pytest
 from mlflow import MlflowClient
 
 from stlmarl.tracking import outbox, start_run
-from tests.platform.servers import BIN, free_port, serving
+from tests.platform.servers import free_port, mlflow_env, serving
 
 
 @pytest.fixture
@@ -20,13 +19,7 @@ def server(tmp_path, monkeypatch):
     """A function starting the server (a context manager) on one port and store, as often as asked."""
     monkeypatch.setattr(outbox, "RETRY_EVERY_S", 0.0)  # try the store at every log call
     port = free_port()
-    env = {
-        **os.environ,
-        "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",
-        "MLFLOW_PORT": str(port),
-        "MLFLOW_BACKEND_STORE_URI": f"sqlite:///{tmp_path / 'server.db'}",
-        "MLFLOW_ARTIFACTS_DESTINATION": str(tmp_path / "artifacts"),
-    }
+    env = mlflow_env(port, f"sqlite:///{tmp_path / 'server.db'}", tmp_path / "artifacts")
     starts = iter(range(100))
 
     def up():
