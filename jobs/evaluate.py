@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from mlflow.exceptions import MlflowException
 
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.plots import robustness_figure
@@ -182,7 +183,10 @@ def main(argv: list[str] | None = None) -> None:
         return
 
     client = prepare_store()
-    run = client.get_run(args.run_id)  # raises a clear MLflow error for an unknown id
+    try:
+        run = client.get_run(args.run_id)
+    except MlflowException as exc:
+        parser.error(f"--run-id {args.run_id}: {str(exc).splitlines()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
         config = yaml.safe_load(Path(client.download_artifacts(args.run_id, "config.yaml", tmp)).read_text())
         checkpoint = client.download_artifacts(args.run_id, "checkpoint", tmp)

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+from mlflow.exceptions import MlflowException
 
 from callbacks.stl import stl_callbacks
 from envs.scenarios import SCENARIOS, get_scenario
@@ -81,12 +82,19 @@ class TrainConfig:
             raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
-        for key in ("env_steps", "env_runners", "envs_per_runner"):
+        least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
+        for key, smallest in least.items():
             value = getattr(self, key)
             if value is None and key == "env_steps":
                 continue
-            if value < (0 if key == "env_runners" else 1):
-                raise ValueError(f"{key}: must be positive, got {value}")
+            if value < smallest:
+                raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
+        for key in ("train_batch_size", "minibatch_size", "num_epochs", "lr"):
+            value = self.ppo.get(key)
+            if isinstance(value, int | float) and value <= 0:
+                raise ValueError(f"ppo.{key}: must be positive, got {value}")
+        if self.spec and not Path(self.spec).is_file():
+            raise ValueError(f"spec: no file {self.spec!r}")
 
     @property
     def spec_file(self) -> Path:
@@ -399,15 +407,23 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    resume = argparse.ArgumentParser(add_help=False)
+    resume = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)
     resume.add_argument("--resume", metavar="RUN_ID")
     known, rest = resume.parse_known_args(argv)
     if known.resume is None:
-        train(parse_args(argv))
+        config = parse_args(argv)
+        try:
+            train(config)
+        except STLError as exc:  # a user's spec, checked on the driver before any worker starts
+            resume.error(f"spec: {exc}")
         return
     if rest:
-        raise SystemExit(f"--resume continues the run with its own config; drop {' '.join(rest)}")
-    train(*resumable(known.resume))
+        resume.error(f"--resume continues the run with its own config; drop {' '.join(rest)}")
+    try:
+        resumed = resumable(known.resume)
+    except (MlflowException, ValueError) as exc:  # an unknown id, a finished run
+        resume.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
+    train(*resumed)
 
 
 if __name__ == "__main__":

@@ -105,7 +105,7 @@ BAD = {
     "train sets a seed": (GOOD + "train:\n  seed: 3\n", "train.seed", 5, "not a setting here"),
     "train unknown": (GOOD + "train: {runners: 3}\n", "train.runners", 4, "allowed: env_runners"),
     "train wrong type": (GOOD + "train:\n  env_runners: two\n", "train.env_runners", 5, "must be int"),
-    "train bad value": (GOOD + "train:\n  env_runners: -1\n", "train.env_runners", 5, "positive"),
+    "train bad value": (GOOD + "train:\n  env_runners: -1\n", "train.env_runners", 5, ">= 0"),
     "ppo unknown": (GOOD + "ppo:\n  learning_rate: 0.1\n", "ppo.learning_rate", 5, "allowed: train_batch_size"),
     "ppo wrong type": (GOOD + "ppo:\n  lr: fast\n", "ppo.lr", 5, "must be float"),
     "ppo bool for int": (GOOD + "ppo:\n  num_epochs: yes\n", "ppo.num_epochs", 5, "must be int"),

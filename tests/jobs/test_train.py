@@ -291,5 +291,8 @@ def test_a_crashed_run_resumes_from_its_checkpoint_in_the_same_run(ray_session, 
     assert "eval/covered_second" in run.data.metrics
     with pytest.raises(ValueError, match="FINISHED: nothing to resume"):
         train_job.resumable(run.info.run_id, client)
-    with pytest.raises(SystemExit, match="drop --seed 3"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
         train_job.main(["--resume", run.info.run_id, "--seed", "3"])
+    assert exit_.value.code == 2
+    assert "drop --seed 3" in capsys.readouterr().err

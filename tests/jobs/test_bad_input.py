@@ -1,0 +1,93 @@
+"""Bad input at the door of ``python -m jobs.train`` / ``jobs.evaluate``, as subprocesses: each
+fails before any Ray worker starts, with one ``error:`` line naming the value (and the allowed
+ones where there is a list), exit code 2 (argparse's convention)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEC = ROOT / "envs" / "specs" / "simple_spread2.yaml"
+GOOD_FORMULA = "eventually[0, H] (cover_first <= eps_1)"
+SPREAD = ["--scenario", "simple_spread2", "--spec"]
+
+#: (module, arguments, what the error line must say); {tmp} is the test's folder
+CORPUS = [
+    ("train", ["--scenario", "nope"], "invalid choice: 'nope' (choose from 'simple_coordination2'"),
+    ("train", ["--method", "nope"], "method: unknown 'nope'; known: ['maa2c', 'mappo'"),
+    ("train", ["--method", "mappo", "--shield", "off"], "conflicts with --shield off"),
+    ("train", ["--reward", "hand"], "invalid choice: 'hand' (choose from 'stl', 'baseline')"),
+    ("train", ["--shield", "maybe"], "invalid choice: 'maybe' (choose from 'on', 'off')"),
+    ("train", ["--algorithm", "dqn"], "invalid choice: 'dqn' (choose from 'maa2c', 'mappo')"),
+    ("train", ["--model", "cnn"], "invalid choice: 'cnn' (choose from 'gru', 'mlp')"),
+    ("train", ["--env-steps", "0"], "env_steps: must be positive, got 0"),
+    ("train", ["--env-steps", "many"], "argument --env-steps: invalid int value: 'many'"),
+    ("train", ["--seed", "x"], "argument --seed: invalid int value: 'x'"),
+    ("train", ["--env-runners", "-1"], "env_runners: must be >= 0, got -1"),
+    ("train", ["--envs-per-runner", "0"], "envs_per_runner: must be positive, got 0"),
+    ("train", ["--eval-episodes", "-1"], "eval_episodes: must be >= 0, got -1"),
+    ("train", ["--checkpoint-every", "-2"], "checkpoint_every: must be >= 0, got -2"),
+    ("train", ["--train-batch-size", "0"], "ppo.train_batch_size: must be positive, got 0"),
+    ("train", ["--lr", "-0.1"], "ppo.lr: must be positive, got -0.1"),
+    ("train", ["--spec", "{tmp}/missing.yaml"], "spec: no file '{tmp}/missing.yaml'"),
+    ("train", [*SPREAD, "{tmp}/bad.yaml"], "formula starts at file line 31): line 1, column 34: unexpected ')'"),
+    ("train", [*SPREAD, "{tmp}/unknown.yaml"], "undeclared signal(s) ['cover_frist']; the spec declares: coast_gap"),
+    ("train", ["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
+    ("train", ["--resume", "0123456789abcdef"], "--resume 0123456789abcdef: Run with id=0123456789abcdef not found"),
+    ("train", ["--resume", "0123456789abcdef", "--seed", "3"], "drop --seed 3"),
+    ("evaluate", ["--run-id", "0123456789abcdef"], "--run-id 0123456789abcdef: Run with id=0123456789abcdef not found"),
+    ("evaluate", ["--checkpoint", "{tmp}"], "--checkpoint needs --scenario"),
+    ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "traffic_jam"], "is not an algorithm checkpoint"),
+    ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "mars"], "invalid choice: 'mars'"),
+    ("evaluate", [], "one of the arguments --run-id --checkpoint is required"),
+]
+
+
+def invoke(module: str, args: list[str], tmp: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    env["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp / 'mlflow.db'}"
+    return subprocess.run(
+        [sys.executable, "-m", f"jobs.{module}", *(a.format(tmp=tmp) for a in args)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def answers(tmp_path_factory) -> dict[int, tuple[subprocess.CompletedProcess, Path]]:
+    """Every invocation of :data:`CORPUS`, two at a time (most of each is Python importing Ray)."""
+    tmp = tmp_path_factory.mktemp("bad_input")
+    text = SPEC.read_text()
+    assert GOOD_FORMULA in text
+    (tmp / "bad.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_first <= )"))
+    (tmp / "unknown.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_frist <= eps_1)"))
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda case: invoke(case[0], case[1], tmp), CORPUS))
+    return {i: (result, tmp) for i, result in enumerate(results)}
+
+
+def test_the_corpus_is_large_enough():
+    assert len(CORPUS) >= 20
+
+
+@pytest.mark.parametrize("index", range(len(CORPUS)), ids=[f"{m}-{' '.join(a)}" for m, a, _ in CORPUS])
+def test_bad_input_fails_at_the_door_with_exit_2_and_says_why(answers, index):
+    module, _, expected = CORPUS[index]
+    result, tmp = answers[index]
+    errors = [line for line in result.stderr.splitlines() if "error:" in line]
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert len(errors) == 1, result.stderr[-2000:]
+    assert expected.format(tmp=tmp) in errors[0]
+    assert errors[0].startswith(f"python -m jobs.{module}: error:")
+    assert "Started a local Ray instance" not in result.stdout + result.stderr  # before any worker
+    assert "Traceback" not in result.stderr
