@@ -32,7 +32,7 @@ from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.plots import robustness_figure
 from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, module_path, save_gif
 from stlmarl.stl import load_spec
-from stlmarl.tracking import TrackedRun, prepare_store, tracking_uri
+from stlmarl.tracking import TrackedRun, artifact_root, prepare_store, tracking_uri
 
 #: where checkpoints come from without --trust-checkpoint: jobs.train's default output (relative to
 #: the working directory) and the artifacts beside an SQLite store
@@ -136,10 +136,8 @@ def _summary(metrics: dict[str, float]) -> str:
 
 def trusted_roots(uri: str) -> list[Path]:
     """The folders a checkpoint may come from without ``--trust-checkpoint``."""
-    roots = [Path(TRUSTED_OUTPUT).resolve()]
-    if uri.startswith("sqlite:///"):
-        roots.append((Path(uri[len("sqlite:///") :]).parent / "mlartifacts").resolve())
-    return roots
+    artifacts = artifact_root(uri)
+    return [Path(TRUSTED_OUTPUT).resolve(), *([artifacts] if artifacts is not None else [])]
 
 
 def check_checkpoint(parser: argparse.ArgumentParser, checkpoint: Path, *, trust: bool) -> None:

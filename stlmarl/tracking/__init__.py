@@ -19,6 +19,7 @@ from .dashboard import compare_page, experiment_page, run_page, serve_hint, ui_a
 from .store import (
     EXPERIMENT_TAGS,
     TrackedRun,
+    artifact_root,
     experiment_id,
     flatten_params,
     prepare_store,
@@ -29,6 +30,7 @@ from .store import (
 __all__ = [
     "EXPERIMENT_TAGS",
     "TrackedRun",
+    "artifact_root",
     "compare_page",
     "experiment_id",
     "experiment_page",

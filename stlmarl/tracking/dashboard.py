@@ -18,12 +18,14 @@ DEFAULT_UI = "http://127.0.0.1:5000"
 _MODEL_TRAINING = {"workflowType": "machine_learning"}
 
 
+def _is_server(tracking_uri: str) -> bool:
+    return tracking_uri.startswith(("http://", "https://"))
+
+
 def ui_address(tracking_uri: str) -> str:
     """The UI serving ``tracking_uri``: the server itself for an ``http(s)://`` URI, else
     :data:`DEFAULT_UI` (an embedded store is viewed with ``mlflow ui --backend-store-uri ...``)."""
-    if tracking_uri.startswith(("http://", "https://")):
-        return tracking_uri.rstrip("/")
-    return DEFAULT_UI
+    return tracking_uri.rstrip("/") if _is_server(tracking_uri) else DEFAULT_UI
 
 
 def experiment_page(ui: str, experiment_id: str) -> str:
@@ -39,9 +41,7 @@ def run_page(ui: str, experiment_id: str, run_id: str) -> str:
 def serve_hint(tracking_uri: str) -> str:
     """How to serve ``tracking_uri`` at :func:`ui_address`: ``""`` for a tracking server (it is
     its own UI), else the ``mlflow ui`` command for the store."""
-    if tracking_uri.startswith(("http://", "https://")):
-        return ""
-    return f"mlflow ui --backend-store-uri {tracking_uri}"
+    return "" if _is_server(tracking_uri) else f"mlflow ui --backend-store-uri {tracking_uri}"
 
 
 def compare_page(ui: str, experiment_id: str, run_ids: Sequence[str]) -> str:

@@ -17,9 +17,8 @@ import shutil
 from pathlib import Path
 
 from mlflow import MlflowClient
-from mlflow.entities import Metric
 
-from .outbox import BATCH
+from .outbox import BATCH, metric_of, upload
 
 
 def deliver_file(path: str | Path, uri: str | None = None) -> dict[str, int | str]:
@@ -34,14 +33,11 @@ def deliver_file(path: str | Path, uri: str | None = None) -> dict[str, int | st
     rest = [r for r in records if "metric" not in r]
     for start in range(0, len(metrics), BATCH):
         chunk = metrics[start : start + BATCH]
-        client.log_batch(run_id, metrics=[Metric(*r["metric"]) for r in chunk])
+        client.log_batch(run_id, metrics=[metric_of(r) for r in chunk])
         _rewrite(path, header, metrics[start + BATCH :] + rest)  # what is left, should the next fail
     artifacts = [r["artifact"] for r in rest if "artifact" in r]
     for local, artifact_path in artifacts:
-        if Path(local).is_dir():
-            client.log_artifacts(run_id, local, artifact_path)
-        else:
-            client.log_artifact(run_id, local, artifact_path)
+        upload(client, run_id, local, artifact_path)
     end = next((r["end"] for r in rest if "end" in r), "")
     client.set_tag(run_id, "tracking.delivered_late", path.name)
     if end:

@@ -41,6 +41,25 @@ HTTP_RETRIES = "1"  # MLflow's client retries per request against a server (defa
 BATCH = 900  # MLflow takes at most 1000 metrics per log_batch
 
 
+def metric_record(metric: Metric) -> dict:
+    """A metric as a line of the outbox file (module doc)."""
+    return {"metric": [metric.key, metric.value, metric.timestamp, metric.step]}
+
+
+def metric_of(record: dict) -> Metric:
+    """The metric of a ``{"metric": [...]}`` line."""
+    key, value, timestamp, step = record["metric"]
+    return Metric(key, value, timestamp, step)
+
+
+def upload(client: MlflowClient, run_id: str, local: str | Path, artifact_path: str | None) -> None:
+    """A file, or a folder's contents, as artifacts of ``run_id`` under ``artifact_path``."""
+    if Path(local).is_dir():
+        client.log_artifacts(run_id, str(local), artifact_path)
+    else:
+        client.log_artifact(run_id, str(local), artifact_path)
+
+
 def quick_http_failures() -> None:
     """Few retries per request against a tracking server (the outbox keeps what fails), unless
     the user set ``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` themselves."""
@@ -63,17 +82,10 @@ class Outbox:
     def path(self) -> Path:
         return self.directory / f"mlflow_outbox_{self.run_id}.jsonl"
 
-    @property
-    def spilled(self) -> int:
-        """Metrics waiting in the file (beyond :data:`MEMORY_LIMIT`)."""
-        if not self.path.exists():
-            return 0
-        return sum(1 for line in self.path.read_text().splitlines() if line.startswith('{"metric"'))
-
     def send(self, metrics: list[Metric]) -> None:
         """Queue ``metrics`` behind everything still waiting, then deliver what the store takes."""
         if self.path.exists() or len(self.pending) + len(metrics) > MEMORY_LIMIT:
-            self._append([{"metric": [m.key, m.value, m.timestamp, m.step]} for m in metrics])
+            self._append([metric_record(m) for m in metrics])
         else:
             self.pending.extend(metrics)
         self.deliver()
@@ -90,7 +102,7 @@ class Outbox:
                 self._load_file()
                 self._deliver_memory()
             for local, artifact_path in list(self.artifacts):
-                self._upload(local, artifact_path)
+                upload(self.client, self.run_id, local, artifact_path)
                 self.artifacts.remove((local, artifact_path))
         except Exception as exc:  # any failure of the store: keep everything, try later
             self._mark_away(exc)
@@ -106,7 +118,7 @@ class Outbox:
         try:
             if self.away_since is not None:
                 raise ConnectionError("the store is away")
-            self._upload(str(path), artifact_path)
+            upload(self.client, self.run_id, path, artifact_path)
         except Exception as exc:
             self._mark_away(exc)
             copy = self.directory / f"mlflow_outbox_{self.run_id}.files" / str(len(self.artifacts)) / Path(path).name
@@ -132,10 +144,7 @@ class Outbox:
                 time.sleep(pause_s)
         waiting = list(self.pending)
         self.pending.clear()
-        self._append(
-            [{"metric": [m.key, m.value, m.timestamp, m.step]} for m in waiting],
-            front=True,
-        )
+        self._append([metric_record(m) for m in waiting], front=True)
         self._append([{"artifact": list(a)} for a in self.artifacts] + [{"end": status}])
         print(
             f"MLflow store unreachable at the end of run {self.run_id}: everything it did not take is in "
@@ -169,8 +178,7 @@ class Outbox:
         for line in self.path.read_text().splitlines()[1:]:
             record = json.loads(line)
             if "metric" in record:
-                key, value, timestamp, step = record["metric"]
-                self.pending.append(Metric(key, value, timestamp, step))
+                self.pending.append(metric_of(record))
         self.path.unlink()
 
     def _append(self, records: list[dict], *, front: bool = False) -> None:
@@ -181,9 +189,3 @@ class Outbox:
         lines = new + lines if front else lines + new
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path.write_text("\n".join([json.dumps(header), *lines]) + "\n")
-
-    def _upload(self, local: str, artifact_path: str | None) -> None:
-        if Path(local).is_dir():
-            self.client.log_artifacts(self.run_id, local, artifact_path)
-        else:
-            self.client.log_artifact(self.run_id, local, artifact_path)

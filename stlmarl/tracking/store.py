@@ -36,6 +36,13 @@ def _sqlite_path(uri: str) -> Path | None:
     return Path(uri[len(prefix) :]) if uri.startswith(prefix) else None
 
 
+def artifact_root(uri: str) -> Path | None:
+    """Where an SQLite store's experiments keep their artifacts: ``mlartifacts/`` beside the
+    database (resolved); ``None`` for other stores (their server decides)."""
+    path = _sqlite_path(uri)
+    return (path.parent / "mlartifacts").resolve() if path is not None else None
+
+
 def prepare_store(uri: str | None = None) -> MlflowClient:
     """The client of ``uri`` (default :func:`tracking_uri`), its store created if it is new.
 
@@ -70,8 +77,8 @@ def experiment_id(client: MlflowClient, name: str) -> str:
     found = client.get_experiment_by_name(name)
     if found is not None:
         return found.experiment_id
-    path = _sqlite_path(client.tracking_uri)
-    location = (path.parent / "mlartifacts" / name).resolve().as_uri() if path is not None else None
+    root = artifact_root(client.tracking_uri)
+    location = (root / name).as_uri() if root is not None else None
     try:
         return client.create_experiment(name, artifact_location=location, tags=EXPERIMENT_TAGS)
     except Exception:  # created meanwhile by another driver
