@@ -32,7 +32,7 @@ from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.plots import robustness_figure
 from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, module_path, save_gif
 from stlmarl.stl import load_spec
-from stlmarl.tracking import TrackedRun, artifact_root, prepare_store, tracking_uri
+from stlmarl.tracking import StoreUnavailableError, TrackedRun, artifact_root, open_store, tracking_uri
 
 #: where checkpoints come from without --trust-checkpoint: jobs.train's default output (relative to
 #: the working directory) and the artifacts beside an SQLite store
@@ -180,7 +180,10 @@ def main(argv: list[str] | None = None) -> None:
         print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}))
         return
 
-    client = prepare_store()
+    try:
+        client = open_store()
+    except StoreUnavailableError as exc:
+        parser.error(str(exc))
     try:
         run = client.get_run(args.run_id)
     except MlflowException as exc:

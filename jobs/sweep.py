@@ -20,7 +20,8 @@ their compare view in MLflow's UI (:mod:`stlmarl.tracking.dashboard`). A cell's 
 is a hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL:
 a cell whose child run is FINISHED is skipped, an unfinished one continues from its last
 checkpoint in the same run (:func:`jobs.train.resumable`), a missing one starts; no cell is
-trained twice.
+trained twice. At its start the sweep marks FAILED the runs of its experiment whose driver is gone
+(:mod:`stlmarl.tracking.reap`: a killed sweep's, a killed ``jobs.train``'s).
 Checkpoints go to ``<train.output>/<run>``, resolved on the driver: resuming a cell on another
 node needs that directory on a shared filesystem. At the end the sweep's report
 (:mod:`jobs.report`) goes to ``reports/<sweep>/`` and to the parent run's artifacts.
@@ -47,10 +48,12 @@ from stlmarl.tracking import (
     experiment_id,
     experiment_page,
     prepare_store,
+    reap,
     serve_hint,
     tracking_uri,
     ui_address,
 )
+from stlmarl.tracking.reap import driver_tags
 
 PARENT = "mlflow.parentRunId"
 LEARNER_MEMORY = 512 * 2**20  # bytes reserved for a cell's learner process
@@ -68,11 +71,14 @@ def parent_run(client: MlflowClient, experiment: str, sweep: str) -> str:
     for key, value in EXPERIMENT_TAGS.items():  # also on an experiment made before they were set
         client.set_experiment_tag(exp_id, key, value)
     found = client.search_runs([exp_id], filter_string=f"tags.sweep = '{sweep}' and tags.role = 'sweep'")
+    driver = driver_tags()  # this process, for stlmarl.tracking.reap
     if found:
         run_id = found[0].info.run_id
         client.update_run(run_id, status="RUNNING")
+        for key, value in driver.items():
+            client.set_tag(run_id, key, value)
         return run_id
-    return client.create_run(exp_id, run_name=sweep, tags={"sweep": sweep, "role": "sweep"}).info.run_id
+    return client.create_run(exp_id, run_name=sweep, tags={"sweep": sweep, "role": "sweep", **driver}).info.run_id
 
 
 def child_runs(client: MlflowClient, experiment: str, parent: str) -> dict[str, tuple[str, str]]:
@@ -118,6 +124,8 @@ def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path
     out.mkdir(parents=True, exist_ok=True)
     client = prepare_store(uri)
     mlflow_experiment = experiment.train.get("experiment") or experiment.scenario  # the cells' (jobs.train's)
+    for orphan in reap(client, [mlflow_experiment]):  # runs whose driver died (this sweep's resume below)
+        print(f"marked FAILED: run {orphan.run_id} ({orphan.run_name}): {orphan.reason}", flush=True)
     parent = parent_run(client, mlflow_experiment, experiment.name)
     cells = {cell_id(c): _absolute_output(c) for c in experiment.cells()}
     existing = child_runs(client, mlflow_experiment, parent)

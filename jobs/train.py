@@ -6,6 +6,8 @@ How to run::
     python -m jobs.train --method maa2c --model gru     # a paper method by name; GRU actor and critic
     python -m jobs.train --scenario simple_spread2 --method mappo --eval-episodes 50   # an MPE task
     ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
+    python -m jobs.train --resume <run id>   # continue a killed run from its last checkpoint
+    python -m jobs.train --reap              # mark FAILED the runs whose driver is gone
 
 With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; otherwise it starts
 Ray here with 2 CPUs. It logs to MLflow (:mod:`stlmarl.tracking`: ``$MLFLOW_TRACKING_URI`` or
@@ -47,7 +49,18 @@ from stlmarl.plots import CURVES, PROGRESS, learning_curves
 from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
 from stlmarl.rllib.results import flat_metrics, progress
 from stlmarl.stl import STLError, load_spec
-from stlmarl.tracking import TrackedRun, prepare_store, run_page, serve_hint, start_run, tracking_uri, ui_address
+from stlmarl.tracking import (
+    StoreUnavailableError,
+    TrackedRun,
+    open_store,
+    prepare_store,
+    reap,
+    run_page,
+    serve_hint,
+    start_run,
+    tracking_uri,
+    ui_address,
+)
 from stlmarl.tracking.provenance import provenance_tags
 
 
@@ -189,6 +202,13 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--output", default=defaults.output)
     parser.add_argument("--experiment", default=defaults.experiment)
     parser.add_argument(
+        "--env-config",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a keyword of the scenario's env, the value read as YAML (repeatable): --env-config n_agents=6",
+    )
+    parser.add_argument(
         "--spec",
         default=defaults.spec,
         metavar="PATH",
@@ -200,6 +220,12 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         metavar="RUN_ID",
         help="continue an unfinished run (crashed, killed) from its last checkpoint, in the same MLflow run, "
         "with its own config (run from the directory it was started in)",
+    )
+    parser.add_argument(
+        "--reap",
+        action="store_true",
+        help="mark FAILED the RUNNING runs whose driver is gone (killed, its node lost; of --experiment, "
+        "else of every experiment), list them with how to resume them, and exit (stlmarl.tracking.reap)",
     )
     parser.add_argument("--train-batch-size", type=int, default=ppo.train_batch_size, help="env steps per iteration")
     parser.add_argument("--lr", type=float, default=ppo.lr)
@@ -215,6 +241,15 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         clash = [f"--{k} {v}" for k, v in factors.items() if v is not None and v != named[k]]
         if clash:
             parser.error(f"--method {args.method} is {base.cell}: it conflicts with {', '.join(clash)}")
+    env_config = {}
+    for item in args.env_config:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--env-config {item!r}: expected KEY=VALUE")
+        try:
+            env_config[key] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            parser.error(f"--env-config {item!r}: the value is not YAML ({str(exc).splitlines()[0]})")
     config = TrainConfig(
         scenario=args.scenario,
         algorithm=args.algorithm or base.algorithm,
@@ -231,6 +266,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         output=args.output,
         experiment=args.experiment,
         spec=args.spec,
+        env_config=env_config,
         ppo={"train_batch_size": args.train_batch_size, "lr": args.lr},
     )
     try:
@@ -238,6 +274,10 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     except ValueError as exc:
         parser.error(str(exc))
     return config
+
+
+class BadInputError(ValueError):
+    """A config the scenario's env refuses, found before any worker starts."""
 
 
 def check_spec(spec_file: Path, env) -> list[str]:
@@ -279,9 +319,15 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     if config.env_steps is None:
         config = dataclasses.replace(config, env_steps=scenario.env_steps)
     spec_file = config.spec_file
-    agents = check_spec(spec_file, scenario.make_env(**config.env_kwargs))  # before any worker starts
+    try:
+        env = scenario.make_env(**config.env_kwargs)
+    except STLError:  # the spec's own located error
+        raise
+    except (TypeError, ValueError) as exc:  # an unknown key, a bad value: the env says which
+        raise BadInputError(f"env_config: {exc}") from exc
+    agents = check_spec(spec_file, env)  # before any worker starts
     uri = tracking_uri()
-    prepare_store(uri)
+    open_store(uri)  # StoreUnavailableError before any worker starts
     init_ray()
     register_scenario_env(scenario.name, scenario.make_env)
     ppo = dict(config.ppo)
@@ -407,23 +453,46 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    resume = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)
-    resume.add_argument("--resume", metavar="RUN_ID")
-    known, rest = resume.parse_known_args(argv)
+    door = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)  # --resume, --reap first
+    door.add_argument("--resume", metavar="RUN_ID")
+    door.add_argument("--reap", action="store_true")
+    door.add_argument("--experiment")
+    known, rest = door.parse_known_args(argv)
+    if known.reap:
+        if known.resume or rest:
+            door.error(f"--reap takes only --experiment; drop {' '.join(rest or ['--resume'])}")
+        try:
+            reap_orphans(open_store(), known.experiment)
+        except StoreUnavailableError as exc:
+            door.error(str(exc))
+        return
     if known.resume is None:
         config = parse_args(argv)
         try:
             train(config)
         except STLError as exc:  # a user's spec, checked on the driver before any worker starts
-            resume.error(f"spec: {exc}")
+            door.error(f"spec: {exc}")
+        except (BadInputError, StoreUnavailableError) as exc:  # the env's config, the store: before any worker
+            door.error(str(exc))
         return
-    if rest:
-        resume.error(f"--resume continues the run with its own config; drop {' '.join(rest)}")
+    if rest or known.experiment:
+        door.error(f"--resume continues the run with its own config; drop {' '.join(rest or ['--experiment'])}")
     try:
-        resumed = resumable(known.resume)
+        resumed = resumable(known.resume, open_store())
+    except StoreUnavailableError as exc:
+        door.error(str(exc))
     except (MlflowException, ValueError) as exc:  # an unknown id, a finished run
-        resume.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
+        door.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
     train(*resumed)
+
+
+def reap_orphans(client, experiment: str | None) -> None:
+    """``--reap``: mark FAILED the runs whose driver is gone, and say how to continue each."""
+    orphans = reap(client, [experiment] if experiment else None)
+    for orphan in orphans:
+        print(f"marked FAILED: run {orphan.run_id} ({orphan.experiment}/{orphan.run_name}): {orphan.reason}")
+        print(f"  continue it: python -m jobs.train --resume {orphan.run_id}")
+    print(f"{len(orphans)} run(s) marked FAILED", flush=True)
 
 
 if __name__ == "__main__":

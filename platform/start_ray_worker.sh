@@ -6,7 +6,10 @@
 #   RAY_HEAD_ADDRESS=10.0.0.5:6379 RAY_AUTH_TOKEN_PATH=~/.ray/auth_token platform/start_ray_worker.sh
 #
 # Settings (environment): RAY_HEAD_ADDRESS (127.0.0.1:6379: the head's GCS), RAY_NUM_CPUS (2),
-# RAY_NODE_IP (127.0.0.1: the address this node advertises; set it on a real network),
+# RAY_NODE_IP (127.0.0.1: the address this node advertises; set it on a real network; Ray 2.61
+# turns a loopback one into the interface address, and a worker cannot keep it as the head does:
+# with "cluster mode" off `ray start --address` refuses; its gRPC servers listen on every interface,
+# guarded by the token, platform/README.md),
 # RAY_DASHBOARD_AGENT_LISTEN_PORT (52366: a second node on one machine needs its own),
 # RAY_AUTH_TOKEN_PATH (~/.ray/auth_token: the head's token, copied here).
 set -euo pipefail

@@ -9,6 +9,7 @@ physics: :meth:`StagedWorld.step` calls :meth:`TwoStageScenario.post_step`); ``r
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -402,9 +403,15 @@ def parallel_wrapper_fn(env_fn, default_spec: str):
     scenario's constants and the shield from a user's STL spec file (default
     ``envs/specs/<default_spec>.yaml``); ``shield_spec`` overrides the shield's alone."""
 
+    own = [name for name in inspect.signature(TwoStageEnv.__init__).parameters if name not in ("self", "spec")]
+    known = [*own, "shield", "shield_spec", "spec"]
+
     def parallel_env(
         *, shield: bool = False, shield_spec: str | Path | None = None, spec: str | Path | None = None, **kwargs
     ):
+        unknown = sorted(set(kwargs) - set(own))
+        if unknown:
+            raise TypeError(f"{default_spec} config: unknown key(s) {unknown}; known keys: {known}")
         env = MPEParallelEnv(env_fn(spec=spec, **kwargs))
         if not shield:
             return env

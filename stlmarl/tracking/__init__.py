@@ -10,18 +10,23 @@
   delivers them when it is back, or leaves a file for ``python -m stlmarl.tracking.flush``.
 - What regenerates a run (git commit, dirty tree, package versions) as tags: :mod:`.provenance`.
 - The UI's pages of a sweep (its runs, their compare view): :mod:`.dashboard`.
+- Runs whose driver died without a word (SIGKILL, a lost node) found by their driver tags and
+  marked FAILED: :mod:`.reap` (``python -m jobs.train --reap``, every sweep's start).
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
   SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit
   hook (runs are made with the client, not the fluent API).
 """
 
 from .dashboard import compare_page, experiment_page, run_page, serve_hint, ui_address
+from .reap import reap
 from .store import (
     EXPERIMENT_TAGS,
+    StoreUnavailableError,
     TrackedRun,
     artifact_root,
     experiment_id,
     flatten_params,
+    open_store,
     prepare_store,
     start_run,
     tracking_uri,
@@ -29,13 +34,16 @@ from .store import (
 
 __all__ = [
     "EXPERIMENT_TAGS",
+    "StoreUnavailableError",
     "TrackedRun",
     "artifact_root",
     "compare_page",
     "experiment_id",
     "experiment_page",
     "flatten_params",
+    "open_store",
     "prepare_store",
+    "reap",
     "run_page",
     "serve_hint",
     "start_run",

@@ -17,8 +17,10 @@ from typing import Any
 
 from mlflow import MlflowClient
 from mlflow.entities import Metric, Param, RunStatus
+from mlflow.exceptions import MlflowException
 
 from .outbox import Outbox, quick_http_failures
+from .reap import driver_tags
 
 DEFAULT_DB = "mlflow.db"
 _PARAM_LIMIT = 6000  # MLflow's longest param value
@@ -64,6 +66,21 @@ def prepare_store(uri: str | None = None) -> MlflowClient:
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
     return client
+
+
+class StoreUnavailableError(ConnectionError):
+    """The tracking store does not answer (a server that is down), or MLflow cannot open its URI."""
+
+
+def open_store(uri: str | None = None) -> MlflowClient:
+    """:func:`prepare_store`, or :class:`StoreUnavailableError` in one line naming the URI: for
+    the commands' door, before anything is trained or evaluated."""
+    uri = uri or tracking_uri()
+    try:
+        return prepare_store(uri)
+    except (MlflowException, ValueError, OSError) as exc:
+        reason = str(exc).strip().splitlines()[0][:300]
+        raise StoreUnavailableError(f"MLFLOW_TRACKING_URI {uri}: not a store that answers: {reason}") from None
 
 
 #: MLflow 3 classes an experiment without this tag as a GenAI one (runs listed as "evaluation
@@ -159,15 +176,17 @@ def start_run(
     run_id: str | None = None,
 ) -> Iterator[TrackedRun]:
     """A new run in ``experiment`` (or, with ``run_id``, that unfinished run again: RUNNING, its
-    params kept, ``params`` not logged again); ends FINISHED, FAILED (exception) or KILLED
+    params kept, ``params`` not logged again), tagged with this process as its driver
+    (:func:`stlmarl.tracking.reap.driver_tags`); ends FINISHED, FAILED (exception) or KILLED
     (Ctrl-C, SIGTERM)."""
     client = prepare_store(uri)
+    tags = {**(tags or {}), **driver_tags()}  # who runs it, for stlmarl.tracking.reap
     if run_id is None:
-        run = client.create_run(experiment_id(client, experiment), run_name=run_name, tags=dict(tags or {}))
+        run = client.create_run(experiment_id(client, experiment), run_name=run_name, tags=tags)
     else:
         run = client.get_run(run_id)
         client.update_run(run_id, status=RunStatus.to_string(RunStatus.RUNNING))
-        for key, value in (tags or {}).items():
+        for key, value in tags.items():
             client.set_tag(run_id, key, value)
         params = None
     tracked = TrackedRun(client, run.info.run_id)

@@ -17,7 +17,10 @@ SPEC = ROOT / "envs" / "specs" / "simple_spread2.yaml"
 GOOD_FORMULA = "eventually[0, H] (cover_first <= eps_1)"
 SPREAD = ["--scenario", "simple_spread2", "--spec"]
 
-#: (module, arguments, what the error line must say); {tmp} is the test's folder
+DOWN = {"MLFLOW_TRACKING_URI": "http://127.0.0.1:9"}  # the discard port: nothing answers
+NO_ANSWER = "MLFLOW_TRACKING_URI http://127.0.0.1:9: not a store that answers"
+
+#: (module, arguments, what the error line must say[, the environment]); {tmp} is the test's folder
 CORPUS = [
     ("train", ["--scenario", "nope"], "invalid choice: 'nope' (choose from 'simple_coordination2'"),
     ("train", ["--method", "nope"], "method: unknown 'nope'; known: ['maa2c', 'mappo'"),
@@ -46,12 +49,27 @@ CORPUS = [
     ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "traffic_jam"], "is not an algorithm checkpoint"),
     ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "mars"], "invalid choice: 'mars'"),
     ("evaluate", [], "one of the arguments --run-id --checkpoint is required"),
+    ("train", ["--env-config", "bogus=1"], "env_config: traffic_jam config: unknown key(s) ['bogus']; known keys: ['"),
+    ("train", ["--env-config", "n_agents=0"], "env_config: traffic_jam config 'n_agents': must be >= 1, got 0"),
+    ("train", ["--env-config", "n_agents"], "--env-config 'n_agents': expected KEY=VALUE"),
+    (
+        "train",
+        ["--scenario", "simple_spread2", "--env-config", "nope=2"],
+        "env_config: simple_spread2 config: unknown key(s) ['nope']; known keys: ['N', ",
+    ),
+    ("train", ["--env-steps", "256"], f"{NO_ANSWER}: API request", DOWN),
+    ("train", [], "MLFLOW_TRACKING_URI nosuch://x: not a store that answers:", {"MLFLOW_TRACKING_URI": "nosuch://x"}),
+    ("train", ["--reap"], NO_ANSWER, DOWN),
+    ("train", ["--reap", "--seed", "1"], "--reap takes only --experiment; drop --seed 1"),
+    ("train", ["--resume", "0123456789abcdef"], NO_ANSWER, DOWN),
+    ("evaluate", ["--run-id", "0123456789abcdef"], NO_ANSWER, DOWN),
 ]
 
 
-def invoke(module: str, args: list[str], tmp: Path) -> subprocess.CompletedProcess:
+def invoke(module: str, args: list[str], tmp: Path, environment: dict | None = None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     env["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp / 'mlflow.db'}"
+    env.update(environment or {})
     return subprocess.run(
         [sys.executable, "-m", f"jobs.{module}", *(a.format(tmp=tmp) for a in args)],
         cwd=ROOT,
@@ -72,7 +90,7 @@ def answers(tmp_path_factory) -> dict[int, tuple[subprocess.CompletedProcess, Pa
     (tmp / "bad.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_first <= )"))
     (tmp / "unknown.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_frist <= eps_1)"))
     with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(lambda case: invoke(case[0], case[1], tmp), CORPUS))
+        results = list(pool.map(lambda case: invoke(case[0], case[1], tmp, *case[3:]), CORPUS))
     return {i: (result, tmp) for i, result in enumerate(results)}
 
 
@@ -80,9 +98,12 @@ def test_the_corpus_is_large_enough():
     assert len(CORPUS) >= 20
 
 
-@pytest.mark.parametrize("index", range(len(CORPUS)), ids=[f"{m}-{' '.join(a)}" for m, a, _ in CORPUS])
+IDS = [f"{i}-{case[0]}-{' '.join(case[1])}" for i, case in enumerate(CORPUS)]
+
+
+@pytest.mark.parametrize("index", range(len(CORPUS)), ids=IDS)
 def test_bad_input_fails_at_the_door_with_exit_2_and_says_why(answers, index):
-    module, _, expected = CORPUS[index]
+    module, _, expected, *_ = CORPUS[index]
     result, tmp = answers[index]
     errors = [line for line in result.stderr.splitlines() if "error:" in line]
     assert result.returncode == 2, result.stderr[-2000:]

@@ -13,7 +13,9 @@ from mlflow import MlflowClient
 
 from jobs.experiment import load_experiment
 from jobs.sweep import PARENT, cell_id, sweep
+from stlmarl.tracking.reap import orphaned_runs
 from tests.platform.servers import group_alive
+from tests.tracking.test_reap import killed_run
 
 from .experiments import tiny_experiment
 
@@ -99,10 +101,18 @@ def test_a_sweep_killed_mid_cell_resumes_without_duplicates(ray_session, store, 
     client = MlflowClient(store)
     unfinished = [r for r in runs(client) if r.data.tags.get("cell") and r.info.status != "FINISHED"]
     assert unfinished  # killed mid-cell
+    deadline = time.monotonic() + 60  # their driver, a Ray worker, exits once it misses its raylet
+    while not {r.info.run_id for r in unfinished} <= {o.run_id for o in orphaned_runs(client)}:
+        assert time.monotonic() < deadline, "a killed sweep's cell still has a live driver after 60 s"
+        time.sleep(1)
+    stray = killed_run(store, load_experiment(path).scenario)  # a killed jobs.train's, in the same experiment
 
     cells = sweep(load_experiment(path), uri=store)
+    assert client.get_run(stray).info.status == "FAILED"  # reaped at the sweep's start
+    assert "is gone" in client.get_run(stray).data.tags["reaped"]
     children = [r for r in runs(client) if r.data.tags.get("cell")]
     assert sorted(r.info.run_id for r in children) == sorted(cells.values())  # one run per cell
+    assert orphaned_runs(client) == []
     for child in children:
         assert child.info.status == "FINISHED"
         steps = [p.step for p in client.get_metric_history(child.info.run_id, "time/env_steps_per_s")]

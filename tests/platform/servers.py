@@ -124,8 +124,11 @@ def submit(env: dict, *args: str) -> subprocess.CompletedProcess:
     return result
 
 
-def head_env(tmp: Path, num_cpus: int) -> dict[str, str]:
-    """The environment of ``platform/start_ray_head.sh`` on free ports, its token in ``tmp``."""
+def head_env(tmp: Path, num_cpus: int, node_ip: str = "127.0.0.1") -> dict[str, str]:
+    """The environment of ``platform/start_ray_head.sh`` on free ports, its token in ``tmp``, and
+    of the clients that talk to its GCS: for a head on loopback, with Ray's "cluster mode" off
+    (else a client turns ``127.0.0.1:<port>`` into the interface's address, where nothing listens;
+    platform/README.md)."""
     env = {
         **os.environ,
         "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}",  # jobs run on the head's Python
@@ -135,15 +138,28 @@ def head_env(tmp: Path, num_cpus: int) -> dict[str, str]:
         "RAY_CLIENT_SERVER_PORT": str(free_port()),
         "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),  # the test session's own Ray holds 52365
         "RAY_NUM_CPUS": str(num_cpus),
+        "RAY_NODE_IP": node_ip,
     }
     env.pop("RAY_ADDRESS", None)
+    if node_ip == "127.0.0.1":
+        env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     return env
+
+
+def interface_address() -> str:
+    """This machine's address on its default route (a UDP socket's own end: nothing is sent)."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("8.8.8.8", 80))  # as Ray finds its node IP; no packet leaves
+            return s.getsockname()[0]
+    except OSError:  # no default route
+        return socket.gethostbyname(socket.gethostname())
 
 
 def ray_status(env: dict, **overrides: str) -> subprocess.CompletedProcess:
     """``ray status`` against the head of ``env`` (with ``overrides`` of its environment)."""
     return subprocess.run(
-        [str(BIN / "ray"), "status", f"--address=127.0.0.1:{env['RAY_HEAD_PORT']}"],
+        [str(BIN / "ray"), "status", f"--address={env['RAY_NODE_IP']}:{env['RAY_HEAD_PORT']}"],
         env={**env, **overrides},
         capture_output=True,
         text=True,

@@ -12,7 +12,7 @@ from mlflow import MlflowClient
 
 from tests.jobs.experiments import tiny_experiment
 
-from .servers import ROOT, free_port, head_env, ray_cli, ray_status, serving, stop, submit
+from .servers import ROOT, free_port, head_env, interface_address, ray_cli, ray_status, serving, stop, submit
 
 
 def alive_nodes(env: dict) -> int:
@@ -22,13 +22,13 @@ def alive_nodes(env: dict) -> int:
 
 @pytest.mark.slow
 def test_a_submitted_sweep_runs_its_cells_on_both_nodes(tmp_path):
-    env = head_env(tmp_path, num_cpus=1)
+    env = head_env(tmp_path, num_cpus=1, node_ip=interface_address())  # a head that takes worker nodes
     experiment = tiny_experiment(tmp_path, "two_nodes", checkpoint_every=0)
     db = tmp_path / "mlflow.db"
     with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp_path / "head.log"):
         worker_env = {
             **env,
-            "RAY_HEAD_ADDRESS": f"127.0.0.1:{env['RAY_HEAD_PORT']}",
+            "RAY_HEAD_ADDRESS": f"{env['RAY_NODE_IP']}:{env['RAY_HEAD_PORT']}",
             "RAY_DASHBOARD_AGENT_LISTEN_PORT": str(free_port()),
         }
         with open(tmp_path / "worker.log", "w") as log:

@@ -6,6 +6,11 @@ The head runs as a subprocess with its own ports and token file, and is stopped 
 
 from __future__ import annotations
 
+import contextlib
+import ipaddress
+import os
+import time
+
 import psutil
 import pytest
 from mlflow import MlflowClient
@@ -17,19 +22,48 @@ from .servers import head_env, ray_cli, ray_status, serving, submit
 def head(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("head")
     env = head_env(tmp, num_cpus=2)
-    with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log"):
+    with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log") as process:
+        env["HEAD_SESSION"] = str(process.pid)  # the script's session: every process of the head
         yield env, tmp
 
 
-def test_the_dashboard_binds_to_localhost_and_the_gcs_wants_the_token(head):
+def listening_sockets(session: int) -> list[tuple[str, str, int]]:
+    """(process name, address, port) of every listening TCP socket of the processes of
+    ``session``, as ``ss -ltnp`` lists them."""
+    found = []
+    for conn in psutil.net_connections(kind="tcp"):
+        if conn.status != psutil.CONN_LISTEN or conn.pid is None:
+            continue
+        with contextlib.suppress(psutil.Error, ProcessLookupError):
+            if os.getsid(conn.pid) == session:
+                found.append((psutil.Process(conn.pid).name(), conn.laddr.ip, conn.laddr.port))
+    return sorted(found)
+
+
+def is_loopback(address: str) -> bool:
+    ip = ipaddress.ip_address(address)
+    return (getattr(ip, "ipv4_mapped", None) or ip).is_loopback  # ::ffff:127.0.0.1 too
+
+
+def test_every_socket_of_the_head_listens_on_loopback_only(head):
+    env, _ = head
+    ports = {int(env[k]) for k in ("RAY_HEAD_PORT", "RAY_DASHBOARD_PORT", "RAY_CLIENT_SERVER_PORT")}
+    ports.add(int(env["RAY_DASHBOARD_AGENT_LISTEN_PORT"]))  # the job agent: the last to come up
+    deadline = time.monotonic() + 60
+    while not ports <= {port for _, _, port in listening_sockets(int(env["HEAD_SESSION"]))}:
+        assert time.monotonic() < deadline, listening_sockets(int(env["HEAD_SESSION"]))
+        time.sleep(1)
+    time.sleep(3)  # the agents' own servers (metrics, runtime env) follow within a second
+    sockets = listening_sockets(int(env["HEAD_SESSION"]))
+    names = {name for name, _, _ in sockets}
+    assert {"gcs_server", "raylet"} <= names, sockets
+    assert len(sockets) >= 8, sockets  # GCS, raylet (2), dashboard, its metrics, agent (3), client server
+    exposed = [s for s in sockets if not is_loopback(s[1])]
+    assert not exposed, f"listening beyond loopback: {exposed}"
+
+
+def test_the_gcs_wants_the_token(head):
     env, tmp = head
-    port = int(env["RAY_DASHBOARD_PORT"])
-    listening = [c.laddr for c in psutil.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN]
-    ours = [addr for addr in listening if addr.port == port]
-    assert ours
-    assert all(addr.ip == "127.0.0.1" for addr in ours), ours
-    # Ray 2.61's GCS gRPC server has no bind-address option (it listens on every interface);
-    # the head advertises 127.0.0.1 and token auth guards every call.
     wrong = tmp / "wrong_token_gcs"
     wrong.write_text("1" * 64)
     status = ray_status(env, RAY_AUTH_TOKEN_PATH=str(wrong))
