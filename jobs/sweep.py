@@ -19,7 +19,7 @@ parent run named after the sweep (tag ``sweep``), and a child run per cell
 their compare view in MLflow's UI (:mod:`stlmarl.tracking.dashboard`). A cell's identity ``cell``
 is a hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL:
 a cell whose child run is FINISHED is skipped, an unfinished one continues from its last
-checkpoint in the same run (:func:`jobs.train.resumable`), a missing one starts; no cell is
+checkpoint in the same run (:func:`jobs.resume.resumable`), a missing one starts; no cell is
 trained twice. At its start the sweep marks FAILED the runs of its experiment whose driver is gone
 (:mod:`stlmarl.tracking.reap`: a killed sweep's, a killed ``jobs.train``'s).
 Checkpoints go to ``<train.output>/<run>``, resolved on the driver: resuming a cell on another
@@ -41,7 +41,8 @@ from tqdm import tqdm
 
 from jobs.experiment import Experiment, load_or_exit
 from jobs.report import write_report
-from jobs.train import TrainConfig, init_ray, resumable, train
+from jobs.resume import resumable
+from jobs.train import TrainConfig, init_ray, train
 from stlmarl.tracking import (
     EXPERIMENT_TAGS,
     compare_page,

@@ -36,6 +36,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 from mlflow.exceptions import MlflowException
@@ -45,7 +46,7 @@ from envs.scenarios import SCENARIOS, get_scenario
 from jobs.evaluate import evaluate_run_checkpoint
 from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
 from stlmarl.metrics import EpisodeScore
-from stlmarl.plots import CURVES, PROGRESS, learning_curves
+from stlmarl.plots import learning_curves
 from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
 from stlmarl.rllib.results import flat_metrics, progress
 from stlmarl.stl import STLError, load_spec
@@ -53,8 +54,6 @@ from stlmarl.tracking import (
     StoreUnavailableError,
     TrackedRun,
     open_store,
-    prepare_store,
-    reap,
     run_page,
     serve_hint,
     start_run,
@@ -62,6 +61,9 @@ from stlmarl.tracking import (
     ui_address,
 )
 from stlmarl.tracking.provenance import provenance_tags
+
+if TYPE_CHECKING:
+    from jobs.resume import Resume
 
 
 @dataclass
@@ -124,55 +126,6 @@ class TrainConfig:
         """The paper's name of this cell (``stl_guided``, ``mappo``, ...), else the cell's name
         (:mod:`stlmarl.methods`)."""
         return Method(self.algorithm, self.reward, self.shield).name
-
-
-@dataclass
-class Resume:
-    """Where an unfinished run stopped (:func:`resumable`)."""
-
-    run_id: str
-    run_name: str
-    checkpoint: Path | None  # its last checkpoint; None: start over (in the same run)
-    iteration: int  # the checkpoint's iteration (0: none)
-    checkpoint_steps: int  # env steps sampled when it was saved
-    history: list[tuple[int, dict]] = field(default_factory=list)  # the logged iterations, for the plot
-
-    @property
-    def logged_steps(self) -> int:
-        """Env steps of its last logged iteration: later ones are logged again, earlier not."""
-        return self.history[-1][0] if self.history else 0
-
-
-def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
-    """The config of the unfinished ``jobs.train`` run ``run_id`` (its ``config.yaml``) and where
-    it stopped: its last checkpoint under ``<output>/<run name>/`` (run from the directory it was
-    started in) and its last logged step."""
-    client = client or prepare_store()
-    run = client.get_run(run_id)  # an unknown id raises MLflow's own clear error
-    if run.info.status == "FINISHED":
-        raise ValueError(f"run {run_id} is FINISHED: nothing to resume")
-    with tempfile.TemporaryDirectory() as tmp:
-        data = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml", tmp)).read_text())
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    config = TrainConfig(**{k: v for k, v in data.items() if k in names})
-    out_dir = Path(config.output) / run.info.run_name
-    checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
-    checkpoint = checkpoints[-1] if checkpoints else None
-    points: dict[int, dict] = {}
-    for key in (*CURVES, *PROGRESS, "time/env_steps_per_s"):
-        for point in client.get_metric_history(run_id, key):
-            points.setdefault(point.step, {})[key] = point.value
-    iteration = int(checkpoint.name.split("_")[1]) if checkpoint else 0
-    logged = sorted(points)  # one point per iteration: the iteration-th is the checkpoint's
-    resume = Resume(
-        run_id=run_id,
-        run_name=run.info.run_name,
-        checkpoint=checkpoint,
-        iteration=iteration,
-        checkpoint_steps=logged[iteration - 1] if 0 < iteration <= len(logged) else 0,
-        history=sorted(points.items()),
-    )
-    return config, resume
 
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
@@ -394,7 +347,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         if config.eval_episodes > 0:
             evaluate_run_checkpoint(run, checkpoint, config, step=steps)
     hint = serve_hint(uri)
-    page = run_page(ui_address(uri), run.client.get_run(run.run_id).info.experiment_id, run.run_id)
+    page = run_page(ui_address(uri), run.experiment_id, run.run_id)
     print(f"done: run {run.run_id}; open {page}" + (f" after: {hint}" if hint else ""), flush=True)
     return run.run_id
 
@@ -453,6 +406,8 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
+    from jobs.resume import reap_orphans, resumable  # they build on TrainConfig
+
     door = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)  # --resume, --reap first
     door.add_argument("--resume", metavar="RUN_ID")
     door.add_argument("--reap", action="store_true")
@@ -484,15 +439,6 @@ def main(argv: list[str] | None = None) -> None:
     except (MlflowException, ValueError) as exc:  # an unknown id, a finished run
         door.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
     train(*resumed)
-
-
-def reap_orphans(client, experiment: str | None) -> None:
-    """``--reap``: mark FAILED the runs whose driver is gone, and say how to continue each."""
-    orphans = reap(client, [experiment] if experiment else None)
-    for orphan in orphans:
-        print(f"marked FAILED: run {orphan.run_id} ({orphan.experiment}/{orphan.run_name}): {orphan.reason}")
-        print(f"  continue it: python -m jobs.train --resume {orphan.run_id}")
-    print(f"{len(orphans)} run(s) marked FAILED", flush=True)
 
 
 if __name__ == "__main__":

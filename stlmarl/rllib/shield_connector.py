@@ -73,8 +73,18 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
                 self._adapters.append(adapter)
                 self._shields.append(Shield(parsed, adapter.env.scenario_model(), gamma=gamma))
         self._batched = bool(self._shields) and hasattr(self._shields[0].model, "stack")
+        self._spec, self._gamma = str(spec), gamma
         self._episode_env: dict[int, int] = {}
         self._step_masks: tuple[np.ndarray, np.ndarray] | None = None  # this call's [E, N, A], [E, N]
+
+    @override(ConnectorV2)
+    def get_ctor_args_and_kwargs(self) -> tuple[tuple, dict[str, Any]]:
+        """What a checkpoint records to rebuild this connector: the spec and ``gamma``, not the
+        live env (a vector env holding a generator, which cannot be pickled: checkpoints of a
+        training with no remote runners, whose local runner is saved, failed on it). Rebuilt
+        from a checkpoint alone it has no sub-envs, and refuses to mask an episode (it raises)
+        until an env runner builds it with its env."""
+        return (), {"spec": self._spec, "gamma": self._gamma}
 
     @override(ConnectorV2)
     def recompute_output_observation_space(self, input_observation_space, input_action_space) -> gym.Space:

@@ -122,9 +122,10 @@ class TrackedRun:
     :attr:`outbox`: a store that stops answering mid-run loses none of them (:mod:`.outbox`);
     set ``outbox.directory`` to where its file should go (default: the working directory)."""
 
-    def __init__(self, client: MlflowClient, run_id: str):
+    def __init__(self, client: MlflowClient, run_id: str, experiment_id: str | None = None):
         self.client = client
         self.run_id = run_id
+        self.experiment_id = experiment_id  # known without asking the store (which may be away at the end)
         self.outbox = Outbox(client, run_id)
         #: metric name -> how many NaN/inf values were not logged (also logged as ``tracking/non_finite``)
         self.non_finite: collections.Counter[str] = collections.Counter()
@@ -189,7 +190,7 @@ def start_run(
         for key, value in tags.items():
             client.set_tag(run_id, key, value)
         params = None
-    tracked = TrackedRun(client, run.info.run_id)
+    tracked = TrackedRun(client, run.info.run_id, run.info.experiment_id)
 
     def on_sigterm(signum, frame):
         raise _Terminated()

@@ -12,6 +12,7 @@ from mlflow import MlflowClient
 
 import jobs.train as train_job
 from jobs import evaluate as evaluate_job
+from jobs.resume import resumable
 from jobs.train import TrainConfig, parse_args, train
 from stlmarl.tracking.provenance import provenance_tags
 
@@ -274,7 +275,7 @@ def test_a_crashed_run_resumes_from_its_checkpoint_in_the_same_run(ray_session, 
     assert [p.step for p in client.get_metric_history(crashed.info.run_id, "time/env_steps_per_s")] == [256, 512]
     capsys.readouterr()
 
-    resumed_config, resume = train_job.resumable(crashed.info.run_id, client)
+    resumed_config, resume = resumable(crashed.info.run_id, client)
     assert dataclasses.replace(resumed_config, ppo={}) == dataclasses.replace(config, ppo={})
     assert resumed_config.ppo.items() >= config.ppo.items()  # the resolved settings: every field
     assert (resume.iteration, resume.checkpoint_steps, resume.logged_steps) == (1, 256, 512)
@@ -290,7 +291,7 @@ def test_a_crashed_run_resumes_from_its_checkpoint_in_the_same_run(ray_session, 
     assert sorted(p.step for p in history) == [256, 512, 768]  # each once
     assert "eval/covered_second" in run.data.metrics
     with pytest.raises(ValueError, match="FINISHED: nothing to resume"):
-        train_job.resumable(run.info.run_id, client)
+        resumable(run.info.run_id, client)
     capsys.readouterr()
     with pytest.raises(SystemExit) as exit_:
         train_job.main(["--resume", run.info.run_id, "--seed", "3"])

@@ -19,9 +19,10 @@ import psutil
 import pytest
 from mlflow import MlflowClient
 
+from stlmarl.rllib.quiet import DROPPED
 from tests.platform.servers import ROOT, free_port, group_alive, mlflow_env, serving
 
-BATCH, ITERATIONS = 256, 40
+BATCH, ITERATIONS = 256, 80
 ITERATION = re.compile(r"^iter\s+(\d+)\s")
 
 
@@ -73,7 +74,7 @@ def env_runner_pids(driver: int) -> list[int]:
     return pids
 
 
-@pytest.mark.slow  # about two minutes: a 10,240-step training, the server started twice
+@pytest.mark.slow  # about three minutes: a 20,480-step training, the server started twice
 def test_a_training_rides_out_a_server_outage_and_a_killed_env_runner(tmp_path):
     port = free_port()
     server_env = mlflow_env(port, f"sqlite:///{tmp_path / 'server.db'}", tmp_path / "artifacts")
@@ -116,7 +117,7 @@ def test_a_training_rides_out_a_server_outage_and_a_killed_env_runner(tmp_path):
         runners = env_runner_pids(driver.pid)
         assert len(runners) == 2, runners
         os.kill(runners[0], signal.SIGKILL)
-        output.wait_for_iteration(9)
+        output.wait_for_iteration(8)
         with serving("start_mlflow_server.sh", server_env, port, tmp_path / "server1.log", group_first=True):
             assert driver.wait(timeout=600) == 0, output.rest()[-5000:]
             text = output.rest()
@@ -132,6 +133,8 @@ def test_a_training_rides_out_a_server_outage_and_a_killed_env_runner(tmp_path):
             restarts = client.get_metric_history(run.info.run_id, "train/env_runner_restarts")
             assert max(p.value for p in restarts) >= 1
             assert "MLflow store unreachable" in text
+            for dropped in DROPPED.values():  # stlmarl.rllib.quiet, in the driver and the runners
+                assert dropped not in text
             assert not list((tmp_path / "runs").glob("*/mlflow_outbox_*.jsonl"))  # all delivered
     finally:
         if driver is not None and group_alive(driver.pid):

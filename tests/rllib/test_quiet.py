@@ -1,4 +1,5 @@
-"""stlmarl.rllib.quiet: RLlib's own RLModuleConfig deprecation message is dropped, nothing else."""
+"""stlmarl.rllib.quiet: the few Ray messages that say nothing to our users are dropped at their
+loggers, every other record stays."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ import logging
 import subprocess
 import sys
 
-import stlmarl.rllib  # noqa: F401  (installs the filter)
+import pytest
+
+from stlmarl.rllib.quiet import DROPPED
 
 BUILD_A_MODULE = """
 import gymnasium as gym
@@ -20,6 +23,7 @@ print("built")
 
 
 def test_building_a_module_prints_no_deprecation_of_rllibs_own():
+    """(A whole training's output is checked in tests/jobs/test_training_faults.py.)"""
     result = subprocess.run(
         [sys.executable, "-c", BUILD_A_MODULE], capture_output=True, text=True, timeout=300, check=True
     )
@@ -27,11 +31,14 @@ def test_building_a_module_prints_no_deprecation_of_rllibs_own():
     assert "RLModuleConfig" not in result.stdout + result.stderr
 
 
-def test_other_deprecation_warnings_stay(caplog):
-    logger = logging.getLogger("ray._common.deprecation")
+@pytest.mark.parametrize("logger_name", sorted(DROPPED))
+def test_only_the_one_message_is_dropped_at_each_logger(caplog, logger_name):
+    logger = logging.getLogger(logger_name)
     with caplog.at_level(logging.WARNING, logger=logger.name):
-        logger.warning("DeprecationWarning: `RLModule(config=[RLModuleConfig object])` has been deprecated.")
+        logger.warning(f"some context: {DROPPED[logger_name]} and more")
         logger.warning("DeprecationWarning: `old_api` has been deprecated. Use `new_api` instead.")
+        logger.error("a real error")
     assert [r.getMessage() for r in caplog.records] == [
-        "DeprecationWarning: `old_api` has been deprecated. Use `new_api` instead."
+        "DeprecationWarning: `old_api` has been deprecated. Use `new_api` instead.",
+        "a real error",
     ]

@@ -1,0 +1,79 @@
+"""Continuing a ``jobs.train`` run that did not finish, and marking FAILED the ones whose driver is gone.
+
+- :func:`resumable`: an unfinished run's config (its ``config.yaml`` artifact) and where it
+  stopped (its last checkpoint under ``<output>/<run name>/``, its last logged step), for
+  ``python -m jobs.train --resume <run id>`` and a sweep run again.
+- :func:`reap_orphans`: ``python -m jobs.train --reap`` (:mod:`stlmarl.tracking.reap`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from mlflow import MlflowClient
+
+from jobs.train import TrainConfig
+from stlmarl.plots import CURVES, PROGRESS
+from stlmarl.tracking import prepare_store, reap
+
+
+@dataclass
+class Resume:
+    """Where an unfinished run stopped (:func:`resumable`)."""
+
+    run_id: str
+    run_name: str
+    checkpoint: Path | None  # its last checkpoint; None: start over (in the same run)
+    iteration: int  # the checkpoint's iteration (0: none)
+    checkpoint_steps: int  # env steps sampled when it was saved
+    history: list[tuple[int, dict]] = field(default_factory=list)  # the logged iterations, for the plot
+
+    @property
+    def logged_steps(self) -> int:
+        """Env steps of its last logged iteration: later ones are logged again, earlier not."""
+        return self.history[-1][0] if self.history else 0
+
+
+def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
+    """The config of the unfinished ``jobs.train`` run ``run_id`` (its ``config.yaml``) and where
+    it stopped: its last checkpoint under ``<output>/<run name>/`` (run from the directory it was
+    started in) and its last logged step."""
+    client = client or prepare_store()
+    run = client.get_run(run_id)  # an unknown id raises MLflow's own clear error
+    if run.info.status == "FINISHED":
+        raise ValueError(f"run {run_id} is FINISHED: nothing to resume")
+    with tempfile.TemporaryDirectory() as tmp:
+        data = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml", tmp)).read_text())
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    config = TrainConfig(**{k: v for k, v in data.items() if k in names})
+    out_dir = Path(config.output) / run.info.run_name
+    checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
+    checkpoint = checkpoints[-1] if checkpoints else None
+    points: dict[int, dict] = {}
+    for key in (*CURVES, *PROGRESS, "time/env_steps_per_s"):
+        for point in client.get_metric_history(run_id, key):
+            points.setdefault(point.step, {})[key] = point.value
+    iteration = int(checkpoint.name.split("_")[1]) if checkpoint else 0
+    logged = sorted(points)  # one point per iteration: the iteration-th is the checkpoint's
+    resume = Resume(
+        run_id=run_id,
+        run_name=run.info.run_name,
+        checkpoint=checkpoint,
+        iteration=iteration,
+        checkpoint_steps=logged[iteration - 1] if 0 < iteration <= len(logged) else 0,
+        history=sorted(points.items()),
+    )
+    return config, resume
+
+
+def reap_orphans(client: MlflowClient, experiment: str | None) -> None:
+    """``--reap``: mark FAILED the runs whose driver is gone, and say how to continue each."""
+    orphans = reap(client, [experiment] if experiment else None)
+    for orphan in orphans:
+        print(f"marked FAILED: run {orphan.run_id} ({orphan.experiment}/{orphan.run_name}): {orphan.reason}")
+        print(f"  continue it: python -m jobs.train --resume {orphan.run_id}")
+    print(f"{len(orphans)} run(s) marked FAILED", flush=True)
