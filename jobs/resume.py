@@ -74,6 +74,6 @@ def reap_orphans(client: MlflowClient, experiment: str | None) -> None:
     """``--reap``: mark FAILED the runs whose driver is gone, and say how to continue each."""
     orphans = reap(client, [experiment] if experiment else None)
     for orphan in orphans:
-        print(f"marked FAILED: run {orphan.run_id} ({orphan.experiment}/{orphan.run_name}): {orphan.reason}")
+        print(f"marked FAILED: {orphan}")
         print(f"  continue it: python -m jobs.train --resume {orphan.run_id}")
     print(f"{len(orphans)} run(s) marked FAILED", flush=True)

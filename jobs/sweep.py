@@ -126,7 +126,7 @@ def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path
     client = prepare_store(uri)
     mlflow_experiment = experiment.train.get("experiment") or experiment.scenario  # the cells' (jobs.train's)
     for orphan in reap(client, [mlflow_experiment]):  # runs whose driver died (this sweep's resume below)
-        print(f"marked FAILED: run {orphan.run_id} ({orphan.run_name}): {orphan.reason}", flush=True)
+        print(f"marked FAILED: {orphan}", flush=True)
     parent = parent_run(client, mlflow_experiment, experiment.name)
     cells = {cell_id(c): _absolute_output(c) for c in experiment.cells()}
     existing = child_runs(client, mlflow_experiment, parent)

@@ -64,6 +64,9 @@ class Orphan:
     experiment: str
     reason: str
 
+    def __str__(self) -> str:
+        return f"run {self.run_id} ({self.experiment}/{self.run_name}): {self.reason}"
+
 
 def last_activity(client: MlflowClient, run) -> float:
     """Seconds since the epoch of ``run``'s last logged metric (else its start)."""
