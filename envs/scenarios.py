@@ -16,12 +16,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pettingzoo import ParallelEnv
-
-from envs import traffic_jam
-from envs.mpe import simple_coordination2, simple_spread2
 from envs.specs import spec_path
+
+if TYPE_CHECKING:
+    from pettingzoo import ParallelEnv
 
 
 @dataclass(frozen=True)
@@ -40,12 +40,32 @@ class Scenario:
         return spec_path(self.spec)
 
 
+# each env module is imported when its first env is built: naming the scenarios (a job's command
+# line) costs no highway-env, mpe2 or numba import
+
+
 def _traffic_jam(**config) -> ParallelEnv:
+    from envs import traffic_jam
+
     return traffic_jam.parallel_env(**config)
 
 
 def _traffic_jam_expansion(**config) -> ParallelEnv:
+    from envs import traffic_jam
+
     return traffic_jam.expansion_parallel_env(**config)
+
+
+def _simple_coordination2(**config) -> ParallelEnv:
+    from envs.mpe import simple_coordination2
+
+    return simple_coordination2.parallel_env(**config)
+
+
+def _simple_spread2(**config) -> ParallelEnv:
+    from envs.mpe import simple_spread2
+
+    return simple_spread2.parallel_env(**config)
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -55,9 +75,9 @@ SCENARIOS: dict[str, Scenario] = {
     ),
     # the paper's MPE budget: 30,000 episodes of 25 steps
     "simple_coordination2": Scenario(
-        "simple_coordination2", simple_coordination2.parallel_env, "simple_coordination2", env_steps=750_000
+        "simple_coordination2", _simple_coordination2, "simple_coordination2", env_steps=750_000
     ),
-    "simple_spread2": Scenario("simple_spread2", simple_spread2.parallel_env, "simple_spread2", env_steps=750_000),
+    "simple_spread2": Scenario("simple_spread2", _simple_spread2, "simple_spread2", env_steps=750_000),
 }
 
 

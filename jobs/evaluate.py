@@ -23,16 +23,17 @@ from __future__ import annotations
 import argparse
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
-from mlflow.exceptions import MlflowException
 
 from envs.scenarios import SCENARIOS, get_scenario
-from stlmarl.plots import robustness_figure
-from stlmarl.rllib.evaluation import Evaluation, evaluate, load_modules, module_path, save_gif
 from stlmarl.stl import load_spec
-from stlmarl.tracking import StoreUnavailableError, TrackedRun, artifact_root, open_store, tracking_uri
+
+# torch, RLlib and MLflow load where they are used, after the command line is checked
+if TYPE_CHECKING:
+    from stlmarl.rllib.evaluation import Evaluation
+    from stlmarl.tracking import TrackedRun
 
 #: where checkpoints come from without --trust-checkpoint: jobs.train's default output (relative to
 #: the working directory) and the artifacts beside an SQLite store
@@ -54,6 +55,8 @@ def run_evaluation(
     ``stochastic``): an :class:`stlmarl.rllib.evaluation.Evaluation`. The greedy one records its
     first episode (frames and robustness). ``env_config["spec"]``, a user's STL spec file, scores
     and shields it (default: the scenario's)."""
+    from stlmarl.rllib.evaluation import evaluate, load_modules
+
     scenario = get_scenario(scenario_name)
     spec = load_spec(env_config.get("spec") or scenario.spec_path)
 
@@ -89,6 +92,9 @@ def log_evaluation(
 ) -> dict[str, float]:
     """``<prefix>/...`` metrics into a :class:`stlmarl.tracking.TrackedRun`, and for a recorded
     episode ``eval/episode.gif`` and ``eval/robustness.png``."""
+    from stlmarl.plots import robustness_figure
+    from stlmarl.rllib.evaluation import save_gif
+
     metrics = {f"{prefix}/{k}": v for k, v in evaluation.metrics().items()}
     run.log_metrics(metrics, step=step)
     with tempfile.TemporaryDirectory() as tmp:
@@ -136,6 +142,8 @@ def _summary(metrics: dict[str, float]) -> str:
 
 def trusted_roots(uri: str) -> list[Path]:
     """The folders a checkpoint may come from without ``--trust-checkpoint``."""
+    from stlmarl.tracking import artifact_root
+
     artifacts = artifact_root(uri)
     return [Path(TRUSTED_OUTPUT).resolve(), *([artifacts] if artifacts is not None else [])]
 
@@ -143,6 +151,9 @@ def trusted_roots(uri: str) -> list[Path]:
 def check_checkpoint(parser: argparse.ArgumentParser, checkpoint: Path, *, trust: bool) -> None:
     """Exit 2 (argparse's way) for a folder that is not an algorithm checkpoint, or one from
     outside :func:`trusted_roots` unless ``trust``: loading it would run its pickled code."""
+    from stlmarl.rllib.evaluation import module_path
+    from stlmarl.tracking import tracking_uri
+
     try:
         module_path(checkpoint)
     except FileNotFoundError as exc:
@@ -179,6 +190,10 @@ def main(argv: list[str] | None = None) -> None:
         )
         print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}))
         return
+
+    from mlflow.exceptions import MlflowException
+
+    from stlmarl.tracking import StoreUnavailableError, TrackedRun, open_store
 
     try:
         client = open_store()

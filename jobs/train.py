@@ -39,31 +39,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import yaml
-from mlflow.exceptions import MlflowException
 
-from callbacks.stl import stl_callbacks
 from envs.scenarios import SCENARIOS, get_scenario
-from jobs.evaluate import evaluate_run_checkpoint
-from stlmarl.methods import METHODS, REWARDS, Method, resolve_method
-from stlmarl.metrics import EpisodeScore
-from stlmarl.plots import learning_curves
-from stlmarl.rllib import ALGORITHMS, MODELS, PPOSettings, mappo_config, register_scenario_env, restore
-from stlmarl.rllib.results import flat_metrics, progress
+from stlmarl.methods import ALGORITHMS, METHODS, REWARDS, Method, resolve_method
+from stlmarl.rllib import MODELS, PPOSettings
 from stlmarl.stl import STLError, load_spec
-from stlmarl.tracking import (
-    StoreUnavailableError,
-    TrackedRun,
-    open_store,
-    run_page,
-    serve_hint,
-    start_run,
-    tracking_uri,
-    ui_address,
-)
-from stlmarl.tracking.provenance import provenance_tags
+
+# Ray, torch, highway-env and MLflow load after the command line is checked (in ``train`` and
+# ``main``): a bad flag answers in about a second, not after 7 s of imports
 
 if TYPE_CHECKING:
     from jobs.resume import Resume
+    from stlmarl.tracking import TrackedRun
 
 
 @dataclass
@@ -238,6 +225,8 @@ def check_spec(spec_file: Path, env) -> list[str]:
     the driver, with its located error (:class:`stlmarl.stl.STLError`: line and column of a
     malformed formula, the known signals for an unknown one), before any worker starts.
     Returns the env's agents."""
+    from stlmarl.metrics import EpisodeScore
+
     spec = load_spec(spec_file)
     _, infos = env.reset(seed=0)
     try:
@@ -279,8 +268,17 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     except (TypeError, ValueError) as exc:  # an unknown key, a bad value: the env says which
         raise BadInputError(f"env_config: {exc}") from exc
     agents = check_spec(spec_file, env)  # before any worker starts
+    from stlmarl.tracking import open_store, run_page, serve_hint, start_run, tracking_uri, ui_address
+
     uri = tracking_uri()
     open_store(uri)  # StoreUnavailableError before any worker starts
+    # the door is passed: Ray, RLlib and torch now
+    from callbacks.stl import stl_callbacks
+    from jobs.evaluate import evaluate_run_checkpoint
+    from stlmarl.plots import learning_curves
+    from stlmarl.rllib import mappo_config, register_scenario_env, restore
+    from stlmarl.tracking.provenance import provenance_tags
+
     init_ray()
     register_scenario_env(scenario.name, scenario.make_env)
     ppo = dict(config.ppo)
@@ -363,6 +361,8 @@ def _train_loop(
 ) -> tuple[Path, int]:
     """Train to ``config.env_steps``; each iteration's (env steps, metrics) go to ``history`` too
     (after ``resume``: from its checkpoint's iteration, logging only past its last logged step)."""
+    from stlmarl.rllib.results import flat_metrics, progress
+
     iteration = resume.iteration if resume else 0
     logged = resume.logged_steps if resume else 0
     steps, start = (resume.checkpoint_steps if resume else 0), time.perf_counter()
@@ -406,39 +406,36 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    from jobs.resume import reap_orphans, resumable  # they build on TrainConfig
-
     door = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)  # --resume, --reap first
     door.add_argument("--resume", metavar="RUN_ID")
     door.add_argument("--reap", action="store_true")
     door.add_argument("--experiment")
     known, rest = door.parse_known_args(argv)
-    if known.reap:
-        if known.resume or rest:
-            door.error(f"--reap takes only --experiment; drop {' '.join(rest or ['--resume'])}")
-        try:
-            reap_orphans(open_store(), known.experiment)
-        except StoreUnavailableError as exc:
-            door.error(str(exc))
-        return
-    if known.resume is None:
-        config = parse_args(argv)
-        try:
-            train(config)
-        except STLError as exc:  # a user's spec, checked on the driver before any worker starts
-            door.error(f"spec: {exc}")
-        except (BadInputError, StoreUnavailableError) as exc:  # the env's config, the store: before any worker
-            door.error(str(exc))
-        return
-    if rest or known.experiment:
+    if known.reap and (known.resume or rest):
+        door.error(f"--reap takes only --experiment; drop {' '.join(rest or ['--resume'])}")
+    if known.resume is not None and (rest or known.experiment):
         door.error(f"--resume continues the run with its own config; drop {' '.join(rest or ['--experiment'])}")
+    config = parse_args(argv) if not (known.reap or known.resume) else None  # exits 2 on a bad flag
+    from mlflow.exceptions import MlflowException
+
+    from jobs.resume import reap_orphans, resumable  # they build on TrainConfig
+    from stlmarl.tracking import StoreUnavailableError, open_store
+
     try:
-        resumed = resumable(known.resume, open_store())
-    except StoreUnavailableError as exc:
+        if known.reap:
+            reap_orphans(open_store(), known.experiment)
+        elif config is not None:
+            train(config)
+        else:
+            try:
+                resumed = resumable(known.resume, open_store())
+            except (MlflowException, ValueError) as exc:  # an unknown id, a finished run
+                door.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
+            train(*resumed)
+    except STLError as exc:  # a user's spec, checked on the driver before any worker starts
+        door.error(f"spec: {exc}")
+    except (BadInputError, StoreUnavailableError) as exc:  # the env's config, the store: before any worker
         door.error(str(exc))
-    except (MlflowException, ValueError) as exc:  # an unknown id, a finished run
-        door.error(f"--resume {known.resume}: {str(exc).splitlines()[0]}")
-    train(*resumed)
 
 
 if __name__ == "__main__":

@@ -6,14 +6,55 @@ and ``callbacks`` change.
 - :mod:`~stlmarl.rllib.mappo`: the masking actor / centralized-critic RLModule (MLP or GRU).
 - :mod:`~stlmarl.rllib.a2c`: MAA2C on PPO's extension points (config, algorithm, learner).
 - :mod:`~stlmarl.rllib.algorithms`: ``PPOConfig`` builders and checkpoint restore.
+- :mod:`~stlmarl.rllib.settings`: hyper-parameters and model names, importable without RLlib.
+
+The names below load their submodule on first use (PEP 562), so that ``import stlmarl.rllib`` (or
+``stlmarl.rllib.settings``) costs no Ray or torch import: a job's command line is checked first.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from . import quiet  # noqa: F401  (first: RLlib's own deprecation message, dropped)
-from .a2c import A2C, A2CConfig, A2CTorchLearner
-from .algorithms import ALGORITHMS, SHARED_POLICY, PPOSettings, mappo_config, restore
-from .env import OBSERVATION, STATE, ParallelEnvAdapter, register_scenario_env
-from .mappo import MODELS, MaskedActorCritic
-from .shield_connector import ACTION_MASK, ShieldConnector, shield_connector
+from .settings import MODELS, PPOSettings
+
+if TYPE_CHECKING:
+    from .a2c import A2C, A2CConfig, A2CTorchLearner
+    from .algorithms import ALGORITHMS, SHARED_POLICY, mappo_config, restore
+    from .env import OBSERVATION, STATE, ParallelEnvAdapter, register_scenario_env
+    from .mappo import MaskedActorCritic
+    from .shield_connector import ACTION_MASK, ShieldConnector
+
+#: exported name -> the submodule that defines it (imported on first access); the builder
+#: ``shield_connector`` is reached as ``stlmarl.rllib.shield_connector.shield_connector`` (the
+#: package attribute of that name is its submodule)
+_LAZY = {
+    "A2C": "a2c",
+    "A2CConfig": "a2c",
+    "A2CTorchLearner": "a2c",
+    "ALGORITHMS": "algorithms",
+    "SHARED_POLICY": "algorithms",
+    "mappo_config": "algorithms",
+    "restore": "algorithms",
+    "OBSERVATION": "env",
+    "STATE": "env",
+    "ParallelEnvAdapter": "env",
+    "register_scenario_env": "env",
+    "MaskedActorCritic": "mappo",
+    "ACTION_MASK": "shield_connector",
+    "ShieldConnector": "shield_connector",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "A2C",
@@ -32,5 +73,4 @@ __all__ = [
     "mappo_config",
     "register_scenario_env",
     "restore",
-    "shield_connector",
 ]

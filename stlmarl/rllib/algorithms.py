@@ -10,9 +10,7 @@ pushes the weights to every env runner, blocking.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,36 +20,12 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from .a2c import A2CConfig
 from .mappo import MaskedActorCritic
+from .settings import PPOSettings
 from .shield_connector import shield_connector
 
 SHARED_POLICY = "shared"
 #: the algorithms :func:`mappo_config` builds: their RLlib config classes
 ALGORITHMS = {"mappo": PPOConfig, "maa2c": A2CConfig}
-
-
-@dataclass
-class PPOSettings:
-    """PPO (and A2C) hyper-parameters; batch sizes count env steps (all agents of one step are
-    one). MAA2C ignores ``minibatch_size``, ``num_epochs`` and the clips: one step on the whole
-    batch, nothing clipped but the gradient norm."""
-
-    train_batch_size: int = 1024  # env steps per training iteration (over all env runners)
-    minibatch_size: int = 256
-    num_epochs: int = 5
-    lr: float = 3e-4
-    gamma: float = 0.99
-    lambda_: float = 0.95
-    clip_param: float = 0.2
-    entropy_coeff: float = 0.01
-    vf_loss_coeff: float = 0.5
-    # RLlib clamps the squared value error at this (default 10), which zeroes the critic's gradient
-    # wherever the error is larger: with returns of -100 and more the critic never learns them
-    vf_clip_param: float = math.inf
-    grad_clip: float = 10.0
-    # env steps per sub-env in one sample call: A2C's n of the n-step return; "auto": the batch
-    # split over the runners' sub-envs (1024 / (2 x 8) = 64)
-    rollout_fragment_length: int | str = "auto"
-    model: dict[str, Any] = field(default_factory=dict)  # MaskedActorCritic model_config
 
 
 def _share(agent_id: Any, episode: Any = None, **kwargs) -> str:

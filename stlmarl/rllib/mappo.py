@@ -57,11 +57,6 @@ DEFAULTS: dict[str, Any] = {
     "recurrent": None,
     "rnn_hidden": 64,
 }
-#: named model configs (``jobs.train --model``)
-MODELS: dict[str, dict[str, Any]] = {
-    "mlp": {},
-    "gru": {"recurrent": "gru", "rnn_hidden": 64, "max_seq_len": 20},
-}
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 _RECURRENT = (None, "gru")
 _RLLIB_MODEL_KEYS = frozenset(f.name for f in dataclasses.fields(DefaultModelConfig))

@@ -276,23 +276,17 @@ def test_the_guarantee_no_collision_and_the_barriers_stay_invariant(factory, pol
     ``go-open`` must also get agents through (a shield that only allowed braking would pass the
     rest)."""
     expansion = factory is traffic_jam.expansion_parallel_env
-    # 30 episodes; Expansion's random and go-open 15 (half the default suite's share of them;
-    # seed 14 keeps go-open's residual below), bench.shield_safety runs 200 of each
-    r = run_guarantee(factory, policy, episodes=15 if expansion and policy != "aggressive" else 30)
+    # 30 episodes, Expansion's 15 (6 agents: twice the steps; bench.shield_safety runs 200 of each)
+    r = run_guarantee(factory, policy, episodes=15 if expansion else 30)
     assert r["collisions"] == 0, r
     if policy == "go-open":
         assert r["arrived"] / r["agents"] >= 0.15, r
-    if expansion and policy == "aggressive":
-        # The named residual: in Expansion's three-lane merge, agents that keep changing lanes
-        # at once (both cars swinging over at 25-45 degrees) can still corner one another: 7
-        # fallbacks from safe states and 5 steps out of the safe set in these 30 episodes, the
-        # least barrier -0.34 m (bench.shield_safety, 200 episodes: -0.63 m, and residual
-        # fallbacks under random and go-open too). The spec's margin eps_1 (1 m) absorbs it:
-        # the braking gap d - max(v_i^2 - v_j^2, 0) / (2 a) itself stays positive, no collision.
-        assert r["min_barrier_after_safe"] >= -SPEC.constants["eps_1"], r
-        return
+    # Expansion's aggressive policy (both cars of a merge swinging over at once) once left the safe
+    # set by up to 0.34 m in these seeds; since lane changes keep a cut-in margin (the shield's
+    # backup look-ahead) it neither falls back from a safe state nor leaves the set: 0 and 0 in
+    # seeds 0-29, measured 2026-12-19, so it takes the strict assertions below like every policy
     if expansion and policy == "go-open":
-        # The same residual, once: seed 14, step 35 (a car mid-change at 45 degrees beside one
+        # One residual of that kind remains: seed 14, step 35 (a car mid-change at 45 degrees beside one
         # moving over two lanes to its left; the look-ahead brakes both and finds no viable
         # action, though the barrier stays >= 0). bench.shield_safety: 1 fallback in 100 episodes.
         assert r["fallbacks_from_safe"] <= 1, r

@@ -112,3 +112,15 @@ def test_bad_input_fails_at_the_door_with_exit_2_and_says_why(answers, index):
     assert errors[0].startswith(f"python -m jobs.{module}: error:")
     assert "Started a local Ray instance" not in result.stdout + result.stderr  # before any worker
     assert "Traceback" not in result.stderr
+
+
+HEAVY = ("ray", "torch", "mlflow", "highway_env", "mpe2", "numba", "pygame", "matplotlib")
+
+
+def test_the_door_imports_no_heavy_library():
+    """``jobs.train`` and ``jobs.evaluate`` check their flags before Ray, torch, MLflow and the
+    simulators load (1-7 s each): a typo, ``--help``, a bad value answers in about a second, and
+    this corpus runs in a minute instead of four. A top-level import of one of them fails this."""
+    probe = f"import sys, jobs.train, jobs.evaluate; print(sorted(set(sys.modules) & {set(HEAVY)!r}))"
+    result = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]", result.stdout

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from jobs import evaluate as evaluate_job
+from stlmarl.tracking import tracking_uri
 
 
 def fake_checkpoint(path):
@@ -39,7 +40,7 @@ def test_a_checkpoint_from_outside_the_runs_and_the_store_needs_trust(tmp_path, 
 def test_the_runs_folder_and_the_store_artifacts_are_trusted(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
-    roots = evaluate_job.trusted_roots(evaluate_job.tracking_uri())
+    roots = evaluate_job.trusted_roots(tracking_uri())
     assert roots == [tmp_path / "runs", tmp_path / "store" / "mlartifacts"]
     for inside in (tmp_path / "runs" / "r" / "checkpoint_final", tmp_path / "store" / "mlartifacts" / "1" / "c"):
         evaluate_job.check_checkpoint(None, fake_checkpoint(inside), trust=False)  # no error: no parser call

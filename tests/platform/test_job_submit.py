@@ -72,6 +72,7 @@ def test_the_gcs_wants_the_token(head):
     assert good.returncode == 0, good.stdout + good.stderr
 
 
+@pytest.mark.slow  # 65-100 s: the job's driver, its env runner and evaluation (the rest of the file: 15 s)
 def test_a_submitted_training_job_succeeds_and_is_tracked(head):
     env, tmp = head
     db = tmp / "mlflow.db"
