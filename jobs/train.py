@@ -411,11 +411,12 @@ def main(argv: list[str] | None = None) -> None:
     door.add_argument("--reap", action="store_true")
     door.add_argument("--experiment")
     known, rest = door.parse_known_args(argv)
-    if known.reap and (known.resume or rest):
+    if known.reap and (known.resume is not None or rest):
         door.error(f"--reap takes only --experiment; drop {' '.join(rest or ['--resume'])}")
     if known.resume is not None and (rest or known.experiment):
         door.error(f"--resume continues the run with its own config; drop {' '.join(rest or ['--experiment'])}")
-    config = parse_args(argv) if not (known.reap or known.resume) else None  # exits 2 on a bad flag
+    training = not known.reap and known.resume is None
+    config = parse_args(argv) if training else None  # exits 2 on a bad flag
     from mlflow.exceptions import MlflowException
 
     from jobs.resume import reap_orphans, resumable  # they build on TrainConfig
@@ -424,7 +425,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         if known.reap:
             reap_orphans(open_store(), known.experiment)
-        elif config is not None:
+        elif training:
             train(config)
         else:
             try:

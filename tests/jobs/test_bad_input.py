@@ -44,6 +44,7 @@ CORPUS = [
     ("train", ["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     ("train", ["--resume", "0123456789abcdef"], "--resume 0123456789abcdef: Run with id=0123456789abcdef not found"),
     ("train", ["--resume", "0123456789abcdef", "--seed", "3"], "drop --seed 3"),
+    ("train", ["--resume", ""], '--resume : Invalid value "" for parameter'),  # not a new training
     ("evaluate", ["--run-id", "0123456789abcdef"], "--run-id 0123456789abcdef: Run with id=0123456789abcdef not found"),
     ("evaluate", ["--checkpoint", "{tmp}"], "--checkpoint needs --scenario"),
     ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "traffic_jam"], "is not an algorithm checkpoint"),
