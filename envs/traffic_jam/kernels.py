@@ -208,10 +208,11 @@ def predict(
     """Every scene one env step later under each joint action, agents only (obstacles stand).
 
     Scenes: ``position`` ``[E, V, 2]``, the rest ``[E, V]``; ``deciding`` ``[E, N]``; joint
-    actions ``actions`` ``[P, N]``; ``overrides`` ``[P, N, 2]`` (acceleration, steering) replace
-    the controllers for the whole step (NaN: none; only deciding agents). Per vehicle and frame:
-    the controllers, ``Vehicle.clip_actions`` (a crashed vehicle brakes to a stop, straight; speed
-    capped), the kinematic bicycle step of ``Vehicle.step``, ``AgentVehicle``'s stop hold.
+    actions ``actions`` ``[G, P, N]``; ``overrides`` ``[G, P, N, 2]`` (acceleration, steering)
+    replace the controllers for the whole step (NaN: none; only deciding agents). ``G = 1``: every
+    scene under the same ``P`` joint actions; ``G = E``: scene ``e`` under its own ``actions[e]``.
+    Per vehicle and frame: the controllers, ``Vehicle.clip_actions`` (a crashed vehicle brakes to
+    a stop, straight; speed capped), the kinematic bicycle step of ``Vehicle.step``, ``AgentVehicle``'s stop hold.
 
     Returns ``[E, R, V]`` arrays (``[E, R, V, 2]`` position), ``R = P`` (+1 with the scene as it
     is in row 0 when ``include_current``): position, heading, speed, acceleration (the last
@@ -219,7 +220,7 @@ def predict(
     active, crashed.
     """
     e, v = speed.shape
-    p, n = actions.shape
+    _, p, n = actions.shape
     first = 1 if include_current else 0
     rows = p + first
     out_position = np.empty((e, rows, v, 2))
@@ -234,15 +235,17 @@ def predict(
             out_accel[env, row], out_lane[env, row] = acceleration[env], lane[env]
             out_target_lane[env, row], out_target_speed[env, row] = target_lane[env], target_speed[env]
             out_active[env, row], out_crashed[env, row] = active[env], crashed[env]
+        group = env if actions.shape[0] > 1 else 0
         for row in range(first, rows):
             for i in range(n):
-                action, moving = actions[row - first, i], active[env, i]
+                action, moving = actions[group, row - first, i], active[env, i]
                 x, y = position[env, i, 0], position[env, i, 1]
                 speed_set, lane_set = target(
                     action, deciding[env, i], target_lane[env, i], speed[env, i], target_speed[env, i], x, y,
                     lane_width, params,
                 )  # fmt: skip
-                override_accel, override_steering = overrides[row - first, i, 0], overrides[row - first, i, 1]
+                override_accel = overrides[group, row - first, i, 0]
+                override_steering = overrides[group, row - first, i, 1]
                 free = not deciding[env, i] or math.isnan(override_accel)
                 h, vk = heading[env, i], speed[env, i]
                 hold = speed_set <= 0.0

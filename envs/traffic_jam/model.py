@@ -84,9 +84,10 @@ class TrafficJamModel:
         controls: np.ndarray | None = None,
         include_current: bool = False,
     ) -> scene.Snapshot:
-        """The scene one env step later for each joint action ``actions[p]`` ([P, N] ints).
+        """The scene one env step later for each joint action ``actions[p]`` ([P, N] ints; or
+        ``[E, P, N]`` for a stacked snapshot: scene ``e`` under its own ``actions[e]``).
 
-        ``controls`` ([P, N, 2], NaN = none) replaces the controllers' output by a constant
+        ``controls`` ([P, N, 2] or [E, P, N, 2], NaN = none) replaces the controllers' output by a constant
         (acceleration, steering) for the whole step, as a CBF-QP correction does. Returns a
         snapshot whose moving state is batched ``[..., P, V]`` (``[..., 1 + P, V]`` with the
         current scene as row 0 when ``include_current``; ``...``: the env axis of a stacked
@@ -97,6 +98,10 @@ class TrafficJamModel:
         batched = snap.speed.ndim == 2  # a stacked snapshot [E, V]; else one scene [V]
         if controls is None:
             controls = np.full((*actions.shape, 2), np.nan)
+        if actions.ndim == 2:  # the same joint actions for every scene
+            actions, controls = actions[None], np.asarray(controls)[None]
+        elif not batched or len(actions) != len(snap.speed):
+            raise ValueError(f"per-scene actions {actions.shape} need a stacked snapshot of as many scenes")
 
         def scenes(values: np.ndarray, dtype=np.float64) -> np.ndarray:
             values = np.ascontiguousarray(values, dtype=dtype)

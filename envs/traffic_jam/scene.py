@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -111,15 +112,8 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     A candidate whose distance is NaN (a scene that cannot be judged) makes both results NaN.
     The loops are compiled (:func:`.scene_kernels.leaders`).
     """
-    lead, v = snap.speed.shape[:-1], snap.speed.shape[-1]
-    shape = (*lead, v)
-
-    def flat(values: np.ndarray, dtype=np.float64, last: tuple[int, ...] = ()) -> np.ndarray:
-        """[B, V, *last]: contiguous, batch dims flattened (broadcast only where they differ)."""
-        if values.shape != (*shape, *last):
-            values = np.broadcast_to(values, (*shape, *last))
-        return np.ascontiguousarray(values, dtype=dtype).reshape(-1, v, *last)
-
+    lead = snap.speed.shape[:-1]
+    flat = functools.partial(_flat, snap.speed.shape)
     dist, speed = scene_kernels.leaders(
         flat(snap.position, last=(2,)),
         flat(snap.heading),
@@ -166,15 +160,24 @@ def blocked_gap(snap: Snapshot) -> np.ndarray:
     broken-down vehicle ahead of it in its *target* lane (+inf if none): the room it keeps to turn
     out. A car that has committed to leaving the lane (its target is another lane) has none
     there; its current lane's car still binds the front conjunct of phi_i1 while it turns out."""
-    n = snap.n_agents
-    obstacles = np.flatnonzero(~np.asarray(snap.is_agent))
-    x = snap.position[..., 0]
-    front = x[..., :n] + snap.length[:n] / 2  # [..., N]
-    rear = x[..., obstacles] - snap.length[obstacles] / 2  # [..., O]
-    gap = rear[..., None, :] - front[..., :, None]  # [..., N, O]
-    same = snap.target_lane[..., :n, None] == snap.lane[..., obstacles][..., None, :]
-    ahead = x[..., obstacles][..., None, :] > x[..., :n, None]
-    return np.where(same & ahead, np.maximum(gap, 0.0), np.inf).min(axis=-1, initial=np.inf)
+    flat = functools.partial(_flat, snap.speed.shape)
+    gap = scene_kernels.blocked_gap(
+        flat(snap.position[..., 0]),
+        flat(snap.lane, np.int64),
+        flat(snap.target_lane, np.int64),
+        np.ascontiguousarray(snap.length, dtype=np.float64),
+        np.ascontiguousarray(snap.is_agent, dtype=np.bool_),
+        snap.n_agents,
+    )  # compiled: as numpy it was the largest share of a compiled env step
+    return gap.reshape(*snap.speed.shape[:-1], snap.n_agents)
+
+
+def _flat(shape: tuple[int, ...], values: np.ndarray, dtype=np.float64, last: tuple[int, ...] = ()) -> np.ndarray:
+    """``values`` as ``[B, V, *last]`` for the kernels: contiguous, the batch dims of ``shape``
+    (``[..., V]``, the moving state's) flattened, broadcast only where they differ."""
+    if values.shape != (*shape, *last):
+        values = np.broadcast_to(values, (*shape, *last))
+    return np.ascontiguousarray(values, dtype=dtype).reshape(-1, shape[-1], *last)
 
 
 def _distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -63,6 +63,29 @@ def leaders(
     return dist, lead_speed
 
 
+@njit(cache=True)
+def blocked_gap(x, lane, target_lane, length, is_agent, n_agents):
+    """The room of each agent to the nearest broken-down vehicle ahead in its target lane (see
+    ``scene.blocked_gap``). ``x``, ``lane``, ``target_lane``: ``[B, V]``; ``length``,
+    ``is_agent``: ``[V]``. Returns ``[B, N]`` [m] (+inf: none; NaN where a candidate's gap is
+    NaN, as numpy's ``min`` gives)."""
+    batch, v = x.shape
+    out = np.full((batch, n_agents), np.inf)
+    for b in range(batch):
+        for i in range(n_agents):
+            front, best = x[b, i] + length[i] / 2, np.inf
+            for o in range(v):
+                if is_agent[o] or target_lane[b, i] != lane[b, o] or not x[b, o] > x[b, i]:
+                    continue
+                gap = x[b, o] - length[o] / 2 - front
+                if math.isnan(gap):
+                    best = np.nan
+                    break
+                best = min(best, max(gap, 0.0))
+            out[b, i] = best
+    return out
+
+
 # ---------------------------------------------------------------------- observations and state
 # (``scene.observations`` and ``scene.global_state`` document the layouts)
 

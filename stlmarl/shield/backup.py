@@ -32,7 +32,7 @@ the look ahead.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -126,47 +126,70 @@ def _withdraw_unviable(shield, predicted, h, safe, active, batched) -> None:  # 
     safe[env[~ok], agent[~ok], action[~ok]] = False
 
 
+class _CutIns(NamedTuple):
+    """One env's rows of step 3: certified lane change ``r`` is agent ``agents[r]`` taking
+    ``actions[r]``; row ``q < P`` of ``joint`` ``[2P, N]`` is the lane change ``owner[q]`` with
+    the others at their fastest (and, past the first ``len(agents)`` rows, one other agent's
+    lane change too), row ``P + q`` the same with the owner's reference action instead."""
+
+    agents: np.ndarray
+    actions: np.ndarray
+    owner: np.ndarray
+    joint: np.ndarray
+
+
+def _cut_in_rows(model, speeds: np.ndarray, safe: np.ndarray, active: np.ndarray, interacting) -> _CutIns:
+    """The joint actions step 3 checks in one env (``speeds`` ``[1 + N*A, V]`` predicted,
+    ``safe`` ``[N, A]``, ``active`` ``[N]``)."""
+    n, n_actions = model.n_agents, model.n_actions
+    own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
+    own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
+    calm = safe & ~interacting[None, :]
+    fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
+    fastest = np.where(active, fastest, model.worst_action)
+    agents, actions = np.nonzero(safe & interacting[None, :] & active[:, None])
+    first, second = np.nonzero(agents[:, None] != agents[None, :])  # pairs of different agents
+    owner = np.concatenate([np.arange(len(agents)), first])
+    partner = np.concatenate([np.full(len(agents), -1), second])
+    p = len(owner)
+    joint = np.repeat(fastest[None, :], 2 * p, axis=0)
+    paired = partner >= 0
+    joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+    joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
+    joint[np.arange(p), agents[owner]] = actions[owner]
+    joint[p + np.arange(p), agents[owner]] = int(model.reference_action)
+    return _CutIns(agents, actions, owner, joint)
+
+
 def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
     """Step 3: each certified interacting action again, the others at their fastest allowed:
     every active agent must keep its barriers >= 0 (or no worse than now, or than with the
-    reference action instead) after the step, and viably."""
+    reference action instead) after the step, and viably. Every env of the pass in one
+    prediction and one look ahead (each env's rows padded to the longest with its first)."""
     model = shield.model
-    n, n_actions = model.n_agents, model.n_actions
     interacting = shield._interacting
-    for e in np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2))):
-        speeds = np.asarray(predicted.speed[e] if batched else predicted.speed)  # [1 + N*A, V]
-        own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
-        own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
-        calm = safe[e] & ~interacting[None, :]
-        fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
-        fastest = np.where(active[e], fastest, model.worst_action)
-        agents, actions = np.nonzero(safe[e] & interacting[None, :] & active[e][:, None])
-        # rows: each lane change with the others at their fastest, and with each other agent's
-        # certified lane change too (both may be taken at once), then the same with the first
-        # agent's reference action instead
-        first, second = np.nonzero(agents[:, None] != agents[None, :])  # pairs of different agents
-        owner = np.concatenate([np.arange(len(agents)), first])
-        partner = np.concatenate([np.full(len(agents), -1), second])
-        p = len(owner)
-        joint = np.repeat(fastest[None, :], 2 * p, axis=0)
-        paired = partner >= 0
-        joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
-        joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
-        joint[np.arange(p), agents[owner]] = actions[owner]
-        joint[p + np.arange(p), agents[owner]] = int(model.reference_action)
-        scene = model.select(current, (np.array([e]),)) if batched else current
-        after = model.predict(scene, joint)
-        h_after = shield.barrier_values(after)
-        h_after = h_after[0] if batched else h_after  # [2P, N, K]
-        h_change, h_reference = h_after[:p], h_after[p:]
-        h_now = h[e, 0]
-        floor = np.minimum(_floor(h_now), h_reference)
-        checked = np.repeat(active[e][None, :], p, axis=0)
-        ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
-        rows = (np.zeros(p, dtype=int), np.arange(p)) if batched else (np.arange(p),)
-        ok &= viable(shield, model.select(after, rows), h_change, checked)
-        bad = np.unique(owner[~ok])
-        safe[e, agents[bad], actions[bad]] = False
+    envs = np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2)))
+    if not envs.size:
+        return
+    speeds = np.asarray(predicted.speed if batched else predicted.speed[None])  # [E, 1 + N*A, V]
+    plans = [_cut_in_rows(model, speeds[e], safe[e], active[e], interacting) for e in envs]
+    width = max(len(plan.joint) for plan in plans)
+    joints = np.stack([np.concatenate([c.joint, np.repeat(c.joint[:1], width - len(c.joint), axis=0)]) for c in plans])
+    scenes = model.select(current, (envs,)) if batched else model.stack([current])
+    after = model.predict(scenes, joints)  # [M, W, V]: plan m's rows in scene m
+    h_after = shield.barrier_values(after)  # [M, W, N, K]
+    sizes = np.array([len(c.owner) for c in plans])
+    scene = np.repeat(np.arange(len(plans)), sizes)
+    row = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)  # q within its plan
+    h_change, h_reference = h_after[scene, row], h_after[scene, row + sizes[scene]]
+    env = envs[scene]
+    floor = np.minimum(_floor(h[env, 0]), h_reference)
+    checked = active[env]
+    ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
+    ok &= viable(shield, model.select(after, (scene, row)), h_change, checked)
+    for m, (e, plan) in enumerate(zip(envs, plans, strict=True)):
+        bad = np.unique(plan.owner[~ok[scene == m]])
+        safe[e, plan.agents[bad], plan.actions[bad]] = False
 
 
 def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, corrected: np.ndarray, safe, active) -> None:  # noqa: PLR0917

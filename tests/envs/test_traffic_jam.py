@@ -421,4 +421,6 @@ def test_blocked_gap_is_the_room_to_the_broken_down_car_in_the_target_lane():
     assert scene.blocked_gap(turning)[0] == np.inf  # committed to the open lane
     passed = scene_of([210.0, 150.0, 170.0, 200.0], [2, 3, 2, 2], [5.0] * 3 + [0.0], n_agents=3)
     assert scene.blocked_gap(passed)[0] == np.inf  # it is behind
+    touching = scene_of([196.0, 150.0, 170.0, 200.0, 230.0], [2, 3, 2, 2, 2], [5.0] * 3 + [0.0] * 2, n_agents=3)
+    np.testing.assert_allclose(scene.blocked_gap(touching), [0.0, np.inf, 25.0])  # overlap: 0; the nearer binds
     assert scene.stl_signals(snap)["dist_blocked"][0] == 15.0
