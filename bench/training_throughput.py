@@ -176,6 +176,29 @@ def iteration_shares(result: dict, seconds_per_iteration: float) -> None:
             print(f"    {key:40s} {value * 1e3:8.2f} ms per call")
 
 
+def backend_shares(  # noqa: PLR0917
+    variants: dict, per_iteration: dict, last: dict, own: dict, batch: int, envs_per_runner: int, iterations: int
+) -> None:
+    """Where the compiled backend's iteration goes (the learner timed around its update, the env
+    step from RLlib's per-call timer, our two pieces timed on a local runner, the rest: RLlib's
+    sampling loop), and the ceiling of the backend ratio: the highway iteration over the compiled
+    one without its env step (what a free simulator would give)."""
+    compiled, highway = variants
+    vector_steps = batch / envs_per_runner
+    env_step = {name: last[name]["env_runners"].get("env_step_timer", float("nan")) * vector_steps for name in variants}
+    parts = {
+        "learner update": LEARNER_SECONDS[compiled] / iterations,
+        "env step": env_step[compiled],
+        **{name: value * batch for name, value in own.items()},
+    }
+    parts["RLlib sampling loop and the rest"] = per_iteration[compiled] - sum(parts.values())
+    print(f"{compiled}: {per_iteration[compiled]:.2f} s per iteration of {batch} env steps")
+    for name, value in parts.items():
+        print(f"  {name:34s} {value:6.3f} s  {value / per_iteration[compiled]:6.1%}")
+    ceiling = per_iteration[highway] / (per_iteration[compiled] - env_step[compiled])
+    print(f"ceiling of compiled / highway with a free simulator: {ceiling:.2f}x")
+
+
 def compare_pair(variants: dict, iterations: int) -> tuple[dict, dict]:
     """Two variants side by side (one env runner each: both fit 2 CPUs): the table, then each
     one's learner seconds per iteration. Returns env steps/s and learner seconds per variant."""
@@ -233,6 +256,11 @@ def main() -> None:
         for name in variants:
             print(name)
             iteration_shares(last[name], seconds[name] / args.iterations)
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        own = own_cost_per_env_step(args.envs_per_runner, args.batch)
+        ray.shutdown()
+        per_iteration = {name: seconds[name] / args.iterations for name in variants}
+        backend_shares(variants, per_iteration, last, own, args.batch, args.envs_per_runner, args.iterations)
     if args.compare in ("algorithms", "all"):
         compare_algorithms(common, args.iterations)
     if args.compare in ("models", "all"):

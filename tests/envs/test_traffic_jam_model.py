@@ -157,3 +157,22 @@ def test_nominal_controls_are_the_first_frame_controls():
     for i, vehicle in enumerate(sim.controlled_vehicles):
         assert u[0, i, 0] == pytest.approx(vehicle.action["acceleration"], abs=1e-12)
         assert u[0, i, 1] == pytest.approx(vehicle.action["steering"], abs=1e-12)
+
+
+def test_per_scene_joint_actions_predict_each_scene_under_its_own():
+    """``predict(stacked, actions [E, P, N])`` (the shield's cut-in check: each env its own rows)
+    is each scene predicted alone under its own rows; one scene cannot take per-scene rows."""
+    envs = scenes(12, warmup=2)
+    model = TrafficJamModel(envs[0].core.config)
+    rng = np.random.default_rng(3)
+    snaps = [env.snapshot() for env in envs]
+    joints = np.stack([joint_actions(model, rng, rows=5) for _ in snaps])
+    assert len(snaps) >= 3
+    assert not all(np.array_equal(joints[0], j) for j in joints[1:])  # rows differ between scenes
+    together = model.predict(model.stack(snaps), joints)
+    for e, (snap, joint) in enumerate(zip(snaps, joints, strict=True)):
+        alone = model.predict(snap, joint)
+        for name in set(model.STACKED) - {"wait"}:
+            np.testing.assert_array_equal(getattr(together, name)[e], getattr(alone, name), err_msg=name)
+    with pytest.raises(ValueError, match="per-scene actions"):
+        model.predict(snaps[0], joints)
