@@ -271,6 +271,44 @@ def predict(
     )  # fmt: skip
 
 
+@njit(cache=True)
+def rollout(
+    position, heading, speed, acceleration, lane, target_lane, target_speed, active, crashed, deciding,
+    actions, steps, lane_width, params,
+):  # fmt: skip
+    """Every scene ``steps`` env steps on, each step under the same joint action ``actions``
+    ``[N]`` (the shield's braking look ahead): :func:`predict` applied ``steps`` times, each
+    step's scene the next one's start. Scenes as in :func:`predict`; returns its nine arrays
+    ``[E, steps, V]`` (``[E, steps, V, 2]`` position), step ``t + 1`` in row ``t``."""
+    e, v = speed.shape
+    n = actions.shape[0]
+    joint = np.empty((1, 1, n), np.int64)
+    joint[0, 0] = actions
+    overrides = np.full((1, 1, n, 2), np.nan)
+    out_position = np.empty((e, steps, v, 2))
+    out_heading, out_speed, out_accel = np.empty((e, steps, v)), np.empty((e, steps, v)), np.empty((e, steps, v))
+    out_lane, out_target_lane = np.empty((e, steps, v), np.int64), np.empty((e, steps, v), np.int64)
+    out_target_speed = np.empty((e, steps, v))
+    out_active, out_crashed = np.empty((e, steps, v), np.bool_), np.empty((e, steps, v), np.bool_)
+    for t in range(steps):
+        nxt = predict(
+            position, heading, speed, acceleration, lane, target_lane, target_speed, active, crashed, deciding,
+            joint, overrides, False, lane_width, params,
+        )  # fmt: skip
+        position, heading = np.ascontiguousarray(nxt[0][:, 0]), np.ascontiguousarray(nxt[1][:, 0])
+        speed, acceleration = np.ascontiguousarray(nxt[2][:, 0]), np.ascontiguousarray(nxt[3][:, 0])
+        lane, target_lane = np.ascontiguousarray(nxt[4][:, 0]), np.ascontiguousarray(nxt[5][:, 0])
+        target_speed = np.ascontiguousarray(nxt[6][:, 0])
+        active, crashed = np.ascontiguousarray(nxt[7][:, 0]), np.ascontiguousarray(nxt[8][:, 0])
+        out_position[:, t], out_heading[:, t], out_speed[:, t], out_accel[:, t] = position, heading, speed, acceleration
+        out_lane[:, t], out_target_lane[:, t], out_target_speed[:, t] = lane, target_lane, target_speed
+        out_active[:, t], out_crashed[:, t] = active, crashed
+    return (
+        out_position, out_heading, out_speed, out_accel, out_lane, out_target_lane, out_target_speed,
+        out_active, out_crashed,
+    )  # fmt: skip
+
+
 # ---------------------------------------------------------------------- the whole scene (engine)
 
 

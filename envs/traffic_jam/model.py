@@ -130,6 +130,35 @@ class TrafficJamModel:
         )
         return snap.replace(**fields, wait=snap.wait[:, None] if batched else snap.wait)
 
+    def rollout(self, snap: scene.Snapshot, action: int, steps: int) -> scene.Snapshot:
+        """Each scene of a stacked snapshot ``[M, V]`` ``steps`` env steps on, every agent taking
+        ``action`` at every step: the moving state ``[M, steps, V]``, step ``t + 1`` in row ``t``
+        (what ``steps`` calls of :meth:`predict` and :meth:`select` give, in one compiled call)."""
+        if snap.speed.ndim != 2:
+            raise ValueError("rollout takes a stacked snapshot [M, V]")
+
+        def scenes(values: np.ndarray, dtype=np.float64) -> np.ndarray:
+            return np.ascontiguousarray(values, dtype=dtype)
+
+        path = kernels.rollout(
+            scenes(snap.position),
+            scenes(snap.heading),
+            scenes(snap.speed),
+            scenes(snap.acceleration),
+            scenes(snap.lane, np.int64),
+            scenes(snap.target_lane, np.int64),
+            scenes(snap.target_speed),
+            scenes(snap.active, np.bool_),
+            scenes(snap.crashed, np.bool_),
+            scenes(self.active_agents(snap), np.bool_),
+            np.full(self.n_agents, action, dtype=np.int64),
+            int(steps),
+            float(snap.lane_width),
+            self.params,
+        )
+        names = ("position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed")
+        return snap.replace(**dict(zip((*names, "active", "crashed"), path, strict=True)), wait=snap.wait[:, None])
+
     #: the Snapshot fields that differ between the envs of one batch (stacked by :meth:`stack`)
     STACKED = (
         "position",

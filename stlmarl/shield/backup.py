@@ -24,10 +24,10 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
    worse) after the step, and viable.
 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
-(edited in place), ``active`` ``[E, N]``. Models without ``maneuvering`` and ``select`` skip
-this: their one-step prediction shows everything. A model's optional ``slack`` (an upper bound
-on how much braking can still lower a barrier) lets scenes whose barriers all stay above it skip
-the look ahead.
+(edited in place), ``active`` ``[E, N]``. Models without ``maneuvering``, ``select`` and
+``rollout`` skip this: their one-step prediction shows everything. A model's optional ``slack``
+(an upper bound on how much braking can still lower a barrier) lets scenes whose barriers all
+stay above it skip the look ahead.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def certify(  # noqa: PLR0917
 
 
 def _looks_ahead(model) -> bool:
-    return hasattr(model, "maneuvering") and hasattr(model, "select")
+    return all(hasattr(model, name) for name in ("maneuvering", "select", "rollout"))
 
 
 def _floor(h: np.ndarray) -> np.ndarray:
@@ -79,10 +79,18 @@ def _answering(agent: np.ndarray, action: np.ndarray, active: np.ndarray, intera
     return checked
 
 
+#: look-ahead steps predicted per compiled call: rows that settle early waste at most this many
+#: steps; the fewer calls, the less Python per look ahead (most lane changes settle in 5-8)
+CHUNK_STEPS = 5
+
+
 def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.ndarray:
     """``[M]`` bool: from each of the stacked ``scenes`` ``[M, V]`` (barriers ``h_start``
     ``[M, N, K]``), everyone braking keeps the ``checked`` ``[M, N]`` agents' barriers >= 0 (no
-    worse where negative) until no maneuver is under way, or ``model.lookahead_steps`` steps."""
+    worse where negative) until no maneuver is under way, or ``model.lookahead_steps`` steps.
+    Step by step: a row fails at the first step that breaks a barrier, and passes at the first
+    step with no maneuver left (or at the last); the steps come :data:`CHUNK_STEPS` at a time
+    (``model.rollout``)."""
     model = shield.model
     ok = np.ones(len(h_start), dtype=bool)
     busy = np.asarray(model.maneuvering(scenes))
@@ -93,17 +101,21 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
     if not live.size:
         return ok
     scenes, h_prev = model.select(scenes, (live,)), h_start[live]
-    brake = np.full((1, model.n_agents), model.worst_action, dtype=np.int64)
-    for _ in range(int(model.lookahead_steps)):
-        nxt = model.select(model.predict(scenes, brake), (np.arange(live.size), np.zeros(live.size, dtype=int)))
-        h_next = shield.barrier_values(nxt)
-        broken = ((h_next < _floor(h_prev) - TOLERANCE) & checked[live][..., None]).any(axis=(1, 2))
-        ok[live[broken]] = False
-        going = ~broken & np.asarray(model.maneuvering(nxt))
-        if not going.any():
-            break
-        live, h_prev = live[going], h_next[going]
-        scenes = model.select(nxt, (np.flatnonzero(going),))
+    done = 0
+    while live.size and done < model.lookahead_steps:
+        steps = min(CHUNK_STEPS, int(model.lookahead_steps) - done)
+        path = model.rollout(scenes, model.worst_action, steps)  # [M, steps, V]
+        h_path = shield.barrier_values(path)  # [M, steps, N, K]
+        h_before = np.concatenate([h_prev[:, None], h_path[:, :-1]], axis=1)
+        broken = ((h_path < _floor(h_before) - TOLERANCE) & checked[live][:, None, :, None]).any(axis=(2, 3))
+        stop = broken | ~np.asarray(model.maneuvering(path))  # [M, steps]
+        stopped = stop.any(axis=1)
+        at = np.argmax(stop, axis=1)  # the first stopping step
+        ok[live[stopped & broken[np.arange(live.size), at]]] = False
+        going = np.flatnonzero(~stopped)
+        live, h_prev = live[going], h_path[going, -1]
+        scenes = model.select(path, (going, np.full(going.size, steps - 1)))
+        done += steps
     return ok
 
 

@@ -176,3 +176,23 @@ def test_per_scene_joint_actions_predict_each_scene_under_its_own():
             np.testing.assert_array_equal(getattr(together, name)[e], getattr(alone, name), err_msg=name)
     with pytest.raises(ValueError, match="per-scene actions"):
         model.predict(snaps[0], joints)
+
+
+def test_a_rollout_is_predict_and_select_step_after_step():
+    """``rollout(stacked, BRAKE, k)`` (the shield's look ahead, k steps per compiled call) gives
+    what k one-step predictions, each from the last one's scene, give."""
+    envs = scenes(12, warmup=2)
+    model = TrafficJamModel(envs[0].core.config)
+    rng = np.random.default_rng(5)
+    start = model.stack([env.snapshot() for env in envs])
+    moved = model.predict(start, joint_actions(model, rng, rows=len(envs))[:, None, :])  # lane changes under way
+    start = model.select(moved, (np.arange(len(envs)), np.zeros(len(envs), dtype=int)))
+    assert model.maneuvering(start).any()
+    path = model.rollout(start, BRAKE, 4)
+    scene_now, brake = start, np.full((1, model.n_agents), BRAKE)
+    for t in range(4):
+        step = model.predict(scene_now, brake)
+        scene_now = model.select(step, (np.arange(len(envs)), np.zeros(len(envs), dtype=int)))
+        for name in set(model.STACKED) - {"wait"}:
+            np.testing.assert_array_equal(getattr(path, name)[:, t], getattr(scene_now, name), err_msg=f"{name} {t}")
+    np.testing.assert_array_equal(model.select(path, (np.arange(len(envs)), np.full(len(envs), 3))).wait, start.wait)

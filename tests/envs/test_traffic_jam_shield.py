@@ -11,7 +11,7 @@ from envs import traffic_jam
 from envs.specs import spec_path
 from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 from envs.traffic_jam.model import TrafficJamModel
-from stlmarl.shield import Shield
+from stlmarl.shield import Shield, backup
 from stlmarl.stl import load_spec
 
 from .test_traffic_jam import place
@@ -364,3 +364,53 @@ def test_a_car_driven_at_a_broken_down_car_keeps_room_to_turn_out_and_gets_throu
             action = int(max(throttles)) if throttles else KEEP
         obs, *_ = env.step({"agent_0": action})
     assert env.env.core.arrived[0]
+
+
+def reference_viable(shield, scenes, h_start, checked):
+    """The look ahead's definition, one scene and one step at a time: ``(ok [M], step of
+    failure [M], 0 where none)``."""
+    model = shield.model
+    ok, failed_at = np.ones(len(h_start), dtype=bool), np.zeros(len(h_start), dtype=int)
+    busy = model.maneuvering(scenes)
+    least = np.where(checked[..., None], h_start, np.inf).min(axis=(1, 2))
+    brake = np.full((1, model.n_agents), model.worst_action)
+    for m in np.flatnonzero(busy & (least <= model.slack(scenes))):
+        scene, h_prev = model.select(scenes, (np.array([m]),)), h_start[m : m + 1]
+        for t in range(model.lookahead_steps):
+            scene = model.select(model.predict(scene, brake), (np.array([0]), np.array([0])))
+            h_next = shield.barrier_values(scene)
+            if ((h_next < np.where(h_prev >= 0, 0.0, h_prev) - 1e-9) & checked[m][None, :, None]).any():
+                ok[m], failed_at[m] = False, t + 1
+                break
+            if not model.maneuvering(scene)[0]:
+                break
+            h_prev = h_next
+    return ok, failed_at
+
+
+def test_the_look_ahead_is_its_step_by_step_definition():
+    """``backup.viable`` (the braking look ahead, several steps per compiled call) decides as
+    the plain loop does on rows of random unshielded play, including rows that fail only some
+    steps into the look ahead (a check of the first step alone would pass them)."""
+    env = traffic_jam.parallel_env()
+    shield = Shield(load_spec(spec_path("traffic_jam")), env.scenario_model())
+    model = shield.model
+    rng = np.random.default_rng(7)
+    decided, expected, late = [], [], 0
+    for seed in range(6):
+        env.reset(seed=seed)
+        for _ in range(40):
+            if not env.agents:
+                break
+            joint = rng.integers(0, model.n_actions, size=(1, 16, model.n_agents))
+            scenes = model.select(
+                model.predict(model.stack([env.snapshot()]), joint), (np.zeros(16, int), np.arange(16))
+            )
+            h, checked = shield.barrier_values(scenes), model.active_agents(scenes)
+            decided.append(backup.viable(shield, scenes, h, checked))
+            ok, failed_at = reference_viable(shield, scenes, h, checked)
+            expected.append(ok)
+            late += int((failed_at >= 2).sum())
+            env.step({a: int(rng.integers(model.n_actions)) for a in env.agents})  # unshielded
+    np.testing.assert_array_equal(np.concatenate(decided), np.concatenate(expected))
+    assert late > 0  # some rows break a barrier only steps into the look ahead
