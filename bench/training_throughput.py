@@ -16,7 +16,9 @@ learner time per iteration; target GRU >= 60% of the MLP's env steps/s.
 
 ``--compare backends``: ours (STL reward + shield) on ``backend="compiled"`` and on
 ``backend="highway"``, same PPO settings, alternating iterations; target compiled >= 2.5x. Then
-where an iteration's time goes (RLlib's timers of the last iteration). ``--compare overhead``:
+where an iteration's time goes (RLlib's timers of the last iteration), the compiled iteration
+split into its parts (learner, env step, shield connector, STL callback, RLlib's loop) and the
+ceiling of the ratio: what a free simulator would give. ``--compare overhead``:
 
 Both algorithms are the same RLlib PPO with the same MaskedActorCritic module, env adapter, env
 runners (1 each, with jobs.train's default envs per runner) and batch; "ours" adds the STL reward callback (reward

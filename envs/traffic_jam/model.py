@@ -103,31 +103,15 @@ class TrafficJamModel:
         elif not batched or len(actions) != len(snap.speed):
             raise ValueError(f"per-scene actions {actions.shape} need a stacked snapshot of as many scenes")
 
-        def scenes(values: np.ndarray, dtype=np.float64) -> np.ndarray:
-            values = np.ascontiguousarray(values, dtype=dtype)
-            return values if batched else values[None]
-
         predicted = kernels.predict(
-            scenes(snap.position),
-            scenes(snap.heading),
-            scenes(snap.speed),
-            scenes(snap.acceleration),
-            scenes(snap.lane, np.int64),
-            scenes(snap.target_lane, np.int64),
-            scenes(snap.target_speed),
-            scenes(snap.active, np.bool_),
-            scenes(snap.crashed, np.bool_),
-            scenes(self.active_agents(snap), np.bool_),
+            *self._kernel_scenes(snap, one_scene=not batched),
             actions,
             np.ascontiguousarray(controls, dtype=np.float64),
             bool(include_current),
             float(snap.lane_width),
             self.params,
         )
-        names = ("position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed")
-        fields = dict(
-            zip((*names, "active", "crashed"), predicted if batched else (a[0] for a in predicted), strict=True)
-        )
+        fields = dict(zip(_KERNEL_FIELDS, predicted if batched else (a[0] for a in predicted), strict=True))
         return snap.replace(**fields, wait=snap.wait[:, None] if batched else snap.wait)
 
     def rollout(self, snap: scene.Snapshot, action: int, steps: int) -> scene.Snapshot:
@@ -136,11 +120,24 @@ class TrafficJamModel:
         (what ``steps`` calls of :meth:`predict` and :meth:`select` give, in one compiled call)."""
         if snap.speed.ndim != 2:
             raise ValueError("rollout takes a stacked snapshot [M, V]")
+        path = kernels.rollout(
+            *self._kernel_scenes(snap, one_scene=False),
+            np.full(self.n_agents, action, dtype=np.int64),
+            int(steps),
+            float(snap.lane_width),
+            self.params,
+        )
+        return snap.replace(**dict(zip(_KERNEL_FIELDS, path, strict=True)), wait=snap.wait[:, None])
+
+    def _kernel_scenes(self, snap: scene.Snapshot, *, one_scene: bool) -> tuple[np.ndarray, ...]:
+        """The moving state and the deciding agents as :func:`.kernels.predict` takes them:
+        contiguous, with a leading scene axis (added for ``one_scene``)."""
 
         def scenes(values: np.ndarray, dtype=np.float64) -> np.ndarray:
-            return np.ascontiguousarray(values, dtype=dtype)
+            values = np.ascontiguousarray(values, dtype=dtype)
+            return values[None] if one_scene else values
 
-        path = kernels.rollout(
+        return (
             scenes(snap.position),
             scenes(snap.heading),
             scenes(snap.speed),
@@ -151,13 +148,7 @@ class TrafficJamModel:
             scenes(snap.active, np.bool_),
             scenes(snap.crashed, np.bool_),
             scenes(self.active_agents(snap), np.bool_),
-            np.full(self.n_agents, action, dtype=np.int64),
-            int(steps),
-            float(snap.lane_width),
-            self.params,
         )
-        names = ("position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed")
-        return snap.replace(**dict(zip((*names, "active", "crashed"), path, strict=True)), wait=snap.wait[:, None])
 
     #: the Snapshot fields that differ between the envs of one batch (stacked by :meth:`stack`)
     STACKED = (
@@ -227,6 +218,12 @@ class TrafficJamModel:
         else:  # [E, 1, N] (or [M, 1, N]): per scene, broadcast over rows
             wait = wait[index[0], 0] if lead == 2 else wait[index[0]]
         return snap.replace(**fields, wait=np.ascontiguousarray(wait))
+
+
+#: the Snapshot fields of :func:`.kernels.predict`'s and :func:`.kernels.rollout`'s outputs, in order
+_KERNEL_FIELDS = (
+    "position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed", "active", "crashed",
+)  # fmt: skip
 
 
 def _fixed_part(snap: scene.Snapshot, names: list[str]) -> tuple[list[tuple[int, ...]], np.ndarray]:
