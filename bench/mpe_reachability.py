@@ -16,8 +16,13 @@ prints is an upper bound on what any policy reaches, shielded or not:
 
 Dynamics (mpe2's, exact): ``p' = p + v dt``, ``v' = (1 - d) v + sensitivity u dt / m`` from rest,
 so every position is linear in the controls and each question is one linear feasibility problem
-(per agent and visiting step; scipy's HiGHS). The expert (``envs.mpe.expert``) runs the same
-episodes, with and without the shield, for comparison.
+(per agent and visiting step; scipy's HiGHS).
+
+Then the same question without the first relaxation, exactly for Discrete(5)
+(:func:`envs.mpe.planner.plan_two_stages`, a mixed-integer program): the share of agents with a
+plan inside the inscribed 16-gon (they can do it) and the share not ruled out by the
+circumscribed one (no more can). The expert (``envs.mpe.expert``) runs the same episodes, with
+and without the shield, for comparison.
 """
 
 from __future__ import annotations
@@ -29,21 +34,12 @@ from scipy.optimize import linprog
 
 from envs.mpe import simple_coordination2
 from envs.mpe.expert import expert_policy
+from envs.mpe.planner import Dynamics, control_map, plan_two_stages
 from stlmarl.rllib.evaluation import EVAL_SEED_BASE
 
 OCTAGON = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
 OCTAGON_SCALE = np.linalg.norm(OCTAGON, axis=1)  # n . (p - c) <= eps |n| holds on the disc
 L1_BALL = OCTAGON[4:]  # +-u_x +-u_y <= 1
-
-
-def position_map(steps: int, dt: float, damping: float, gain: float) -> np.ndarray:
-    """``C [steps + 1, steps]``: ``p_t = p_0 + sum_j C[t, j] u_j`` for an agent starting at rest
-    (``gain``: force per unit control over mass; ``u_j`` moves ``v`` by ``gain u_j dt``)."""
-    c = np.zeros((steps + 1, steps))
-    for t in range(steps + 1):
-        for j in range(t - 1):
-            c[t, j] = dt * (gain * dt) * sum((1 - damping) ** (s - 1 - j) for s in range(j + 1, t))
-    return c
 
 
 def can_do_both_stages(c: np.ndarray, start, first, second, *, eps_first: float, eps_second: float) -> bool:
@@ -93,7 +89,8 @@ def expert_covered(n_agents: int, episodes: int, shield: bool) -> float:
 
 
 def model_error(c: np.ndarray, n_agents: int, seed: int = 0) -> float:
-    """Largest gap between mpe2's positions after random discrete actions and ``c``'s prediction."""
+    """Largest gap between mpe2's positions after random discrete actions and ``c``'s prediction
+    (``c``: :func:`envs.mpe.planner.control_map`'s, from rest)."""
     env = simple_coordination2.parallel_env(N=n_agents)
     env.reset(seed=seed)
     start = env.unwrapped.world.positions()[0]
@@ -113,25 +110,29 @@ def main(argv: list[str] | None = None) -> None:
     env = simple_coordination2.parallel_env(N=args.N)
     raw = env.unwrapped
     world, scenario = raw.world, raw.scenario
-    agent = world.agents[0]
-    c = position_map(raw.max_cycles, world.dt, world.damping, (agent.accel or 5.0) / agent.mass)
-    feasible = []
+    dynamics = Dynamics.of(raw.scenario_model())
+    _, c = control_map(dynamics, raw.max_cycles)
+    eps = {"eps_first": scenario.eps_first, "eps_second": scenario.eps_second}
+    relaxed, outer, inner = [], [], []
     for k in range(args.episodes):
         env.reset(seed=EVAL_SEED_BASE + k)
-        position, _, first, second = world.positions()
-        feasible += [
-            can_do_both_stages(
-                c, position[i], first[i], second[i], eps_first=scenario.eps_first, eps_second=scenario.eps_second
-            )
-            for i in range(args.N)
-        ]
-    agents = len(feasible)
+        position, velocity, first, second = world.positions()
+        for i in range(args.N):
+            relaxed.append(can_do_both_stages(c, position[i], first[i], second[i], **eps))
+            scene = (dynamics, raw.max_cycles, position[i], velocity[i], first[i], second[i])
+            outer.append(plan_two_stages(*scene, **eps, inner=False) is not None)
+            inner.append(outer[-1] and plan_two_stages(*scene, **eps, inner=True) is not None)
+    agents = len(relaxed)
     print(
         f"Simple Coordination II, N={args.N}, {args.episodes} held-out episodes ({agents} agents), "
         f"{raw.max_cycles} steps:"
     )
     print(f"  the bound's dynamics against mpe2's step: {model_error(c, args.N):.1e} (max position error)")
-    print(f"  upper bound (relaxed, alone):      {np.mean(feasible):6.1%} can visit, then cover at the end")
+    print(f"  upper bound (relaxed, alone):      {np.mean(relaxed):6.1%} can visit, then cover at the end")
+    print(
+        f"  Discrete(5), alone, exact (MILP):  {np.mean(inner):6.1%} to {np.mean(outer):.1%} "
+        "(a plan found / not ruled out)"
+    )
     for shield in (False, True):
         share = expert_covered(args.N, args.episodes, shield)
         print(f"  scripted expert, shield {'on ' if shield else 'off'}:      {share:6.1%} cover at the end")

@@ -1,0 +1,131 @@
+"""Exact open-loop plans for one particle alone: mpe2's Discrete(5) actions that visit a
+landmark and then end the episode on another, found (or proven impossible) by a mixed-integer
+linear program (scipy's HiGHS).
+
+Dynamics (mpe2's, as in :mod:`.model`; ``dt``, damping ``d``, ``gain`` = sensitivity / mass)::
+
+    p_{t+1} = p_t + v_t dt        v_{t+1} = (1 - d) v_t + gain u_t dt
+
+with ``u_t`` the action's unit vector (``ACTION_DIRECTIONS``), so every position is linear in the
+controls: ``p_t = p_0 + a_t v_0 + sum_j C[t, j] u_j`` (:func:`control_map`). Step ``t`` of a plan
+is the action taken at env step ``t``; ``p_t`` is the position after ``t`` env steps, the one the
+env checks for "visited" and "covered". The program has one binary per step and pushing action
+(4 per step; none of them is "stay") and one per candidate visiting step.
+
+A disc of radius ``eps`` is not linear; it is bracketed by regular polygons of ``sides`` sides:
+
+- ``inner=True``: the inscribed polygon, inside the disc. A plan found reaches the disc.
+- ``inner=False``: the circumscribed polygon, around the disc. No plan found: none reaches it.
+
+So the two answers bound what any policy can make one agent do in the episode's time, with the
+real action set (``bench.mpe_reachability``). Contact forces and the other agents are left out: a
+plan is for an agent alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import Bounds, LinearConstraint, milp
+
+from .model import ACTION_DIRECTIONS, STAY
+
+PUSHES = ACTION_DIRECTIONS[1:]  # [4, 2]: left, right, down, up (actions 1..4)
+INNER_MARGIN = 1e-4  # world units: an inner plan's end clears the disc's edge by this, beyond solver tolerances
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """mpe2's particle: ``dt`` [s], ``damping`` (per step), ``gain`` = sensitivity / mass."""
+
+    dt: float = 0.1
+    damping: float = 0.25
+    gain: float = 5.0
+
+    @classmethod
+    def of(cls, model) -> Dynamics:
+        """The dynamics of an :class:`~envs.mpe.model.MPEModel` (an env's ``scenario_model()``)."""
+        return cls(model.dt, model.damping, model.sensitivity / model.mass)
+
+
+def control_map(dynamics: Dynamics, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(a [steps + 1], C [steps + 1, steps])``: ``p_t = p_0 + a_t v_0 + sum_j C[t, j] u_j``."""
+    keep = 1.0 - dynamics.damping
+    a = np.zeros(steps + 1)
+    c = np.zeros((steps + 1, steps))
+    for t in range(1, steps + 1):
+        a[t] = a[t - 1] + dynamics.dt * keep ** (t - 1)
+        # u_j moves v_{j+1..} by gain dt keep^(s-1-j), and p_t sums v_1..v_{t-1} times dt
+        for j in range(t - 1):
+            c[t, j] = dynamics.dt * dynamics.gain * dynamics.dt * sum(keep ** (s - 1 - j) for s in range(j + 1, t))
+    return a, c
+
+
+def polygon(eps: float, sides: int, *, inner: bool) -> tuple[np.ndarray, float]:
+    """``(normals [sides, 2], bound)``: the polygon ``normals @ x <= bound`` around the origin,
+    inscribed in the disc of radius ``eps`` (``inner``) or circumscribed about it."""
+    angles = 2 * np.pi * np.arange(sides) / sides
+    normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    return normals, eps * np.cos(np.pi / sides) - INNER_MARGIN if inner else eps
+
+
+def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two landmarks)
+    dynamics: Dynamics,
+    steps: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    first: np.ndarray,
+    second: np.ndarray,
+    *,
+    eps_first: float,
+    eps_second: float,
+    visited: bool = False,
+    inner: bool = True,
+    sides: int = 16,
+) -> np.ndarray | None:
+    """Actions ``[steps]`` (Discrete(5)) that come within ``eps_first`` of ``first`` after some
+    step (unless already ``visited``) and end within ``eps_second`` of ``second`` after the last,
+    from ``position`` and ``velocity`` ``[2]``; ``None`` when no such
+    plan exists (for the polygon chosen by ``inner``, see the module docstring)."""
+    if steps < 1:
+        raise ValueError(f"a plan needs at least one step, got steps={steps}")
+    a, c = control_map(dynamics, steps)
+    position, velocity = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
+    n_push = 4 * steps  # x[4j + k]: push k at step j; then one binary per visiting step 1..steps
+    n_vars = n_push + (0 if visited else steps)
+    # n . (p_t - centre) = n . (p_0 + a_t v_0 - centre) + sum_j C[t, j] (n . PUSHES) . x_j
+    rows, lower, upper = [], [], []
+
+    def within(t: int, centre: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        normals, bound = polygon(eps, sides, inner=inner)
+        coefficients = np.zeros((sides, n_vars))
+        coefficients[:, :n_push] = np.einsum("j,sk->sjk", c[t], normals @ PUSHES.T).reshape(sides, n_push)
+        return coefficients, bound - normals @ (position + a[t] * velocity - centre)
+
+    end, end_room = within(steps, second, eps_second)
+    rows.append(end), lower.append(np.full(sides, -np.inf)), upper.append(end_room)
+    one_push = np.zeros((steps, n_vars))  # at most one push per step (none: stay)
+    for j in range(steps):
+        one_push[j, 4 * j : 4 * j + 4] = 1.0
+    rows.append(one_push), lower.append(np.zeros(steps)), upper.append(np.ones(steps))
+    if not visited:
+        big = 10.0 + np.abs(a).max() * np.abs(velocity).sum() + np.abs(c).sum(axis=1).max()  # > any |n . (p - centre)|
+        big += np.abs(position - first).sum()
+        for t in range(1, steps + 1):  # visiting at step t, or this row is slack
+            visit, room = within(t, first, eps_first)
+            visit[:, n_push + t - 1] = big
+            rows.append(visit), lower.append(np.full(sides, -np.inf)), upper.append(room + big)
+        some_visit = np.zeros((1, n_vars))
+        some_visit[0, n_push:] = 1.0
+        rows.append(some_visit), lower.append(np.ones(1)), upper.append(np.full(1, np.inf))
+    result = milp(
+        np.zeros(n_vars),  # any plan: feasibility alone is what HiGHS decides fastest
+        constraints=LinearConstraint(np.vstack(rows), np.concatenate(lower), np.concatenate(upper)),
+        integrality=np.ones(n_vars),
+        bounds=Bounds(0, 1),
+    )
+    if result.status != 0 or result.x is None:
+        return None
+    pushes = np.round(result.x[:n_push]).reshape(steps, 4)
+    return np.where(pushes.any(axis=1), pushes.argmax(axis=1) + 1, STAY).astype(np.int64)
