@@ -34,6 +34,7 @@ from scipy.optimize import linprog
 
 from envs.mpe import simple_coordination2
 from envs.mpe.expert import expert_policy
+from envs.mpe.model import ACTION_DIRECTIONS
 from envs.mpe.planner import Dynamics, control_map, plan_two_stages
 from stlmarl.rllib.evaluation import EVAL_SEED_BASE
 
@@ -97,8 +98,7 @@ def model_error(c: np.ndarray, n_agents: int, seed: int = 0) -> float:
     actions = np.random.default_rng(seed).integers(0, 5, size=(c.shape[1], n_agents))
     for step in actions:
         env.step({agent: int(a) for agent, a in zip(env.possible_agents, step, strict=True)})
-    directions = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float)  # mpe2's Discrete(5)
-    predicted = start + np.einsum("j,jik->ik", c[-1], directions[actions])
+    predicted = start + np.einsum("j,jik->ik", c[-1], ACTION_DIRECTIONS[actions])
     return float(np.abs(env.unwrapped.world.positions()[0] - predicted).max())
 
 

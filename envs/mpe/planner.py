@@ -32,6 +32,7 @@ from scipy.optimize import Bounds, LinearConstraint, milp
 from .model import ACTION_DIRECTIONS, STAY
 
 PUSHES = ACTION_DIRECTIONS[1:]  # [4, 2]: left, right, down, up (actions 1..4)
+MILP_OPTIMAL, MILP_INFEASIBLE = 0, 2  # scipy.optimize.milp's result.status
 INNER_MARGIN = 1e-4  # world units: an inner plan's end clears the disc's edge by this, beyond solver tolerances
 
 
@@ -86,8 +87,9 @@ def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two l
 ) -> np.ndarray | None:
     """Actions ``[steps]`` (Discrete(5)) that come within ``eps_first`` of ``first`` after some
     step (unless already ``visited``) and end within ``eps_second`` of ``second`` after the last,
-    from ``position`` and ``velocity`` ``[2]``; ``None`` when no such
-    plan exists (for the polygon chosen by ``inner``, see the module docstring)."""
+    from ``position`` and ``velocity`` ``[2]``; ``None`` when no such plan exists (for the
+    polygon chosen by ``inner``, see the module docstring). Raises ``RuntimeError`` when the
+    solver stops without deciding (it has no time limit here)."""
     if steps < 1:
         raise ValueError(f"a plan needs at least one step, got steps={steps}")
     a, c = control_map(dynamics, steps)
@@ -125,7 +127,9 @@ def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two l
         integrality=np.ones(n_vars),
         bounds=Bounds(0, 1),
     )
-    if result.status != 0 or result.x is None:
+    if result.status == MILP_INFEASIBLE:
         return None
+    if result.status != MILP_OPTIMAL:  # a failed solve proves nothing either way
+        raise RuntimeError(f"HiGHS could not decide the plan (scipy milp status {result.status}: {result.message})")
     pushes = np.round(result.x[:n_push]).reshape(steps, 4)
     return np.where(pushes.any(axis=1), pushes.argmax(axis=1) + 1, STAY).astype(np.int64)

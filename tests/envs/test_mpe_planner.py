@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import OptimizeResult
 
-from envs.mpe import simple_coordination2
+from envs.mpe import planner, simple_coordination2
 from envs.mpe.planner import Dynamics, control_map, plan_two_stages
 
 EPS = 0.1
 RADII = {"eps_first": EPS, "eps_second": EPS}
+#: mpe2's Discrete(5) unit pushes, written out here so the tests do not read them from the code under test
+DIRECTIONS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float)
 
 
 def lone_agent(position, velocity, first, second):
@@ -45,10 +48,9 @@ def test_the_control_map_is_mpe2s_step_from_a_moving_start():
     assert np.abs(v0).max() > 0.05
     actions = rng.integers(0, 5, 25)
     a, c = control_map(Dynamics.of(env.unwrapped.scenario_model()), 25)
-    directions = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float)
     for t, action in enumerate(actions, start=1):
         run(env, [action])
-        predicted = p0 + a[t] * v0 + c[t, :t] @ directions[actions[:t]]
+        predicted = p0 + a[t] * v0 + c[t, :t] @ DIRECTIONS[actions[:t]]
         np.testing.assert_allclose(world.agents[0].state.p_pos, predicted, atol=1e-9)
 
 
@@ -101,8 +103,7 @@ def test_already_visited_needs_only_the_end():
     assert plan_two_stages(dynamics, 6, *scene, **RADII) is None  # the first landmark is too far
     plan = plan_two_stages(dynamics, 6, *scene, **RADII, visited=True)
     _, c = control_map(dynamics, 6)
-    directions = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=float)
-    assert np.linalg.norm(c[6] @ directions[plan] - scene[3]) <= EPS
+    assert np.linalg.norm(c[6] @ DIRECTIONS[plan] - scene[3]) <= EPS
 
 
 def test_the_inner_polygon_never_finds_what_the_outer_one_rules_out():
@@ -116,6 +117,13 @@ def test_the_inner_polygon_never_finds_what_the_outer_one_rules_out():
         assert outer or not inner
         answers.append((inner, outer))
     assert {True, False} <= {inner for inner, _ in answers}  # the instances are not all one way
+
+
+def test_a_solve_that_fails_is_an_error_not_a_proof_that_no_plan_exists(monkeypatch):
+    failed = OptimizeResult(status=4, message="numerical trouble", x=None)
+    monkeypatch.setattr(planner, "milp", lambda *args, **kwargs: failed)
+    with pytest.raises(RuntimeError, match="status 4"):
+        plan_two_stages(Dynamics(), 5, np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), **RADII)
 
 
 def test_a_plan_needs_a_step():
