@@ -237,6 +237,12 @@ class TwoStageScenario(BaseScenario):
         }
 
 
+def current_goals(first: np.ndarray, second: np.ndarray, visited_first: np.ndarray) -> np.ndarray:
+    """``[N, 2]``: each landmark pair's current goal, stage-1 landmark ``i`` until it has been
+    visited, then stage-2 landmark ``i`` (world positions; the goal the baseline reward measures)."""
+    return np.where(visited_first[:, None], second, first)
+
+
 def others_relative(position: np.ndarray) -> np.ndarray:
     """``[N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
     own, in agent order (mpe2's ``other_pos``)."""

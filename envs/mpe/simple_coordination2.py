@@ -5,14 +5,17 @@
 | --- | --- |
 | Agents | `agent_0` .. `agent_{N-1}` (N = 3 by default) |
 | Actions | Discrete(5): 0 stay, 1 left (-x), 2 right (+x), 3 down (-y), 4 up (+y) (mpe2's order) |
-| Observation | Box(9 + 2(N-1)): `[self_vel, self_pos, first_rel, second_rel, visited_first, others_rel]` |
+| Observation | Box(11 + 2(N-1)): `[self_vel, self_pos, first_rel, second_rel, visited_first, goal_rel, others_rel]` |
 | State | all observations, concatenated (mpe2's `state()`) |
 | Spec | `envs/specs/simple_coordination2.yaml` |
 
 Agent `i` has two landmarks of its own: it must visit its stage-1 landmark (come within 0.1),
 then cover its stage-2 landmark, without touching another agent (the paper's "MPE Testbed").
 `first_rel` and `second_rel` are its landmarks' positions relative to it, `visited_first` is 1
-once it has visited the first. Episodes last `max_cycles` steps (25); nothing ends them early.
+once it has visited the first, and `goal_rel` is its current goal relative to it: `first_rel`
+until the visit, then `second_rel` (without it, PPO agents learned the visit and then hovered:
+the switch of goals had to be read off a single flag; see the README).
+Episodes last `max_cycles` steps (25); nothing ends them early.
 Agents start at rest at least 0.3 apart; each stage's landmarks are at least 0.3 apart.
 
 Reward (the paper's baseline): the team's `-c1 sum_i |p_i - goal_i| + c2 sum_i |p_i - other_i|`
@@ -43,7 +46,15 @@ from __future__ import annotations
 import numpy as np
 from mpe2._mpe_utils.simple_env import make_env
 
-from .core import Frame, StagedWorld, TwoStageEnv, TwoStageScenario, others_relative, parallel_wrapper_fn
+from .core import (
+    Frame,
+    StagedWorld,
+    TwoStageEnv,
+    TwoStageScenario,
+    current_goals,
+    others_relative,
+    parallel_wrapper_fn,
+)
 
 
 class Scenario(TwoStageScenario):
@@ -63,9 +74,18 @@ class Scenario(TwoStageScenario):
 
     def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
         position, velocity, first, second = parts
-        others = others_relative(position)
+        goal = current_goals(first, second, frame.visited_first)
         return np.concatenate(
-            [velocity, position, first - position, second - position, frame.visited_first[:, None], others], axis=1
+            [
+                velocity,
+                position,
+                first - position,
+                second - position,
+                frame.visited_first[:, None],
+                goal - position,
+                others_relative(position),
+            ],
+            axis=1,
         )
 
 

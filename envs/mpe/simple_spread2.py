@@ -5,7 +5,7 @@
 | --- | --- |
 | Agents | `agent_0` .. `agent_{N-1}` (N = 3 by default) |
 | Actions | Discrete(5): 0 stay, 1 left (-x), 2 right (+x), 3 down (-y), 4 up (+y) (mpe2's order) |
-| Observation | Box(4 + 5N + 2(N-1)): `[self_vel, self_pos, first_rel, second_rel, visited_first, others_rel]` |
+| Observation | Box(4 + 7N + 2(N-1)): `[self_vel, self_pos, first_rel, second_rel, visited, goal_rel, others_rel]` |
 | State | all observations, concatenated (mpe2's `state()`) |
 | Spec | `envs/specs/simple_spread2.yaml` |
 
@@ -15,7 +15,9 @@ touching each other; who goes where they infer (the paper's "MPE Testbed"). Agen
 in the spec and the infos for landmark `i` of each stage: `visited_first` is 1 once stage-1
 landmark `i` has been visited, `covered_second` when stage-2 landmark `i` is covered after that.
 The observation holds every landmark's position relative to the agent, in landmark order, and
-every landmark's `visited_first`. Episodes last `max_cycles` steps (25). Agents start at rest
+every landmark's `visited_first` (`visited`), and `goal_rel`, each landmark pair's current goal relative to
+the agent (stage-1 landmark `i` until it is visited, then stage-2 landmark `i`; as in Simple
+Coordination II). Episodes last `max_cycles` steps (25). Agents start at rest
 at least 0.3 apart; each stage's landmarks are at least 0.3 apart.
 
 Reward (the paper's baseline): the team's `-c1 sum_i min_j |p_j - goal_i| + c2 sum_i min_j
@@ -41,7 +43,15 @@ from __future__ import annotations
 import numpy as np
 from mpe2._mpe_utils.simple_env import make_env
 
-from .core import Frame, StagedWorld, TwoStageEnv, TwoStageScenario, others_relative, parallel_wrapper_fn
+from .core import (
+    Frame,
+    StagedWorld,
+    TwoStageEnv,
+    TwoStageScenario,
+    current_goals,
+    others_relative,
+    parallel_wrapper_fn,
+)
 
 
 class Scenario(TwoStageScenario):
@@ -56,11 +66,14 @@ class Scenario(TwoStageScenario):
     def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
         position, velocity, first, second = parts
         n = len(position)
-        others = others_relative(position)
-        first_rel = (first[None, :] - position[:, None]).reshape(n, 2 * n)
-        second_rel = (second[None, :] - position[:, None]).reshape(n, 2 * n)
+
+        def relative(landmarks: np.ndarray) -> np.ndarray:  # [N, 2N]: every landmark, from every agent
+            return (landmarks[None, :] - position[:, None]).reshape(n, 2 * n)
+
         visited = np.broadcast_to(frame.visited_first.astype(float), (n, n))
-        return np.concatenate([velocity, position, first_rel, second_rel, visited, others], axis=1)
+        goals = current_goals(first, second, frame.visited_first)
+        parts = [velocity, position, relative(first), relative(second), visited, relative(goals)]
+        return np.concatenate([*parts, others_relative(position)], axis=1)
 
 
 class raw_env(TwoStageEnv):  # noqa: N801 (mpe2's name)

@@ -213,6 +213,46 @@ def test_second_stage_counts_only_after_the_first(name):
     assert clean.summary()["satisfaction/first_before_second"] == 1.0
 
 
+def observation_parts(name: str, obs: np.ndarray, n: int) -> dict[str, np.ndarray]:
+    """One agent's observation split by its doc table (the module docstring)."""
+    width = {"simple_coordination2": (2, 2, 2, 2, 1, 2), "simple_spread2": (2, 2, 2 * n, 2 * n, n, 2 * n)}[name]
+    names = ("self_vel", "self_pos", "first_rel", "second_rel", "visited_first", "goal_rel")
+    ends = np.cumsum(width)
+    parts = {k: obs[end - w : end] for k, w, end in zip(names, width, ends, strict=True)}
+    parts["others_rel"] = obs[ends[-1] :]
+    return parts
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_observation_layout_and_the_goal_switching_at_the_visit(name):
+    env = MODULES[name].parallel_env(N=3)
+    env.reset(seed=0)
+    agents = [[0.0, 0.0], [-0.9, 0.9], [0.9, -0.9]]
+    first, second = [[0.5, 0.5], [-0.9, -0.2], [-0.2, -0.9]], [[-0.5, -0.5], [0.9, 0.2], [0.2, 0.9]]
+    place(env, agents, first, second)
+    world = env.unwrapped.world
+    assert env.observation_space("agent_0").shape == world.frame.observations[0].shape
+    before = observation_parts(name, world.frame.observations[0], 3)
+    assert before["others_rel"] == pytest.approx(np.array(agents[1:]).ravel())
+    if name == "simple_coordination2":
+        assert before["first_rel"] == pytest.approx([0.5, 0.5])
+        assert before["second_rel"] == pytest.approx([-0.5, -0.5])
+        assert before["goal_rel"] == pytest.approx(before["first_rel"])  # not visited: the first
+    else:  # every landmark, from agent 0 at the origin
+        assert before["first_rel"] == pytest.approx(np.ravel(first))
+        assert before["goal_rel"] == pytest.approx(np.ravel(first))
+    infos = scripted(env, [first[0], [0.0, 0.0]])  # visit stage-1 landmark 0, then back to the origin
+    assert infos[-1]["visited_first"]
+    after = observation_parts(name, world.frame.observations[0], 3)
+    if name == "simple_coordination2":
+        assert after["visited_first"] == pytest.approx([1.0])
+        assert after["goal_rel"] == pytest.approx([-0.5, -0.5])  # the second, once visited
+        assert after["first_rel"] == pytest.approx([0.5, 0.5])
+    else:  # only pair 0 switched; the other pairs still point at their stage-1 landmarks
+        assert after["visited_first"] == pytest.approx([1.0, 0.0, 0.0])
+        assert after["goal_rel"] == pytest.approx(np.ravel([second[0], first[1], first[2]]))
+
+
 def test_spread_landmark_may_be_covered_by_any_agent():
     env = simple_spread2.parallel_env(N=2)
     env.reset(seed=0)
