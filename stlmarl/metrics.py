@@ -12,8 +12,9 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
-over its signals up to and including ``t`` (step 0 is the reset). An agent that has left the
-episode keeps its last values in the window and gets no further reward.
+over its signals up to and including ``t`` (step 0 is the reset), mixed with the team's by the
+spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's own).
+An agent that has left the episode keeps its last values in the window and gets no further reward.
 """
 
 from __future__ import annotations
@@ -94,14 +95,15 @@ class EpisodeScore:
 
     def apply(self, present: np.ndarray, reward: np.ndarray, robustness: Mapping[str, np.ndarray]) -> dict[str, float]:
         """The second half of :meth:`step`: count the window's score (``reward`` ``[n]``, each
-        formula's robustness ``[n]``) for the ``present`` agents; returns their rewards."""
+        formula's robustness ``[n]``) for the ``present`` agents; returns their training rewards
+        (each agent's own, mixed with the team's by the spec's ``team_share``)."""
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
         for name, rho in robustness.items():
             self.satisfied[name] += present & (rho >= 0)
         if self.robustness_history is not None:
             self.robustness_history.append({k: np.where(present, v, np.nan) for k, v in robustness.items()})
-        values = reward.tolist()
+        values = self.spec.share(reward, present).tolist()
         return {agent: values[i] for i, agent in enumerate(self.agents) if present[i]}
 
     def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:

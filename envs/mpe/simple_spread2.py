@@ -14,11 +14,11 @@ stage-1 landmark (some agent within 0.1 of it), then cover every stage-2 landmar
 touching each other; who goes where they infer (the paper's "MPE Testbed"). Agent `i` answers
 in the spec and the infos for landmark `i` of each stage: `visited_first` is 1 once stage-1
 landmark `i` has been visited, `covered_second` when stage-2 landmark `i` is covered after that.
-The observation holds every landmark's position relative to the agent, in landmark order, and
-every landmark's `visited_first` (`visited`), and `goal_rel`, each landmark pair's current goal relative to
-the agent (stage-1 landmark `i` until it is visited, then stage-2 landmark `i`; as in Simple
-Coordination II). Episodes last `max_cycles` steps (25). Agents start at rest
-at least 0.3 apart; each stage's landmarks are at least 0.3 apart.
+The observation holds every landmark's position relative to the agent, in landmark order,
+every landmark's `visited_first` (`visited`), and `goal_rel`: each landmark pair's current goal
+relative to the agent (stage-1 landmark `i` until it is visited, then stage-2 landmark `i`; as
+in Simple Coordination II). Episodes last `max_cycles` steps (25). Agents start at rest at least
+0.3 apart; each stage's landmarks are at least 0.3 apart.
 
 Reward (the paper's baseline): the team's `-c1 sum_i min_j |p_j - goal_i| + c2 sum_i min_j
 |p_j - other_i|` (goal: stage-1 landmark `i` until visited, then stage-2 landmark `i`; other:

@@ -6,6 +6,7 @@ A spec file::
     window: 25            # L: the reward looks at the last L steps (fewer at episode start)
     bias: 0.0             # b
     clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
+    team_share: 0.0       # optional, in [0, 1]: the share of the team's mean in each agent's reward
     constants: {eps_1: 2.0, H: 24}
     shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin
     signals:              # every signal the formulas may read, with its meaning and unit
@@ -19,6 +20,12 @@ A spec file::
 Agent ``i``'s reward at step ``t`` is ``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` where ``w`` is
 the partial trace of the last ``window`` steps (time index 0 = the oldest kept step). Signals are
 arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
+
+With ``team_share`` = s, the reward an agent is trained on is ``(1 - s) r_i + s mean_j r_j``
+over the agents present at the step (mpe2's ``local_ratio`` mix, the other way round), for a
+task where agent ``i``'s formulas speak for a part of the team's job that any agent may do
+(Simple Spread II: landmark ``i``, covered by whoever). The STL return reported stays each
+agent's own ``r_i``; its mean over the agents is the same either way.
 """
 
 from __future__ import annotations
@@ -40,7 +47,18 @@ from .parser import check_constants
 from .semantics import Trace, prepare_trace
 
 ROLES = ("task", "safety")
-_SPEC_KEYS = {"name", "description", "window", "bias", "clip", "constants", "signals", "formulas", "shield"}
+_SPEC_KEYS = {
+    "name",
+    "description",
+    "window",
+    "bias",
+    "clip",
+    "team_share",
+    "constants",
+    "signals",
+    "formulas",
+    "shield",
+}
 _SHIELD_KEYS = {"gamma", "cut_in_margin"}
 _FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "description"}
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
@@ -72,6 +90,8 @@ class Spec:
     source: str = "<mapping>"
     #: shield settings: ``gamma`` in (0, 1], the CBF decay rate (see :mod:`stlmarl.shield`)
     shield: Mapping[str, float] = field(default_factory=dict)
+    #: in [0, 1]: the team's mean reward's share in each agent's training reward (:meth:`share`)
+    team_share: float = 0.0
 
     @property
     def task(self) -> tuple[SpecFormula, ...]:
@@ -91,6 +111,14 @@ class Spec:
     def _nan_check(self) -> frozenset[str]:
         """The signals any formula needs scanned for NaN on input."""
         return frozenset().union(*(f.formula.nan_check for f in self.formulas))
+
+    def share(self, reward: np.ndarray, present: np.ndarray) -> np.ndarray:
+        """The training reward ``[n]`` of one step: each present agent's own ``reward`` ``[n]``
+        mixed with the mean over the ``present`` ones (bool ``[n]``) by ``team_share``."""
+        if self.team_share == 0.0 or not present.any():
+            return reward
+        team = reward[present].mean()
+        return (1.0 - self.team_share) * reward + self.team_share * team
 
     def __getitem__(self, name: str) -> SpecFormula:
         for f in self.formulas:
@@ -306,6 +334,9 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
     if isinstance(window, bool) or not isinstance(window, int) or window < 1:
         raise STLError(f"{source}: 'window' must be an integer >= 1 (steps), got {window!r}")
     bias = _number(data.get("bias", 0.0), f"{source}: 'bias'")
+    team_share = _number(data.get("team_share", 0.0), f"{source}: 'team_share'")
+    if not 0.0 <= team_share <= 1.0:
+        raise STLError(f"{source}: 'team_share' must be in [0, 1], got {team_share!r}")
     default_clip = math.inf if data.get("clip") is None else _number(data["clip"], f"{source}: 'clip'", positive=True)
     try:
         constants = check_constants(data.get("constants") or {})
@@ -385,4 +416,5 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
         description=str(data.get("description", "")),
         source=source,
         shield=dict(shield),
+        team_share=team_share,
     )

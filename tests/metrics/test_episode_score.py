@@ -7,6 +7,7 @@ import pickle
 
 import numpy as np
 import pytest
+import yaml
 
 from envs import traffic_jam
 from envs.specs import spec_path
@@ -39,6 +40,20 @@ def test_rewards_are_the_specs_reward_over_the_partial_trajectory():
             window = history[agent][-SPEC.window :]
             signals = {n: np.array([s[n] for s in window]) for n in SPEC.signal_names}
             assert rewards[agent] == pytest.approx(float(SPEC.reward(signals)), rel=1e-9)
+
+
+def test_team_share_trains_on_the_mix_and_reports_each_agents_own_return():
+    agents, reset_infos, steps = random_episode(seed=2)
+    shared = load_spec({**yaml.safe_load(spec_path("traffic_jam").read_text()), "team_share": 0.25})
+    own, mixed = EpisodeScore(SPEC, agents), EpisodeScore(shared, agents)
+    own.start(reset_infos)
+    mixed.start(reset_infos)
+    for infos in steps:
+        plain, rewards = own.step(infos), mixed.step(infos)
+        mean = np.mean(list(plain.values()))
+        for agent in infos:
+            assert rewards[agent] == pytest.approx(0.75 * plain[agent] + 0.25 * mean, rel=1e-12)
+    assert mixed.stl_return == pytest.approx(own.stl_return)  # the report is each agent's own
 
 
 def test_summary_counts_crashes_arrivals_and_returns():

@@ -157,6 +157,8 @@ def _with(**changes):
         (_with(window=2.5), "'window' must be an integer >= 1"),
         (_with(bias=float("nan")), "'bias' must be a finite number"),
         (_with(clip=-1), "'clip' must be positive"),
+        (_with(team_share=1.5), r"'team_share' must be in \[0, 1\], got 1.5"),
+        (_with(team_share="all"), "'team_share' must be a finite number"),
         (_with(constants={"c": float("inf")}), "constant 'c' must be finite"),
         (_with(formulas=[]), "'formulas' must be a non-empty list"),
         (_with(f0_role="safe"), r"formulas\[0\] 'safe': 'role' must be one of \['task', 'safety'\]"),
@@ -236,3 +238,14 @@ def test_bad_shield_settings(shield, fragment):
 def test_shield_settings_are_kept():
     assert load_spec(_with(shield={"gamma": 0.25})).shield == {"gamma": 0.25}
     assert load_spec(spec_path("traffic_jam")).shield == {"gamma": 0.5, "cut_in_margin": 5.0}
+
+
+def test_team_share_mixes_each_reward_with_the_present_agents_mean():
+    own = np.array([1.0, 2.0, 6.0, 100.0])
+    present = np.array([True, True, True, False])
+    assert load_spec(TOY).share(own, present) is own  # default 0: untouched
+    half = load_spec(_with(team_share=0.5)).share(own, present)
+    assert half[:3] == pytest.approx([0.5 * 1 + 0.5 * 3, 0.5 * 2 + 0.5 * 3, 0.5 * 6 + 0.5 * 3])  # mean of present: 3
+    team = load_spec(_with(team_share=1.0)).share(own, present)
+    assert team[:3] == pytest.approx([3.0, 3.0, 3.0])
+    assert load_spec(_with(team_share=1.0)).share(own, np.zeros(4, dtype=bool)) is own  # nobody present
