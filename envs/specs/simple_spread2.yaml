@@ -6,6 +6,11 @@ name: simple_spread2
 description: Unassigned landmarks, two stages, no collisions.
 window: 25
 bias: 0.0
+# Each agent trains on the team's mean STL reward: agent i's formulas speak for landmark i, which
+# any agent may cover, so its own reward hardly depends on its own actions (the hand reward's
+# global part is shared the same way). Measured, seed 0, 300k env steps, greedy on held-out seeds:
+# STL return -26.3 with each agent's own reward, +3.9 with the team's (stlmarl.stl.Spec.share).
+team_share: 1.0
 shield:
   # The CBF condition h(x') >= (1 - gamma) h(x) with gamma = 1: the next coast gap >= D_safe. The
   # particle model is exact (envs/mpe/model.py), so no margin for model error is needed; a smaller
