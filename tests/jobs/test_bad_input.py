@@ -15,6 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "envs" / "specs" / "simple_spread2.yaml"
 GOOD_FORMULA = "eventually[0, H] (cover_first <= eps_1)"
+#: the spec file's line (1-based) that holds GOOD_FORMULA, which the bad copies replace
+FORMULA_LINE = next(i for i, line in enumerate(SPEC.read_text().splitlines(), 1) if GOOD_FORMULA in line)
 SPREAD = ["--scenario", "simple_spread2", "--spec"]
 
 DOWN = {"MLFLOW_TRACKING_URI": "http://127.0.0.1:9"}  # the discard port: nothing answers
@@ -39,7 +41,7 @@ CORPUS = [
     ("train", ["--train-batch-size", "0"], "ppo.train_batch_size: must be positive, got 0"),
     ("train", ["--lr", "-0.1"], "ppo.lr: must be positive, got -0.1"),
     ("train", ["--spec", "{tmp}/missing.yaml"], "spec: no file '{tmp}/missing.yaml'"),
-    ("train", [*SPREAD, "{tmp}/bad.yaml"], "formula starts at file line 31): line 1, column 34: unexpected ')'"),
+    ("train", [*SPREAD, "{tmp}/bad.yaml"], f"file line {FORMULA_LINE}): line 1, column 34: unexpected ')'"),
     ("train", [*SPREAD, "{tmp}/unknown.yaml"], "undeclared signal(s) ['cover_frist']; the spec declares: coast_gap"),
     ("train", ["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     ("train", ["--resume", "0123456789abcdef"], "--resume 0123456789abcdef: Run with id=0123456789abcdef not found"),
