@@ -5,6 +5,8 @@ run.
 
 How to run:  .venv/bin/python -m bench.training_throughput [--iterations 6] [--batch 1024] [--compare all]
 
+(Traffic-jam, but for ``--compare maddpg``.)
+
 ``--compare algorithms``: ours (STL reward + shield, compiled backend) on MAPPO and on MAA2C,
 same module, batch and env runners, alternating iterations: env steps/s and the learner's
 update time per iteration (timed around ``learner_group.update``); target MAA2C's at most half
@@ -13,6 +15,13 @@ of MAPPO's (one gradient step instead of epochs x minibatches).
 ``--compare models``: ours on MAPPO with the MLP module and with the GRU one
 (``stlmarl.rllib.MODELS``), same batch and env runners, alternating iterations: env steps/s and
 learner time per iteration; target GRU >= 60% of the MLP's env steps/s.
+
+``--compare maddpg``: ours (STL reward + shield) on Simple Coordination II with MAPPO and with
+MADDPG, one env runner each, the same env steps per iteration (MADDPG: one update of 1024 rows per
+agent every 100 env steps, from the first iteration on), alternating iterations: env steps/s,
+learner updates/s (``learner_group.update`` calls per second spent in them: MADDPG's is one
+gradient step of actor and critic, MAPPO's its epochs over the batch) and learner seconds per
+1000 env steps.
 
 ``--compare backends``: ours (STL reward + shield) on ``backend="compiled"`` and on
 ``backend="highway"``, same PPO settings, alternating iterations; target compiled >= 2.5x. Then
@@ -43,8 +52,11 @@ from callbacks.stl import stl_callbacks
 from envs.scenarios import get_scenario
 from jobs.train import TrainConfig
 from stlmarl.rllib import MODELS, PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib.algorithms import maddpg_config
+from stlmarl.rllib.settings import MADDPGSettings
 
 ENV = "traffic_jam_bench"
+MPE_ENV = "simple_coordination2_bench"
 
 
 def bench_config(
@@ -73,6 +85,26 @@ def bench_config(
         settings=PPOSettings(train_batch_size=batch, minibatch_size=256, num_epochs=5, model=dict(MODELS[model])),
         algorithm=algorithm,
     )
+
+
+def mpe_config(algorithm: str, *, batch: int, envs_per_runner: int):
+    """Ours (STL reward + shield) on Simple Coordination II, MAPPO or MADDPG, one env runner;
+    ``batch`` env steps per iteration for both."""
+    scenario = get_scenario("simple_coordination2")
+    register_scenario_env(MPE_ENV, scenario.make_env)
+    common = {
+        "env": MPE_ENV,
+        "env_config": {"run_seed": 0},
+        "agents": [f"agent_{i}" for i in range(3)],
+        "callbacks": stl_callbacks(scenario.spec_path, reward="stl"),
+        "shield_spec": scenario.spec_path,
+        "env_runners": 1,
+        "envs_per_runner": envs_per_runner,
+    }
+    if algorithm == "maddpg":
+        fragment = max(1, batch // envs_per_runner)
+        return maddpg_config(**common, settings=MADDPGSettings(learning_starts=0, rollout_fragment_length=fragment))
+    return mappo_config(**common, settings=PPOSettings(train_batch_size=batch))
 
 
 def own_cost_per_env_step(envs_per_runner: int, batch: int, steps: int = 2000) -> dict[str, float]:
@@ -133,16 +165,18 @@ def timed_rounds(variants: dict, iterations: int) -> tuple[dict, dict, dict, dic
     return steps, agent_steps, seconds, last
 
 
-#: [s] per variant: the time spent in ``learner_group.update`` (after the warm-up)
+#: [s] per variant: the time spent in ``learner_group.update`` (after the warm-up), and its calls
 LEARNER_SECONDS: dict[str, float] = {}
+LEARNER_CALLS: dict[str, int] = {}
 
 
 def _time_learner(algo, name: str) -> None:
     """Wrap this algorithm's ``learner_group.update`` to add its time to ``LEARNER_SECONDS``."""
     group, original = algo.learner_group, algo.learner_group.update
-    LEARNER_SECONDS[name] = 0.0
+    LEARNER_SECONDS[name], LEARNER_CALLS[name] = 0.0, 0
 
     def update(*args, **kwargs):
+        LEARNER_CALLS[name] += 1
         start = time.perf_counter()
         try:
             return original(*args, **kwargs)
@@ -231,15 +265,32 @@ def compare_models(common: dict, iterations: int) -> None:
     print(f"GRU / MLP learner time per iteration: {gru_learner / mlp_learner:.2f}")
 
 
+def compare_maddpg(common: dict, iterations: int) -> None:
+    """Ours on Simple Coordination II with MAPPO and with MADDPG: env steps/s, learner updates/s."""
+    variants = {f"ours, {name}, SC-II": mpe_config(name, **common) for name in ("mappo", "maddpg")}
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
+    ray.shutdown()
+    rates, _ = print_table(steps, agent_steps, seconds)
+    for name in variants:
+        learner = LEARNER_SECONDS[name]
+        print(
+            f"  {name:32s} {LEARNER_CALLS[name] / learner:7.1f} learner updates/s ({LEARNER_CALLS[name]} updates), "
+            f"{learner / steps[name] * 1000:6.3f} learner s per 1000 env steps"
+        )
+    mappo, maddpg = rates.values()
+    print(f"MADDPG / MAPPO env steps per second: {maddpg / mappo:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--iterations", type=int, default=6, help="timed iterations per variant")
     parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
     parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
     parser.add_argument(
-        "--compare", choices=("backends", "overhead", "algorithms", "models", "all"), default="all",
+        "--compare", choices=("backends", "overhead", "algorithms", "models", "maddpg", "all"), default="all",
         help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO; "
-        "algorithms: MAPPO vs MAA2C; models: MLP vs GRU",
+        "algorithms: MAPPO vs MAA2C; models: MLP vs GRU; maddpg: MAPPO vs MADDPG on Simple Coordination II",
     )  # fmt: skip
     args = parser.parse_args()
     common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
@@ -267,6 +318,8 @@ def main() -> None:
         compare_algorithms(common, args.iterations)
     if args.compare in ("models", "all"):
         compare_models(common, args.iterations)
+    if args.compare in ("maddpg", "all"):
+        compare_maddpg(common, args.iterations)
     if args.compare in ("overhead", "all"):
         ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
         variants = {name: bench_config(ours=ours, **common) for name, ours in

@@ -43,10 +43,14 @@ import yaml
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.methods import ALGORITHMS, METHODS, REWARDS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
+from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
 
 # Ray, torch, highway-env and MLflow load after the command line is checked (in ``train`` and
 # ``main``): a bad flag answers in about a second, not after 7 s of imports
+
+#: MADDPG settings that must be positive (a bad value is named by its key)
+MADDPG_POSITIVE = ("actor_lr", "critic_lr", "tau", "train_batch_size", "buffer_capacity", "env_steps_per_update")
 
 if TYPE_CHECKING:
     from jobs.resume import Resume
@@ -58,7 +62,7 @@ class TrainConfig:
     """One training run. Env steps count joint steps (all agents of one step are one)."""
 
     scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
-    algorithm: str = "mappo"  # mappo or maa2c (stlmarl.rllib.ALGORITHMS)
+    algorithm: str = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
     reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
     shield: bool = True  # mask the actions the STL safety shield does not certify
     seed: int = 0
@@ -73,7 +77,8 @@ class TrainConfig:
     experiment: str = ""  # MLflow experiment; default: the scenario name
     spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
     env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
-    ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields
+    ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields (mappo, maa2c)
+    maddpg: dict = field(default_factory=dict)  # stlmarl.rllib.settings.MADDPGSettings fields (maddpg)
 
     def validate(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -82,6 +87,8 @@ class TrainConfig:
             raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
         if self.model not in MODELS:
             raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
+        if self.algorithm == "maddpg" and self.model != "mlp":
+            raise ValueError(f"model: maddpg's actor and critic are MLPs, not {self.model!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
         least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
@@ -91,10 +98,12 @@ class TrainConfig:
                 continue
             if value < smallest:
                 raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
-        for key in ("train_batch_size", "minibatch_size", "num_epochs", "lr"):
-            value = self.ppo.get(key)
-            if isinstance(value, int | float) and value <= 0:
-                raise ValueError(f"ppo.{key}: must be positive, got {value}")
+        positive = {"ppo": ("train_batch_size", "minibatch_size", "num_epochs", "lr"), "maddpg": MADDPG_POSITIVE}
+        for group, keys in positive.items():
+            for key in keys:
+                value = getattr(self, group).get(key)
+                if isinstance(value, int | float) and value <= 0:
+                    raise ValueError(f"{group}.{key}: must be positive, got {value}")
         if self.spec and not Path(self.spec).is_file():
             raise ValueError(f"spec: no file {self.spec!r}")
 
@@ -167,8 +176,15 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         help="mark FAILED the RUNNING runs whose driver is gone (killed, its node lost; of --experiment, "
         "else of every experiment), list them with how to resume them, and exit (stlmarl.tracking.reap)",
     )
-    parser.add_argument("--train-batch-size", type=int, default=ppo.train_batch_size, help="env steps per iteration")
-    parser.add_argument("--lr", type=float, default=ppo.lr)
+    parser.add_argument(
+        "--train-batch-size",
+        type=int,
+        help=f"env steps per iteration (default {ppo.train_batch_size}); maddpg: rows per agent and update "
+        f"(default {MADDPGSettings.train_batch_size})",
+    )
+    parser.add_argument(
+        "--lr", type=float, help=f"default {ppo.lr}; maddpg: actor's and critic's (default {MADDPGSettings.actor_lr})"
+    )
     args = parser.parse_args(argv)
     factors = {"algorithm": args.algorithm, "reward": args.reward, "shield": args.shield}
     base = Method(defaults.algorithm, defaults.reward, defaults.shield)
@@ -190,9 +206,16 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
             env_config[key] = yaml.safe_load(value)
         except yaml.YAMLError as exc:
             parser.error(f"--env-config {item!r}: the value is not YAML ({str(exc).splitlines()[0]})")
+    algorithm = args.algorithm or base.algorithm
+    if algorithm == "maddpg":
+        ppo_flags = {}
+        maddpg_flags = {"train_batch_size": args.train_batch_size, "actor_lr": args.lr, "critic_lr": args.lr}
+    else:
+        ppo_flags = {"train_batch_size": args.train_batch_size or ppo.train_batch_size, "lr": args.lr or ppo.lr}
+        maddpg_flags = {}
     config = TrainConfig(
         scenario=args.scenario,
-        algorithm=args.algorithm or base.algorithm,
+        algorithm=algorithm,
         reward=args.reward or base.reward,
         shield=base.shield if args.shield is None else args.shield == "on",
         seed=args.seed,
@@ -207,7 +230,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         experiment=args.experiment,
         spec=args.spec,
         env_config=env_config,
-        ppo={"train_batch_size": args.train_batch_size, "lr": args.lr},
+        ppo=ppo_flags,
+        maddpg={k: v for k, v in maddpg_flags.items() if v is not None},
     )
     try:
         config.validate()
@@ -277,32 +301,33 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     from jobs.evaluate import evaluate_run_checkpoint
     from stlmarl.plots import learning_curves
     from stlmarl.rllib import mappo_config, register_scenario_env, restore
+    from stlmarl.rllib.algorithms import maddpg_config
     from stlmarl.tracking.provenance import provenance_tags
 
     init_ray()
     register_scenario_env(scenario.name, scenario.make_env)
-    ppo = dict(config.ppo)
-    model = {**MODELS[config.model], **ppo.pop("model", {})}
-    settings = PPOSettings(**ppo, model=model)
-    algo_config = mappo_config(
-        env=scenario.name,
-        env_config={**config.env_kwargs, "run_seed": config.seed},
-        agents=agents,
-        callbacks=stl_callbacks(spec_file, reward=config.reward),
-        shield_spec=spec_file if config.shield else None,
-        shared_policy=config.shared_policy,
-        seed=config.seed * 1000,
-        env_runners=config.env_runners,
-        envs_per_runner=config.envs_per_runner,
-        settings=settings,
-        algorithm=config.algorithm,
-    )
-    resolved = {
-        **dataclasses.asdict(config),
-        "spec_file": str(spec_file),
-        "ppo": dataclasses.asdict(settings),
+    common = {
+        "env": scenario.name,
+        "env_config": {**config.env_kwargs, "run_seed": config.seed},
         "agents": agents,
+        "callbacks": stl_callbacks(spec_file, reward=config.reward),
+        "shield_spec": spec_file if config.shield else None,
+        "shared_policy": config.shared_policy,
+        "seed": config.seed * 1000,
+        "env_runners": config.env_runners,
+        "envs_per_runner": config.envs_per_runner,
     }
+    resolved = {**dataclasses.asdict(config), "spec_file": str(spec_file), "agents": agents}
+    if config.algorithm == "maddpg":
+        settings = MADDPGSettings(**config.maddpg)
+        algo_config = maddpg_config(**common, settings=settings)
+        resolved["maddpg"] = dataclasses.asdict(settings)
+    else:
+        ppo = dict(config.ppo)
+        model = {**MODELS[config.model], **ppo.pop("model", {})}
+        settings = PPOSettings(**ppo, model=model)
+        algo_config = mappo_config(**common, settings=settings, algorithm=config.algorithm)
+        resolved["ppo"] = dataclasses.asdict(settings)
     run_name = (
         resume.run_name
         if resume

@@ -2,7 +2,7 @@
 
 The paper's Traffic-jam and Traffic-jam Expansion tables (its "CARLA Testbed" section, Tables
 "Mean episode return and safety rate in Traffic-jam" and "... Traffic-jam Expansion") compare
-four rows; each name below reproduces one:
+four rows, its MPE table two (on MADDPG); each name below reproduces one:
 
 =================  =========  =================  ======  ==========================================
 name               algorithm  reward             shield  paper row
@@ -11,6 +11,8 @@ name               algorithm  reward             shield  paper row
 ``mappo``          mappo      baseline (hand)    on      "MAPPO"
 ``maa2c``          maa2c      baseline (hand)    on      "MAA2C"
 ``mappo_noshield`` mappo      baseline (hand)    off     "MAPPO w/o STL safety shield"
+``maddpg``         maddpg     baseline (hand)    on      "MADDPG" (its MPE table)
+``stl_maddpg``     maddpg     stl                on      "STL-guided MARL" on MADDPG (its MPE table)
 =================  =========  =================  ======  ==========================================
 
 Any other cell goes by its three factors, ``<algorithm>-<reward>-<shield|noshield>`` (for
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-ALGORITHMS = ("mappo", "maa2c")
+ALGORITHMS = ("mappo", "maa2c", "maddpg")
 REWARDS = ("stl", "baseline")
 
 
@@ -50,6 +52,8 @@ METHODS: dict[str, Method] = {
     "mappo": Method("mappo", "baseline", True),
     "maa2c": Method("maa2c", "baseline", True),
     "mappo_noshield": Method("mappo", "baseline", False),
+    "maddpg": Method("maddpg", "baseline", True),
+    "stl_maddpg": Method("maddpg", "stl", True),
 }
 
 

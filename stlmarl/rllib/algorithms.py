@@ -1,11 +1,13 @@
-"""Algorithm builders on RLlib's new API stack: MAPPO and MAA2C.
+"""Algorithm builders on RLlib's new API stack: MAPPO, MAA2C and MADDPG.
 
 :func:`mappo_config` returns a ready ``PPOConfig`` (``algorithm="maa2c"``: an
 :class:`~stlmarl.rllib.a2c.A2CConfig`): RLlib's own PPO learner (or our A2C learner on it), our
 :class:`~stlmarl.rllib.mappo.MaskedActorCritic` module (shared by all agents, or one per agent),
 the shield connector when the shield is on, and the caller's callbacks (STL reward and metrics
-live in the ``callbacks`` package, above this one). :func:`restore` loads a checkpoint and then
-pushes the weights to every env runner, blocking.
+live in the ``callbacks`` package, above this one). :func:`maddpg_config` builds
+:class:`~stlmarl.rllib.maddpg.MADDPGConfig` on the same env, runners, shield, callbacks and
+fault tolerance. :func:`restore` loads a checkpoint and then pushes the weights to every env
+runner, blocking.
 """
 
 from __future__ import annotations
@@ -16,16 +18,20 @@ from typing import Any
 
 from ray.rllib.algorithms.algorithm import Algorithm
 from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from .a2c import A2CConfig
+from .maddpg import MADDPGConfig
+from .maddpg_module import MADDPGModule
 from .mappo import MaskedActorCritic
-from .settings import PPOSettings
+from .settings import MADDPGSettings, PPOSettings
 from .shield_connector import shield_connector
 
 SHARED_POLICY = "shared"
-#: the algorithms :func:`mappo_config` builds: their RLlib config classes
-ALGORITHMS = {"mappo": PPOConfig, "maa2c": A2CConfig}
+#: the algorithms, their RLlib config classes (:func:`mappo_config` builds the first two,
+#: :func:`maddpg_config` the last)
+ALGORITHMS = {"mappo": PPOConfig, "maa2c": A2CConfig, "maddpg": MADDPGConfig}
 
 
 def _share(agent_id: Any, episode: Any = None, **kwargs) -> str:
@@ -50,7 +56,7 @@ def mappo_config(
     env: str,
     env_config: dict[str, Any],
     agents: Sequence[str],
-    callbacks: Callable[[], Any],
+    callbacks: Callable[[], Any] | None,
     shield_spec: str | Path | None = None,
     shield_correction: bool = False,
     shared_policy: bool = True,
@@ -71,8 +77,9 @@ def mappo_config(
             "batched pass without CBF-QP corrections, and the env runner cannot apply a corrected control; "
             "use traffic_jam.parallel_env(shield=True, shield_correction=True) outside RLlib"
         )
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; known: {sorted(ALGORITHMS)}")
+    if algorithm not in ALGORITHMS or algorithm == "maddpg":
+        known = sorted(set(ALGORITHMS) - {"maddpg"})
+        raise ValueError(f"mappo_config builds {known}, not {algorithm!r} (MADDPG: maddpg_config)")
     settings = settings or PPOSettings()
     if algorithm == "maa2c":  # one gradient step on the whole batch, no clipping (stlmarl.rllib.a2c)
         update = {"num_epochs": 1, "minibatch_size": None}
@@ -84,9 +91,101 @@ def mappo_config(
             "vf_clip_param": settings.vf_clip_param,
         }
     module = RLModuleSpec(module_class=MaskedActorCritic, model_config=dict(settings.model))
+    config = _on_platform(
+        ALGORITHMS[algorithm](),
+        env=env,
+        env_config=env_config,
+        agents=agents,
+        module=module,
+        shared_policy=shared_policy,
+        shield_spec=shield_spec,
+        env_runners=env_runners,
+        envs_per_runner=envs_per_runner,
+        rollout_fragment_length=settings.rollout_fragment_length,
+        callbacks=callbacks,
+        seed=seed,
+    )
+    return config.training(
+        train_batch_size_per_learner=settings.train_batch_size,
+        lr=settings.lr,
+        gamma=settings.gamma,
+        lambda_=settings.lambda_,
+        entropy_coeff=settings.entropy_coeff,
+        vf_loss_coeff=settings.vf_loss_coeff,
+        grad_clip=settings.grad_clip,
+        use_kl_loss=False,
+        **update,
+    )
+
+
+def maddpg_config(
+    *,
+    env: str,
+    env_config: dict[str, Any],
+    agents: Sequence[str],
+    callbacks: Callable[[], Any] | None,
+    shield_spec: str | Path | None = None,
+    shared_policy: bool = True,
+    seed: int = 0,
+    env_runners: int = 2,
+    envs_per_runner: int = 8,
+    settings: MADDPGSettings | None = None,
+) -> MADDPGConfig:
+    """MADDPG (:mod:`stlmarl.rllib.maddpg`) on the registered env ``env``, with the shield when
+    ``shield_spec`` is given; one module shared by all agents or one per agent."""
+    settings = settings or MADDPGSettings()
+    module = RLModuleSpec(module_class=MADDPGModule, model_config={**settings.model, "n_agents": len(agents)})
+    config = _on_platform(
+        MADDPGConfig(),
+        env=env,
+        env_config=env_config,
+        agents=agents,
+        module=module,
+        shared_policy=shared_policy,
+        shield_spec=shield_spec,
+        env_runners=env_runners,
+        envs_per_runner=envs_per_runner,
+        rollout_fragment_length=settings.rollout_fragment_length,
+        callbacks=callbacks,
+        seed=seed,
+    )
+    mapping = _share if shared_policy else _own
+    return config.training(
+        agent_modules={str(agent): mapping(agent) for agent in agents},
+        actor_lr=settings.actor_lr,
+        critic_lr=settings.critic_lr,
+        gamma=settings.gamma,
+        tau=settings.tau,
+        train_batch_size_per_learner=settings.train_batch_size,
+        buffer_capacity=settings.buffer_capacity,
+        learning_starts=settings.learning_starts,
+        env_steps_per_update=settings.env_steps_per_update,
+        grad_clip=settings.grad_clip,
+        actor_regularization=settings.actor_regularization,
+    )
+
+
+def _on_platform(
+    config: Any,
+    *,
+    env: str,
+    env_config: dict[str, Any],
+    agents: Sequence[str],
+    module: RLModuleSpec,
+    shared_policy: bool,
+    shield_spec: str | Path | None,
+    env_runners: int,
+    envs_per_runner: int,
+    rollout_fragment_length: int | str,
+    callbacks: Callable[[], Any] | None,
+    seed: int,
+) -> Any:
+    """What every algorithm shares: the env, the policies, the module, the env runners (with the
+    shield connector), fault tolerance, callbacks (None: RLlib's, which leave the env's reward
+    as it is) and the seed."""
     policies = [SHARED_POLICY] if shared_policy else [str(a) for a in agents]
-    config = (
-        ALGORITHMS[algorithm]()
+    return (
+        config
         # RLlib's env check steps random actions and then wants every agent that got an
         # observation still in ``env.agents``; ours leave in the step they finish (tests cover
         # the adapter instead: tests/rllib/test_env.py)
@@ -97,19 +196,8 @@ def mappo_config(
         .env_runners(
             num_env_runners=env_runners,
             num_envs_per_env_runner=envs_per_runner,
-            rollout_fragment_length=settings.rollout_fragment_length,
+            rollout_fragment_length=rollout_fragment_length,
             env_to_module_connector=(shield_connector(shield_spec) if shield_spec is not None else None),
-        )
-        .training(
-            train_batch_size_per_learner=settings.train_batch_size,
-            lr=settings.lr,
-            gamma=settings.gamma,
-            lambda_=settings.lambda_,
-            entropy_coeff=settings.entropy_coeff,
-            vf_loss_coeff=settings.vf_loss_coeff,
-            grad_clip=settings.grad_clip,
-            use_kl_loss=False,
-            **update,
         )
         .fault_tolerance(
             restart_failed_env_runners=True,
@@ -117,11 +205,10 @@ def mappo_config(
             delay_between_env_runner_restarts_s=RESTART_DELAY_S,
             num_consecutive_env_runner_failures_tolerance=CONSECUTIVE_FAILURES,
         )
-        .callbacks(callbacks_class=callbacks)
+        .callbacks(callbacks_class=callbacks or RLlibCallback)
         .debugging(seed=seed)
         .reporting(metrics_num_episodes_for_smoothing=20)
     )
-    return config
 
 
 def restore(algorithm: Algorithm, path: str | Path, *, timeout_s: float = 120.0) -> None:

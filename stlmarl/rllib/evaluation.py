@@ -194,6 +194,31 @@ def evaluate(
     return result
 
 
+def episode_returns(
+    policy: Policy | MultiRLModule,
+    make_env: Callable[..., ParallelEnv],
+    *,
+    episodes: int = 50,
+    seed_base: int = EVAL_SEED_BASE,
+    stochastic: bool = False,
+) -> np.ndarray:
+    """Each episode's return on the env's own reward, summed over agents and steps (RLlib's
+    ``episode_return``), ``[episodes]``: for envs without STL signals (mpe2's stock tasks)."""
+    if isinstance(policy, MultiRLModule):
+        policy = ModulePolicy(policy, rng=np.random.default_rng(seed_base) if stochastic else None)
+    env = ParallelEnvAdapter(make_env())
+    returns = np.zeros(episodes)
+    for k in range(episodes):
+        observations, _ = env.reset(seed=seed_base + k)
+        if hasattr(policy, "reset"):
+            policy.reset()
+        while env.agents:
+            observations, rewards, _, _, _ = env.step(policy({a: observations[a] for a in env.agents}))
+            returns[k] += sum(rewards.values())
+    env.close()
+    return returns
+
+
 def save_gif(frames: list[np.ndarray], path: str | Path, fps: float) -> Path:
     """Write ``frames`` (H x W x 3 uint8) as an animated GIF."""
     from PIL import Image

@@ -84,6 +84,14 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str, out_gai
     return nn.Sequential(*layers, _linear(width, n_out, out_gain))
 
 
+def masked_logits(logits: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """``logits + log(mask)``, the log clamped to the smallest float: a masked action (0) gets
+    probability 0 and no NaN appears, also on all-zero masks; ``mask=None``: ``logits``."""
+    if mask is None:
+        return logits
+    return logits + torch.clamp(torch.log(mask), min=FLOAT_MIN)
+
+
 class RecurrentNet(nn.Module):
     """Hidden layers -> GRU (width ``rnn_hidden``) -> linear head; orthogonal init, zero biases.
 
@@ -162,19 +170,13 @@ class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         # a recurrent critic's state is advanced while sampling (see the module doc)
         return [] if self.recurrent else ["critic"]
 
-    def _masked(self, logits: torch.Tensor, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        mask = obs.get(ACTION_MASK)
-        if mask is not None:
-            logits = logits + torch.clamp(torch.log(mask), min=FLOAT_MIN)
-        return logits
-
     def _actor(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The masked logits and, recurrent, the actor's state after the last step (else None)."""
         obs = batch[Columns.OBS]
         if not self.recurrent:
-            return self._masked(self.actor(obs[OBSERVATION]), obs), None
+            return masked_logits(self.actor(obs[OBSERVATION]), obs.get(ACTION_MASK)), None
         logits, state = self.actor(obs[OBSERVATION], batch[Columns.STATE_IN]["actor"])
-        return self._masked(logits, obs), state
+        return masked_logits(logits, obs.get(ACTION_MASK)), state
 
     @override(RLModule)
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:

@@ -40,7 +40,18 @@ EPISODE_KEYS = (
     "shield/removed",
 )
 EPISODE_PREFIXES = ("stl_return/", "satisfaction/")
-LEARNER_KEYS = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "gradients_default_optimizer_global_norm")
+#: PPO's and A2C's learner stats, then MADDPG's (stlmarl.rllib.maddpg)
+LEARNER_KEYS = (
+    "policy_loss",
+    "vf_loss",
+    "entropy",
+    "mean_kl_loss",
+    "gradients_default_optimizer_global_norm",
+    "critic_loss",
+    "actor_loss",
+    "q_mean",
+    "q_target_mean",
+)
 
 
 def env_steps(result: Mapping[str, Any], previous: int = 0) -> int:

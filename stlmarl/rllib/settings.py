@@ -41,3 +41,25 @@ class PPOSettings:
     # split over the runners' sub-envs (1024 / (2 x 8) = 64)
     rollout_fragment_length: int | str = "auto"
     model: dict[str, Any] = field(default_factory=dict)  # MaskedActorCritic model_config
+
+
+@dataclass
+class MADDPGSettings:
+    """MADDPG hyper-parameters (:class:`~stlmarl.rllib.maddpg.MADDPGConfig`): the paper's table
+    (actor and critic lr 1e-3, discount 0.95, batch 1024, buffer 1e6, Adam, 64-unit ReLU layers)
+    and, where it is silent, the original code's (tau 0.01, one update per 100 env steps after
+    25 x 1024, gradient norm clipped at 0.5, logit regularizer 1e-3). Batch: rows per agent and
+    update; buffer, starts and the update period: env steps."""
+
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    gamma: float = 0.95
+    tau: float = 0.01
+    train_batch_size: int = 1024
+    buffer_capacity: int = 1_000_000
+    learning_starts: int = 25 * 1024
+    env_steps_per_update: int = 100
+    grad_clip: float = 0.5
+    actor_regularization: float = 1e-3
+    rollout_fragment_length: int = 25  # env steps per sub-env in one sample call
+    model: dict[str, Any] = field(default_factory=dict)  # MADDPGModule model_config

@@ -113,7 +113,7 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
 
 def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
     assert parse_args(["--algorithm", "maa2c"]).method == "maa2c-stl-shield"
-    with pytest.raises(ValueError, match=r"algorithm: one of \['maa2c', 'mappo'\]"):
+    with pytest.raises(ValueError, match=r"algorithm: one of \['maa2c', 'maddpg', 'mappo'\]"):
         TrainConfig(algorithm="a3c").validate()
     run_id = train(tiny(tmp_path, method_args("maa2c"), eval_episodes=0, checkpoint_every=0))
     run = MlflowClient(store).get_run(run_id)
@@ -121,6 +121,31 @@ def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
     tags = run.data.tags
     assert (tags["method"], tags["algorithm"], tags["reward"], tags["shield"]) == ("maa2c", "maa2c", "baseline", "on")
     assert "train/arrival_rate" in run.data.metrics
+
+
+def test_maddpg_trains_on_an_mpe_task_and_its_checkpoint_evaluates(ray_session, store, tmp_path):
+    maddpg = {"learning_starts": 200, "train_batch_size": 64, "env_steps_per_update": 50, "buffer_capacity": 5000}
+    config = tiny(
+        tmp_path,
+        method_args("stl_maddpg"),
+        scenario="simple_coordination2",
+        env_steps=500,
+        checkpoint_every=0,
+        ppo={},
+        maddpg=maddpg,
+    )
+    run_id = train(config)
+    run = MlflowClient(store).get_run(run_id)
+    assert run.info.status == "FINISHED"
+    tags, params, metrics = run.data.tags, run.data.params, run.data.metrics
+    assert (tags["method"], tags["algorithm"], tags["reward"], tags["shield"]) == ("stl_maddpg", "maddpg", "stl", "on")
+    assert (params["maddpg.tau"], params["maddpg.train_batch_size"]) == ("0.01", "64")
+    for key in ("critic_loss", "actor_loss", "q_mean"):
+        assert f"learner/shared/{key}" in metrics, key
+    assert metrics["train/collisions"] == 0
+    # the evaluation loaded the MADDPG module from the checkpoint and ran it under the shield
+    assert "eval/covered_second" in metrics
+    assert "eval_stochastic/stl_return" in metrics
 
 
 def test_a_gru_policy_trains_evaluates_and_is_tagged(ray_session, store, tmp_path, capsys):
