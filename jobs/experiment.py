@@ -14,7 +14,8 @@ The file (``experiments/*.yaml``; every key but ``scenario``, ``methods`` and ``
     env_steps: 300000            # the budget of every training; default: the scenario's
     eval_episodes: 20            # greedy (and as many sampled) held-out episodes after each training
     train: {envs_per_runner: 8}  # overrides of jobs.train.TrainConfig (not those set above)
-    ppo: {lr: 0.0003}            # overrides of stlmarl.rllib.PPOSettings
+    ppo: {lr: 0.0003}            # overrides of stlmarl.rllib.PPOSettings (mappo, maa2c cells)
+    maddpg: {tau: 0.02}          # overrides of stlmarl.rllib.settings.MADDPGSettings (maddpg cells)
 
 A bad file fails with :class:`ExperimentError`: the file, line and column of the offending key and
 what is allowed there. One training is one :class:`jobs.train.TrainConfig` (:meth:`Experiment.cells`):
@@ -37,12 +38,24 @@ from envs.scenarios import SCENARIOS, get_scenario
 from jobs.train import TrainConfig
 from stlmarl.methods import Method, resolve_method
 from stlmarl.rllib import PPOSettings
+from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
 
-KEYS = ("name", "scenario", "spec", "methods", "seeds", "env_steps", "eval_episodes", "train", "ppo")
+KEYS = ("name", "scenario", "spec", "methods", "seeds", "env_steps", "eval_episodes", "train", "ppo", "maddpg")
 REQUIRED = ("scenario", "methods", "seeds")
 #: TrainConfig fields an experiment sets itself (a ``train:`` override of them is an error)
-OWN_FIELDS = ("scenario", "algorithm", "reward", "shield", "seed", "env_steps", "eval_episodes", "spec", "ppo")
+OWN_FIELDS = (
+    "scenario",
+    "algorithm",
+    "reward",
+    "shield",
+    "seed",
+    "env_steps",
+    "eval_episodes",
+    "spec",
+    "ppo",
+    "maddpg",
+)
 
 
 class ExperimentError(ValueError):
@@ -65,7 +78,8 @@ class Experiment:
     env_steps: int | None = None  # None: the scenario's budget
     eval_episodes: int = TrainConfig.eval_episodes
     train: dict = dataclasses.field(default_factory=dict)
-    ppo: dict = dataclasses.field(default_factory=dict)
+    ppo: dict = dataclasses.field(default_factory=dict)  # PPOSettings fields, for mappo and maa2c cells
+    maddpg: dict = dataclasses.field(default_factory=dict)  # MADDPGSettings fields, for maddpg cells
 
     def cells(self) -> list[TrainConfig]:
         """One training per (method, seed), methods outermost."""
@@ -80,7 +94,8 @@ class Experiment:
                 env_steps=self.env_steps or get_scenario(self.scenario).env_steps,
                 eval_episodes=self.eval_episodes,
                 spec=self.spec,
-                ppo=dict(self.ppo),
+                ppo=dict(self.ppo) if method.algorithm != "maddpg" else {},
+                maddpg=dict(self.maddpg) if method.algorithm == "maddpg" else {},
             )
             for method in self.methods
             for seed in self.seeds
@@ -152,14 +167,22 @@ class _Checker:
                 fields[key] = self.integer(top[key][1], key, least)
         fields["train"] = self.overrides(top.get("train"), "train", TrainConfig, exclude=OWN_FIELDS)
         fields["ppo"] = self.overrides(top.get("ppo"), "ppo", PPOSettings)
+        fields["maddpg"] = self.overrides(top.get("maddpg"), "maddpg", MADDPGSettings)
         experiment = Experiment(**fields)
-        for config in experiment.cells()[:1]:  # the overrides' values, as TrainConfig checks them
+        one_per_method: dict[str, TrainConfig] = {}
+        for cell in experiment.cells():
+            one_per_method.setdefault(cell.method, cell)
+        for config in one_per_method.values():  # the overrides' values, as TrainConfig checks them
             try:
                 config.validate()
             except ValueError as exc:
                 key = str(exc).split(":")[0]
-                node = self.mapping(top["train"][1], "train")[key][1] if key in fields["train"] else None
-                self.fail(node, f"train.{key}", str(exc).split(": ", 1)[-1])
+                group, _, name = key.rpartition(".")
+                group = group or "train"
+                node = None
+                if name in fields.get(group, {}):
+                    node = self.mapping(top[group][1], group)[name][1]
+                self.fail(node, f"{group}.{name}", str(exc).split(": ", 1)[-1])
         return experiment
 
     def string(self, node: yaml.Node, key: str) -> str:

@@ -58,8 +58,20 @@ def test_cells_carry_every_setting(tmp_path):
     assert (last.algorithm, last.reward, last.shield) == ("maa2c", "baseline", False)
     assert (last.env_steps, last.eval_episodes, last.envs_per_runner, last.env_config) == (5000, 0, 2, {"N": 4})
     assert last.ppo == {"lr": 0.001, "rollout_fragment_length": 25}
+    assert last.maddpg == {}
     assert Path(last.spec) == spec  # relative to the experiment file
     assert last.env_kwargs["spec"] == last.spec
+
+
+def test_maddpg_cells_take_the_maddpg_settings_and_ppo_cells_the_ppo_ones(tmp_path):
+    path = tmp_path / "exp.yaml"
+    path.write_text(
+        "scenario: simple_coordination2\nmethods: [stl_maddpg, stl_guided]\nseeds: [0]\n"
+        "ppo: {lr: 0.001}\nmaddpg: {tau: 0.02, train_batch_size: 512}\n"
+    )
+    maddpg, mappo = load_experiment(path).cells()
+    assert (maddpg.algorithm, maddpg.maddpg, maddpg.ppo) == ("maddpg", {"tau": 0.02, "train_batch_size": 512}, {})
+    assert (mappo.algorithm, mappo.maddpg, mappo.ppo) == ("mappo", {}, {"lr": 0.001})
 
 
 def test_the_budget_defaults_to_the_scenarios(tmp_path):
@@ -110,6 +122,13 @@ BAD = {
     "ppo wrong type": (GOOD + "ppo:\n  lr: fast\n", "ppo.lr", 5, "must be float"),
     "ppo bool for int": (GOOD + "ppo:\n  num_epochs: yes\n", "ppo.num_epochs", 5, "must be int"),
     "a key twice": (GOOD + "ppo: {lr: 0.1, lr: 0.2}\n", "ppo.lr", 4, "twice"),
+    "maddpg unknown": (GOOD + "maddpg:\n  polyak: 0.1\n", "maddpg.polyak", 5, "allowed: actor_lr"),
+    "maddpg bad value": (
+        "scenario: simple_spread2\nmethods: [stl_guided, maddpg]\nseeds: [0]\nmaddpg:\n  tau: -0.5\n",
+        "maddpg.tau",
+        5,
+        "must be positive",
+    ),
     "no spec file": (GOOD + "spec: nowhere.yaml\n", "spec", 4, "cannot read spec file"),
     "not YAML": (GOOD + "ppo: {lr: [\n", "file", 5, "not valid YAML"),
     "not a mapping": ("- scenario\n", "file", 1, "mapping"),

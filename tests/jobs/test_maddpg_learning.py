@@ -1,0 +1,33 @@
+"""Slow: MADDPG learns mpe2's stock Simple Spread (N = 3, 25 steps, its own reward) past a random
+policy, with the paper's hyper-parameters (``MADDPGSettings``), seed 0.
+
+60,000 env steps on 2 env runners x 8 envs (updates from 25,600 on, one per 100 env steps),
+then a greedy evaluation on 50 held-out episodes (``EVAL_SEED_BASE + k``). About 3 minutes on 2
+cores. The bar (``MARGIN`` above the random policy's return on the same episodes) is set below
+what was measured (see the README's MADDPG paragraph): a MADDPG whose critic or actor update is
+broken stays at the random policy's level or below it (its first updates make it worse).
+"""
+
+from __future__ import annotations
+
+import pytest
+from mlflow import MlflowClient
+
+from jobs import stock_spread
+from stlmarl.rllib.evaluation import episode_returns, random_policy
+
+ENV_STEPS = 60_000
+MARGIN = 15.0  # episode return (3 agents x 25 steps) above the random policy's
+
+
+@pytest.mark.slow
+def test_maddpg_learns_the_stock_simple_spread_past_a_random_policy(ray_session, tmp_path, monkeypatch):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    run_id, curve = stock_spread.train_and_evaluate(
+        "maddpg", 0, ENV_STEPS, eval_episodes=50, runners=(2, 8), output=tmp_path / "runs"
+    )
+    greedy = MlflowClient(uri).get_run(run_id).data.metrics["eval/return"]
+    floor = episode_returns(random_policy(5), stock_spread.make_stock_spread, episodes=50).mean()
+    assert curve[-1][0] >= ENV_STEPS
+    assert greedy > floor + MARGIN, f"greedy {greedy:.1f} against random {floor:.1f}"
