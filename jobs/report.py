@@ -61,9 +61,9 @@ PAPER = {
         "maa2c": {"return": 24169.17, "safety_rate": 0.68},
         "mappo_noshield": {"return": 21409.98, "safety_rate": 0.20},
     },
-    # the paper's baseline here is MADDPG on the hand reward; ours is MAPPO on it
-    "simple_coordination2": {"stl_guided": {"return": -162.01}, "mappo": {"return": -169.17}},
-    "simple_spread2": {"stl_guided": {"return": -120.47}, "mappo": {"return": -128.36}},
+    # the paper's MPE table: STL-guided MARL on MADDPG against MADDPG on the hand reward
+    "simple_coordination2": {"stl_maddpg": {"return": -162.01}, "maddpg": {"return": -169.17}},
+    "simple_spread2": {"stl_maddpg": {"return": -120.47}, "maddpg": {"return": -128.36}},
 }
 PER_AGENT = ("traffic_jam",)  # scenarios whose table shows each agent's return
 #: a task's progress columns, the first group the runs have: (metric, column) each

@@ -3,7 +3,7 @@
 How to run::
 
     python -m jobs.reproduce --quick   # Traffic-jam's four methods, two seeds, 20,000 env steps (~13 min)
-    python -m jobs.reproduce           # the paper's four tables, three seeds each (about 18 h on 2 cores)
+    python -m jobs.reproduce           # the paper's four tables, three seeds each (about 22 h on 2 cores)
 
 Each table is a sweep (:mod:`jobs.sweep`): run it again after a stop and it goes on where it was
 (finished trainings are skipped, unfinished ones resumed). The reports land in

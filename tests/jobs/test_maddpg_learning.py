@@ -1,11 +1,13 @@
 """Slow: MADDPG learns mpe2's stock Simple Spread (N = 3, 25 steps, its own reward) past a random
 policy, with the paper's hyper-parameters (``MADDPGSettings``), seed 0.
 
-60,000 env steps on 2 env runners x 8 envs (updates from 25,600 on, one per 100 env steps),
-then a greedy evaluation on 50 held-out episodes (``EVAL_SEED_BASE + k``). About 3 minutes on 2
-cores. The bar (``MARGIN`` above the random policy's return on the same episodes) is set below
-what was measured (see the README's MADDPG paragraph): a MADDPG whose critic or actor update is
-broken stays at the random policy's level or below it (its first updates make it worse).
+300,000 env steps on 2 env runners x 8 envs (updates from 25,600 on, one per 100 env steps),
+then a greedy evaluation on 50 held-out episodes (``EVAL_SEED_BASE + k``). About 8 minutes on 2
+cores. Measured here (seed 0): greedy -42.7 at 300,000 env steps against the random policy's
+-73.2 on the same episodes (MAPPO, same budget: -47.9); at 60,000 env steps only -65.1, so the
+budget is not cut. The bar (``MARGIN`` above the random policy) is half the measured gain: a
+MADDPG whose critic or actor update is broken stays at the random policy's level or below it
+(its first updates make it worse).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from mlflow import MlflowClient
 from jobs import stock_spread
 from stlmarl.rllib.evaluation import episode_returns, random_policy
 
-ENV_STEPS = 60_000
+ENV_STEPS = 300_000
 MARGIN = 15.0  # episode return (3 agents x 25 steps) above the random policy's
 
 

@@ -48,7 +48,7 @@ def store(tmp_path, monkeypatch):
         log_run(client, experiment_id, method, seed, total, safety=0.0 if (method, seed) == ("mappo", 2) else 1.0)
     log_run(client, experiment_id, "mappo", 3, 50.0, status="FAILED")  # not finished: left out
     log_run(client, experiment_id, "maa2c", 0, 3.0, sweep="other")  # another sweep
-    log_run(client, experiment_id, "stl_guided", 0, -4.0, scenario="simple_spread2")  # another scenario's table
+    log_run(client, experiment_id, "stl_maddpg", 0, -4.0, scenario="simple_spread2")  # another table, a paper MPE row
     log_run(client, experiment_id, "mappo", 0, 40.0, env_steps=2000)  # another budget: its own row
     return client
 
@@ -59,10 +59,10 @@ def test_scores_keep_the_latest_finished_run_of_each_method_and_seed(store):
     traffic_jam = [s for s in scores if s.scenario == "traffic_jam" and s.env_steps == 1000]
     assert {(s.method, s.seed): s.metrics["eval/stl_return"] for s in traffic_jam} == STL
     others = [(s.scenario, s.method, s.env_steps) for s in scores if s not in traffic_jam]
-    assert others == [("simple_spread2", "stl_guided", 1000), ("traffic_jam", "mappo", 2000)]
-    assert [s.method for s in scores][:4] == ["stl_guided"] * 4  # the paper's order
+    assert others == [("simple_spread2", "stl_maddpg", 1000), ("traffic_jam", "mappo", 2000)]
+    assert [s.method for s in scores if s.scenario == "traffic_jam"][:3] == ["stl_guided"] * 3  # the paper's order
     everything, _ = report.load_scores(store, "traffic_jam")
-    assert {s.method for s in everything} == {"stl_guided", "mappo", "maa2c"}
+    assert {s.method for s in everything} == {"stl_guided", "mappo", "maa2c", "stl_maddpg"}
 
 
 def test_the_table_against_a_hand_computation(store, tmp_path):
