@@ -333,3 +333,38 @@ def test_the_targets_move_by_tau_per_update(trained):
         for key, value in target.state_dict().items():
             torch.testing.assert_close(value, (1 - tau) * before[name][key] + tau * main[key])
     assert any(not torch.equal(module.critic.state_dict()[k], v) for k, v in main_before.items())  # it learned
+
+
+def test_one_module_per_agent_trains_each_on_its_own_rows(ray_session):
+    """``shared_policy=False``: three modules, each updated on its agent's rows with the other
+    agents' target actors in its critic target (the learner's compute_losses over all modules)."""
+    from callbacks.stl import stl_callbacks
+    from envs.scenarios import get_scenario
+    from stlmarl.rllib import register_scenario_env
+    from stlmarl.rllib.algorithms import maddpg_config
+    from stlmarl.rllib.settings import MADDPGSettings
+
+    scenario = get_scenario("simple_spread2")
+    register_scenario_env("maddpg_test_ss2", scenario.make_env)
+    agents = [f"agent_{i}" for i in range(3)]
+    algo = maddpg_config(
+        env="maddpg_test_ss2",
+        env_config={"run_seed": 1},
+        agents=agents,
+        callbacks=stl_callbacks(scenario.spec_path, reward="baseline"),
+        shared_policy=False,
+        env_runners=0,
+        envs_per_runner=2,
+        settings=MADDPGSettings(learning_starts=0, train_batch_size=32, env_steps_per_update=25),
+    ).build_algo()
+    try:
+        learner = algo.learner_group._learner
+        before = {a: {k: v.clone() for k, v in learner.module[a].actor.state_dict().items()} for a in agents}
+        result = algo.train()
+        assert set(result["learners"]) - {"__all_modules__"} == set(agents)
+        for agent in agents:
+            assert result["learners"][agent]["num_target_updates"] == 2  # 50 env steps, one update per 25
+            after = learner.module[agent].actor.state_dict()
+            assert any(not torch.equal(after[k], v) for k, v in before[agent].items()), agent
+    finally:
+        algo.stop()
