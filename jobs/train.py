@@ -211,7 +211,10 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         ppo_flags = {}
         maddpg_flags = {"train_batch_size": args.train_batch_size, "actor_lr": args.lr, "critic_lr": args.lr}
     else:
-        ppo_flags = {"train_batch_size": args.train_batch_size or ppo.train_batch_size, "lr": args.lr or ppo.lr}
+        ppo_flags = {
+            "train_batch_size": ppo.train_batch_size if args.train_batch_size is None else args.train_batch_size,
+            "lr": ppo.lr if args.lr is None else args.lr,
+        }
         maddpg_flags = {}
     config = TrainConfig(
         scenario=args.scenario,
