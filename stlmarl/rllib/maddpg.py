@@ -167,10 +167,10 @@ class MADDPGTorchLearner(TorchLearner):
         config: MADDPGConfig = self.config
         agent_modules = list(config.agent_modules.values())
         modules = {mid: self.module[mid].unwrapped() for mid in set(agent_modules)}
+        by_agent = [modules[mid] for mid in agent_modules]  # agent j's module, for its target actor
         losses = {}
         for module_id, rows in batch.items():
-            others = [modules[mid] for mid in agent_modules]
-            terms = maddpg_losses(rows, modules[module_id], others, config)
+            terms = maddpg_losses(rows, modules[module_id], by_agent, config)
             losses[module_id] = terms[CRITIC_LOSS] + terms[ACTOR_LOSS]
             self.metrics.log_dict({k: v.detach().mean() for k, v in terms.items()}, key=module_id, window=1)
         return losses
@@ -261,7 +261,9 @@ class MADDPG(Algorithm):
         updates, self._update_credit = int(self._update_credit), self._update_credit % 1.0
         for _ in range(updates):
             rows = self.replay.sample(config.train_batch_size_per_learner, list(config.agent_modules.values()))
-            batch = MultiAgentBatch({mid: SampleBatch(cols) for mid, cols in rows.items()}, env_steps=len(rows))
+            batch = MultiAgentBatch(
+                {mid: SampleBatch(cols) for mid, cols in rows.items()}, env_steps=config.train_batch_size_per_learner
+            )
             with self.metrics.log_time((TIMERS, LEARNER_UPDATE_TIMER)):
                 results = self.learner_group.update(batch=batch, timesteps={NUM_ENV_STEPS_SAMPLED_LIFETIME: lifetime})
             self.metrics.aggregate(results, key=LEARNER_RESULTS)
