@@ -13,11 +13,14 @@ to ``reports/<name>/`` (``--out``):
 - ``table.md`` / ``table.csv``: the paper's layout for the scenario (Traffic-jam: mean episode
   return per agent and safety rate; Expansion: the agents' total; MPE: the total), mean +- std
   over seeds, with the paper's own numbers beside ours (its STL reward has another scale and bias:
-  compare orderings, not values), arrivals or coverage and shield interventions;
+  compare orderings, not values), the sampled evaluation's return (``eval_stochastic/...``, the
+  policy as it acted in training), arrivals or coverage and shield interventions;
 - ``intervals.csv``: per method the interquartile mean (IQM) of the STL return over seeds with a
-  95% bootstrap interval, and the probability that ``stl_guided`` improves on each baseline
-  (``P(X > Y)``, ties half) with its interval. Estimators as rliable's (IQM = 25%-trimmed mean;
-  runs resampled within the one task, percentile intervals) computed with
+  95% bootstrap interval, and the probability that the STL-guided method improves on each baseline
+  (``P(X > Y)``, ties half) with its interval: a baseline's reference is the STL-reward,
+  shielded method on its own algorithm where the runs have it (``maddpg``: ``stl_maddpg``, as
+  the paper's MPE table), else ``stl_guided`` (the paper's Traffic-jam tables). Estimators as
+  rliable's (IQM = 25%-trimmed mean; runs resampled within the one task, percentile intervals) computed with
   ``scipy.stats.bootstrap``: rliable 1.2 needs ``arch<8``, and arch 7.2 does not import under
   pandas 3 (mlflow's);
 - ``learning_curves.png``: each training metric against env steps, the mean over seeds and a 95%
@@ -40,13 +43,13 @@ import numpy as np
 from mlflow import MlflowClient
 from scipy import stats
 
-from stlmarl.methods import METHODS
+from stlmarl.methods import METHODS, Method, resolve_method
 from stlmarl.tracking import tracking_uri
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-REFERENCE = "stl_guided"
+REFERENCE = "stl_guided"  # the reference of every baseline whose own algorithm's STL method is absent
 #: the paper's tables: scenario -> method -> {"return": per-agent list or a total, "safety_rate"}
 PAPER = {
     "traffic_jam": {
@@ -191,7 +194,9 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     paper = PAPER.get(scenario, {})
     header = ["method", "env steps", "seeds"]
     header += [f"return agent {i + 1}" for i in range(n_agents)] if per_agent else ["return (all agents)"]
-    header += ["safety rate"] + [column for _, column in progress] + ["shield interventions"]
+    header += (
+        ["sampled: return (all agents)", "safety rate"] + [column for _, column in progress] + ["shield interventions"]
+    )
     header += ["paper: return", "paper: safety rate"]
     rows = []
     for (method, budget), runs in groups.items():
@@ -204,6 +209,7 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
             row += [_mean_std(metric(f"eval/stl_return/agent_{i}")) for i in range(n_agents)]
         else:
             row += [_mean_std(metric("eval/stl_return"))]
+        row += [_mean_std(metric("eval_stochastic/stl_return"))]
         row += [_percent_mean_std(metric("eval/safety_rate"))]
         for name, _ in progress:
             row += [_percent_mean_std(metric(f"eval/{name}"))]
@@ -216,8 +222,20 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     return header, rows
 
 
+def reference_method(method: str, present: Sequence[str]) -> str | None:
+    """The STL-guided method ``method`` is compared with: the STL-reward, shielded cell of its own
+    algorithm if ``present`` has it, else :data:`REFERENCE`; None for the reference itself."""
+    try:
+        own = Method(resolve_method(method).algorithm, "stl", True).name
+    except ValueError:  # a method name this version does not know: compare it with the default
+        own = REFERENCE
+    reference = own if own in present else REFERENCE
+    return None if reference == method else reference
+
+
 def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]]]:
-    """IQM of the STL return per method, and P(stl_guided > baseline), with 95% intervals."""
+    """IQM of the STL return per method, and P(reference > baseline) (:func:`reference_method`),
+    with 95% intervals."""
     groups = {c: np.array([r.metrics["eval/stl_return"] for r in runs]) for c, runs in group(scores, "cell").items()}
     header = ["statistic", "method", "env steps", "baseline", "estimate", "ci_low", "ci_high", "seeds"]
     rows = []
@@ -226,12 +244,13 @@ def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]
         estimate = [f"{point:.3f}", f"{low:.3f}", f"{high:.3f}"]
         rows.append(["IQM STL return", method, _budget(budget), "", *estimate, str(len(values))])
     for (method, budget), values in groups.items():
-        reference = groups.get((REFERENCE, budget))  # the comparison at the same budget
-        if method != REFERENCE and reference is not None:
+        name = reference_method(method, [m for m, b in groups if b == budget])  # the same budget
+        reference = groups.get((name, budget))
+        if reference is not None:
             point, low, high = interval(probability_of_improvement, reference, values)
             seeds = f"{len(reference)} vs {len(values)}"
             estimate = [f"{point:.3f}", f"{low:.3f}", f"{high:.3f}"]
-            rows.append([f"P({REFERENCE} > baseline)", REFERENCE, _budget(budget), method, *estimate, seeds])
+            rows.append([f"P({name} > baseline)", name, _budget(budget), method, *estimate, seeds])
     return header, rows
 
 

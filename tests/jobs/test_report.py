@@ -23,6 +23,7 @@ def log_run(
     run_id = client.create_run(experiment_id, tags=tags).info.run_id
     client.log_param(run_id, "env_steps", str(env_steps))
     metrics = {"eval/stl_return": total, "eval/safety_rate": safety, "eval/arrival_rate": 0.5}
+    metrics["eval_stochastic/stl_return"] = total - 1.0  # the sampled evaluation: 1 below the greedy one
     if tags.get("scenario") == "simple_spread2":
         metrics |= {"eval/visited_first": 0.9, "eval/covered_second": 0.4}
     metrics |= {f"eval/stl_return/agent_{i}": total * (i + 1) / 6 for i in range(3)}  # 1/6, 2/6, 3/6
@@ -49,6 +50,7 @@ def store(tmp_path, monkeypatch):
     log_run(client, experiment_id, "mappo", 3, 50.0, status="FAILED")  # not finished: left out
     log_run(client, experiment_id, "maa2c", 0, 3.0, sweep="other")  # another sweep
     log_run(client, experiment_id, "stl_maddpg", 0, -4.0, scenario="simple_spread2")  # another table, a paper MPE row
+    log_run(client, experiment_id, "maddpg", 0, -6.0, scenario="simple_spread2")  # its baseline (the paper's MPE pair)
     log_run(client, experiment_id, "mappo", 0, 40.0, env_steps=2000)  # another budget: its own row
     return client
 
@@ -59,10 +61,14 @@ def test_scores_keep_the_latest_finished_run_of_each_method_and_seed(store):
     traffic_jam = [s for s in scores if s.scenario == "traffic_jam" and s.env_steps == 1000]
     assert {(s.method, s.seed): s.metrics["eval/stl_return"] for s in traffic_jam} == STL
     others = [(s.scenario, s.method, s.env_steps) for s in scores if s not in traffic_jam]
-    assert others == [("simple_spread2", "stl_maddpg", 1000), ("traffic_jam", "mappo", 2000)]
+    assert others == [
+        ("simple_spread2", "maddpg", 1000),
+        ("simple_spread2", "stl_maddpg", 1000),
+        ("traffic_jam", "mappo", 2000),
+    ]
     assert [s.method for s in scores if s.scenario == "traffic_jam"][:3] == ["stl_guided"] * 3  # the paper's order
     everything, _ = report.load_scores(store, "traffic_jam")
-    assert {s.method for s in everything} == {"stl_guided", "mappo", "maa2c", "stl_maddpg"}
+    assert {s.method for s in everything} == {"stl_guided", "mappo", "maa2c", "stl_maddpg", "maddpg"}
 
 
 def test_the_table_against_a_hand_computation(store, tmp_path):
@@ -71,8 +77,11 @@ def test_the_table_against_a_hand_computation(store, tmp_path):
     assert {f.name for f in files} == names | {f"learning_curves_{s}.png" for s in ("traffic_jam", "simple_spread2")}
     with open(tmp_path / "out" / "table.csv") as f:
         table = list(csv.DictReader(f))
-    (spread,) = [row for row in table if row["scenario"] == "simple_spread2"]
+    spreads = {row["method"]: row for row in table if row["scenario"] == "simple_spread2"}
+    spread = spreads["stl_maddpg"]
     assert (spread["return (all agents)"], spread["covered second"]) == ("-4.0 ± 0.0", "40.0% ± 0.0%")
+    assert spread["sampled: return (all agents)"] == "-5.0 ± 0.0"
+    assert spreads["maddpg"]["paper: return"] == "-128.4"
     assert (spread["visited first"], spread["arrival rate"]) == ("90.0% ± 0.0%", "")  # MPE: its stages
     assert spread["paper: return"] == "-120.5"
     rows = {row["method"]: row for row in table if row["scenario"] == "traffic_jam" and row["env steps"] == "1,000"}
@@ -80,6 +89,7 @@ def test_the_table_against_a_hand_computation(store, tmp_path):
     assert (longer["method"], longer["seeds"], longer["return agent 1"]) == ("mappo", "0", f"{40 / 6:.1f} ± 0.0")
     mappo = rows["mappo"]
     assert mappo["seeds"] == "0, 1, 2"
+    assert mappo["sampled: return (all agents)"] == f"{np.mean([0.0, 1.0, 7.0]):.1f} ± {np.std([0, 1, 7], ddof=1):.1f}"
     agent_3 = np.array([1.0, 2.0, 8.0]) * 3 / 6  # the per-agent returns, agent 3
     assert mappo["return agent 3"] == f"{agent_3.mean():.1f} ± {agent_3.std(ddof=1):.1f}"  # 1.8 ± 1.6
     assert mappo["safety rate"] == f"{200 / 3:.1f}% ± {np.std([100, 100, 0], ddof=1):.1f}%"
@@ -96,6 +106,7 @@ def test_interval_estimates_against_a_hand_computation(store, tmp_path):
     with open(tmp_path / "out" / "intervals.csv") as f:
         rows = list(csv.DictReader(f))
     assert not [r for r in rows if r["env steps"] == "2,000" and r["statistic"].startswith("P(")]  # no reference there
+    everything = rows
     rows = [r for r in rows if r["scenario"] == "traffic_jam" and r["env steps"] == "1,000"]
     iqm = {r["method"]: r for r in rows if r["statistic"] == "IQM STL return"}
     # stl_guided 5, 6, 7, 30: the middle half is 6 and 7; mappo 1, 2, 8: nothing trimmed (3 runs)
@@ -105,6 +116,13 @@ def test_interval_estimates_against_a_hand_computation(store, tmp_path):
     # pairs (x, y): x in 5, 6, 7, 30 beats y in 1, 2 always, y = 8 only for x = 30: 9/12
     assert improvement["baseline"] == "mappo"
     assert float(improvement["estimate"]) == pytest.approx(9 / 12)
+    (spread,) = [r for r in everything if r["scenario"] == "simple_spread2" and r["statistic"].startswith("P(")]
+    # maddpg's reference is the STL method on its own algorithm (the paper's MPE pair), not stl_guided
+    assert (spread["statistic"], spread["baseline"], spread["estimate"]) == (
+        "P(stl_maddpg > baseline)",
+        "maddpg",
+        "1.000",
+    )
     for row in rows:
         low, estimate, high = float(row["ci_low"]), float(row["estimate"]), float(row["ci_high"])
         assert low <= estimate <= high, row
@@ -133,3 +151,20 @@ def test_the_cli_writes_the_report(store, tmp_path, capsys):
     assert "| method | env steps | seeds | return agent 1 |" in out
     assert "## simple_spread2" in out
     assert (tmp_path / "r" / "learning_curves_traffic_jam.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("method", "present", "reference"),
+    [
+        ("maddpg", ["stl_maddpg", "maddpg", "stl_guided"], "stl_maddpg"),  # its own algorithm's STL method
+        ("maddpg", ["maddpg", "stl_guided"], "stl_guided"),  # absent: the default
+        ("maa2c", ["stl_guided", "maa2c"], "stl_guided"),  # the paper's Traffic-jam tables
+        ("maa2c", ["maa2c-stl-shield", "maa2c", "stl_guided"], "maa2c-stl-shield"),
+        ("mappo_noshield", ["stl_guided", "mappo_noshield"], "stl_guided"),
+        ("stl_guided", ["stl_guided", "mappo"], None),  # a reference is no baseline
+        ("stl_maddpg", ["stl_maddpg", "stl_guided"], None),
+        ("somebody_elses", ["stl_guided"], "stl_guided"),
+    ],
+)
+def test_each_baseline_is_compared_with_the_stl_method_on_its_own_algorithm(method, present, reference):
+    assert report.reference_method(method, present) == reference
