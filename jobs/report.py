@@ -44,6 +44,7 @@ from mlflow import MlflowClient
 from scipy import stats
 
 from stlmarl.methods import METHODS, Method, resolve_method
+from stlmarl.plots import env_steps_axis
 from stlmarl.tracking import tracking_uri
 
 matplotlib.use("Agg")
@@ -276,7 +277,7 @@ def curve_figure(scores: Sequence[RunScore], path: Path, title: str) -> Path | N
                 picks = rng.integers(0, len(curves), size=(1000, len(curves)))
                 band = np.percentile(values[picks].mean(axis=1), [2.5, 97.5], axis=0)
                 ax.fill_between(grid, band[0], band[1], color=line.get_color(), alpha=0.2)
-        ax.set_xlabel("env steps")
+        env_steps_axis(ax)
         ax.set_title(metric.removeprefix("train/"))
         ax.grid(alpha=0.3)
     if axes[0][0].get_legend_handles_labels()[0]:  # a curve needs 2 points: some runs may have none

@@ -13,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 #: the training metrics :func:`learning_curves` draws, with their panel titles
 CURVES = {
@@ -71,9 +72,26 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
             x, y = zip(*points, strict=True)
             ax.plot(x, y, linewidth=1.2)
         ax.set_title(label, fontsize=10)
-        ax.set_xlabel("env steps")
+        env_steps_axis(ax)
         ax.grid(alpha=0.3)
     return _save(fig, path, title)
+
+
+def steps_label(steps: float) -> str:
+    """A step count as a short tick label: 0, 500, 25k, 300k, 1.5M."""
+    if abs(steps) >= 1e6:
+        return f"{steps / 1e6:g}M"
+    if abs(steps) >= 1e3:
+        return f"{steps / 1e3:g}k"
+    return f"{steps:g}"
+
+
+def env_steps_axis(ax: plt.Axes) -> None:
+    """Label ``ax``'s x axis as env steps, with at most 6 short ticks (``300000`` written in full
+    overlaps its neighbours in a panel 4 inches wide)."""
+    ax.set_xlabel("env steps")
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: steps_label(x)))
 
 
 def _save(fig: plt.Figure, path: str | Path, title: str) -> Path:

@@ -6,7 +6,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from stlmarl.plots import CURVES, learning_curves, robustness_figure
+from stlmarl.plots import CURVES, env_steps_axis, learning_curves, robustness_figure, steps_label
 
 
 def test_robustness_figure_is_a_png_with_the_zero_line(tmp_path):
@@ -24,3 +24,25 @@ def test_learning_curves_skip_iterations_without_the_metric(tmp_path):
     history.append((9000, dict.fromkeys(CURVES, 1.0)))
     path = learning_curves(history, tmp_path / "c.png")
     assert matplotlib.image.imread(path).shape[2] in (3, 4)
+
+
+def test_env_steps_ticks_are_short():
+    assert [steps_label(x) for x in (0, 500, 25_600, 300_000, 1_500_000, -2_000)] == [
+        "0",
+        "500",
+        "25.6k",
+        "300k",
+        "1.5M",
+        "-2k",
+    ]
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 300_000], [0, 1])
+    env_steps_axis(ax)
+    fig.canvas.draw()
+    labels = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
+    plt.close(fig)
+    assert "300k" in labels, labels
+    assert len(labels) <= 6, labels
+    assert ax.get_xlabel() == "env steps"
