@@ -20,9 +20,9 @@ to ``reports/<name>/`` (``--out``):
   (``P(X > Y)``, ties half) with its interval: a baseline's reference is the STL-reward,
   shielded method on its own algorithm where the runs have it (``maddpg``: ``stl_maddpg``, as
   the paper's MPE table), else ``stl_guided`` (the paper's Traffic-jam tables). Estimators as
-  rliable's (IQM = 25%-trimmed mean; runs resampled within the one task, percentile intervals) computed with
-  ``scipy.stats.bootstrap``: rliable 1.2 needs ``arch<8``, and arch 7.2 does not import under
-  pandas 3 (mlflow's);
+  rliable's (IQM = 25%-trimmed mean; runs resampled within the one task, percentile
+  intervals) computed with ``scipy.stats.bootstrap``: rliable 1.2 needs ``arch<8``, and arch 7.2
+  does not import under pandas 3 (mlflow's);
 - ``learning_curves.png``: each training metric against env steps, the mean over seeds and a 95%
   bootstrap band, one line per method.
 

@@ -120,6 +120,8 @@ def plot_curves(curves: dict[tuple[str, int], list[tuple[int, float]]], path: Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from stlmarl.plots import env_steps_axis
+
     fig, ax = plt.subplots(figsize=(7, 4))
     colours = dict(zip(ALGORITHMS, ("tab:red", "tab:blue"), strict=True))
     for (algorithm, seed), points in sorted(curves.items()):
@@ -127,7 +129,8 @@ def plot_curves(curves: dict[tuple[str, int], list[tuple[int, float]]], path: Pa
             x, y = zip(*points, strict=True)
             ax.plot(x, y, color=colours.get(algorithm), alpha=0.8, label=f"{algorithm}, seed {seed}")
     ax.axhline(floor, color="grey", linestyle="--", label="random policy (held-out)")
-    ax.set(xlabel="env steps", ylabel="episode return (3 agents, 25 steps)", title="mpe2 simple_spread_v4")
+    ax.set(ylabel="episode return (3 agents, 25 steps)", title="mpe2 simple_spread_v4")
+    env_steps_axis(ax)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import matplotlib.image
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -35,8 +36,6 @@ def test_env_steps_ticks_are_short():
         "1.5M",
         "-2k",
     ]
-    import matplotlib.pyplot as plt
-
     fig, ax = plt.subplots()
     ax.plot([0, 300_000], [0, 1])
     env_steps_axis(ax)
