@@ -2,7 +2,8 @@
 
 Each step, right after the env step (``on_episode_step``), every agent's STL reward is computed
 from the step's ``stl_signals`` over its partial trajectory (:class:`stlmarl.metrics.EpisodeScore`,
-kept in ``episode.custom_data["stl_score"]``; batched over a runner's sub-envs). Reward mode
+kept in ``episode.custom_data["stl_score"]``; batched over a runner's sub-envs), with the spec's
+``at_end`` formulas at each agent's last step (its ``SingleAgentEpisode`` done). Reward mode
 ``stl`` writes it into the episode (``MultiAgentEpisode.set_rewards``), so GAE trains on it;
 mode ``baseline`` leaves the env's hand-engineered reward. Both log the STL return, so methods compare on one scale.
 
@@ -67,7 +68,9 @@ class STLCallbacks(RLlibCallback):
                 "the STL reward of an episode's previous step was never written: RLlib no longer "
                 "calls on_episode_step for sub-envs 0 .. num_envs - 1 after each vector step"
             )
-        self._pending.append((episode, score, score.push(episode.get_infos(-1))))
+        infos = episode.get_infos(-1)
+        ended = [a for a in infos if episode.is_done or episode.agent_episodes[a].is_done]
+        self._pending.append((episode, score, score.push(infos, ended)))
         self._flush_after(env, env_index)
 
     def on_episode_end(self, *, episode, metrics_logger=None, **kwargs) -> None:

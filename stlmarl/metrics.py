@@ -12,15 +12,18 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
-over its signals up to and including ``t`` (step 0 is the reset), mixed with the team's by the
-spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's own).
-An agent that has left the episode keeps its last values in the window and gets no further reward.
+over its signals up to and including ``t`` (step 0 is the reset), plus, at the agent's last step,
+the formulas the spec pays ``at_end`` (:meth:`stlmarl.stl.Spec.end_reward`), mixed with the team's
+by the spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's
+own). An agent that has left the episode keeps its last values in the window and gets no further
+reward. ``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a
+formula paid ``at_end``, the share of agents' last steps.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,6 +69,9 @@ class EpisodeScore:
         self._values = {name: np.zeros(n) for name in self._names}
         self.stl_return = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)  # rewarded steps per agent
+        self.ended = np.zeros(n, dtype=bool)  # the agent's last step has been scored
+        self._ending = np.zeros(n, dtype=bool)  # the pushed step is the agent's last
+        self._at_end = frozenset(f.name for f in spec.at_end)  # the formulas paid at_end
         self.satisfied = {f.name: np.zeros(n, dtype=np.int64) for f in spec.formulas}
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
@@ -81,26 +87,39 @@ class EpisodeScore:
             raise STLError(f"reset infos lack agent(s) {missing}; every agent needs its first stl_signals")
         self._push(infos)
 
-    def step(self, infos: Mapping[str, Mapping]) -> dict[str, float]:
-        """One env step: the STL reward of each agent in ``infos`` (the agents that took part).
-        The same as :meth:`push`, then :meth:`apply` of ``self.window.score()``."""
-        return self.apply(self.push(infos), *self.window.score())
+    def step(self, infos: Mapping[str, Mapping], ended: Collection[str] = ()) -> dict[str, float]:
+        """One env step: the STL reward of each agent in ``infos`` (the agents that took part);
+        ``ended``: the agents for which this step is their last (terminated or truncated), paid
+        the spec's ``at_end`` formulas. The same as :meth:`push`, then :meth:`apply` of
+        ``self.window.score()``."""
+        return self.apply(self.push(infos, ended), *self.window.score())
 
-    def push(self, infos: Mapping[str, Mapping]) -> np.ndarray:
-        """The first half of :meth:`step`: record the step's infos (the window grows by one step).
-        Returns ``[n]`` bool, the agents present; score the window (alone, or batched with other
-        episodes' by :func:`stlmarl.stl.score_windows`) and :meth:`apply` the result before the
-        next push."""
-        return self._push(infos)
+    def push(self, infos: Mapping[str, Mapping], ended: Collection[str] = ()) -> np.ndarray:
+        """The first half of :meth:`step`: record the step's infos (the window grows by one step)
+        and which agents end with it. Returns ``[n]`` bool, the agents present; score the window
+        (alone, or batched with other episodes' by :func:`stlmarl.stl.score_windows`) and
+        :meth:`apply` the result before the next push."""
+        present = self._push(infos)
+        self._ending = np.zeros(len(self.agents), dtype=bool)
+        for agent in ended:
+            if agent not in infos:
+                raise STLError(f"agent {agent!r} ends at a step it has no info for; infos: {sorted(infos)}")
+            self._ending[self._index[agent]] = True
+        return present
 
     def apply(self, present: np.ndarray, reward: np.ndarray, robustness: Mapping[str, np.ndarray]) -> dict[str, float]:
         """The second half of :meth:`step`: count the window's score (``reward`` ``[n]``, each
-        formula's robustness ``[n]``) for the ``present`` agents; returns their training rewards
-        (each agent's own, mixed with the team's by the spec's ``team_share``)."""
+        formula's robustness ``[n]``) for the ``present`` agents, and the ``at_end`` formulas for
+        those the pushed step ends; returns their training rewards (each agent's own, mixed with
+        the team's by the spec's ``team_share``)."""
+        ending = present & self._ending
+        if ending.any() and self._at_end:
+            reward = reward + np.where(ending, self.spec.end_reward(robustness), 0.0)
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
+        self.ended |= ending
         for name, rho in robustness.items():
-            self.satisfied[name] += present & (rho >= 0)
+            self.satisfied[name] += (ending if name in self._at_end else present) & (rho >= 0)
         if self.robustness_history is not None:
             self.robustness_history.append({k: np.where(present, v, np.nan) for k, v in robustness.items()})
         values = self.spec.share(reward, present).tolist()
@@ -173,6 +192,7 @@ class EpisodeScore:
             out[f"stl_return/{agent}"] = float(value)
         steps = max(int(self.steps.sum()), 1)
         out["shield/fallback_share"] = self.shield.fallbacks / steps  # of the agent-steps
-        for name, count in self.satisfied.items():  # the fraction of rewarded steps with rho >= 0
-            out[f"satisfaction/{name}"] = float(count.sum()) / steps
+        ends = max(int(self.ended.sum()), 1)
+        for name, count in self.satisfied.items():  # the fraction of rewarded steps (or ends) with rho >= 0
+            out[f"satisfaction/{name}"] = float(count.sum()) / (ends if name in self._at_end else steps)
         return out

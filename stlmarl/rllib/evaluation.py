@@ -183,8 +183,8 @@ def evaluate(
                 score.record_shield(removed, fallbacks)
             if recording:
                 result.frames.append(env.render())
-            observations, _, _, _, infos = env.step(policy(live))
-            score.step(infos)
+            observations, _, terminations, truncations, infos = env.step(policy(live))
+            score.step(infos, [a for a in infos if terminations.get(a) or truncations.get(a)])
         if recording:
             result.frames.append(env.render())
             result.robustness, result.agents = score.robustness_history, list(env.possible_agents)

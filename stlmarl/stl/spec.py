@@ -16,10 +16,20 @@ A spec file::
         role: safety      # or: task
         weight: 1.0       # c_j
         formula: always[0, H] (gap_front >= eps_1)
+      - name: reach_goal
+        role: task
+        weight: 25.0
+        paid: at_end      # optional: every_step (default) or at_end
+        formula: eventually[0, H] always[0, H] (dist_goal <= eps_2)
 
 Agent ``i``'s reward at step ``t`` is ``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` where ``w`` is
-the partial trace of the last ``window`` steps (time index 0 = the oldest kept step). Signals are
-arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
+the partial trace of the last ``window`` steps (time index 0 = the oldest kept step), the sum over
+the formulas paid ``every_step``. A formula paid ``at_end`` adds ``c_j * clip(rho(phi_j, w, 0))``
+once, at the agent's last step of the episode, over the window that ends there
+(:meth:`Spec.end_reward`): a property of the whole episode, such as "end at the goal and stay",
+which over a window that reaches the present step would only say "be at the goal now" (the
+suffix after now is not yet known), so that paid each step it would be distance shaping. Signals
+are arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
 
 With ``team_share`` = s, the reward an agent is trained on is ``(1 - s) r_i + s mean_j r_j``
 over the agents present at the step (mpe2's ``local_ratio`` mix, the other way round), for a
@@ -60,7 +70,9 @@ _SPEC_KEYS = {
     "shield",
 }
 _SHIELD_KEYS = {"gamma", "cut_in_margin"}
-_FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "description"}
+_FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "paid", "description"}
+#: when a formula's robustness is paid: at every step over the window, or once at the agent's last step
+PAID = ("every_step", "at_end")
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
 
@@ -74,6 +86,11 @@ class SpecFormula:
     role: str
     clip: float = math.inf
     description: str = ""
+    paid: str = "every_step"  # one of PAID
+
+    def clipped(self, rho: np.ndarray) -> np.ndarray:
+        """``rho`` clipped to ``[-clip, clip]``."""
+        return rho if self.clip == math.inf else np.minimum(np.maximum(rho, -self.clip), self.clip)
 
 
 @dataclass(frozen=True)
@@ -101,6 +118,11 @@ class Spec:
     def safety(self) -> tuple[SpecFormula, ...]:
         """The safety formulas (``role: safety``): what the shield enforces."""
         return tuple(f for f in self.formulas if f.role == "safety")
+
+    @functools.cached_property
+    def at_end(self) -> tuple[SpecFormula, ...]:
+        """The formulas paid once, at an agent's last step (``paid: at_end``; :meth:`end_reward`)."""
+        return tuple(f for f in self.formulas if f.paid == "at_end")
 
     @functools.cached_property
     def signal_names(self) -> frozenset[str]:
@@ -141,21 +163,31 @@ class Spec:
         return {f.name: f.formula.robustness(trace, 0) for f in self.formulas}
 
     def reward(self, signals: Mapping[str, ArrayLike] | Trace) -> np.ndarray:
-        """``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` over the last-``window`` steps: ``[...]``."""
+        """``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` over the last-``window`` steps and the
+        formulas paid ``every_step``: ``[...]`` (add :meth:`end_reward` at an agent's last step)."""
         return self.score(signals)[0]
 
     def score(self, signals: Mapping[str, ArrayLike] | Trace) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The reward and the unclipped robustness of every formula, from one evaluation."""
+        """The step reward (:meth:`reward`) and the unclipped robustness of every formula (those
+        paid ``at_end`` included), from one evaluation."""
         trace = self.trace(signals)
         total = np.full(trace.shape[:-1], self.bias, dtype=np.float64)
         robustness = {}
         with np.errstate(all="ignore"):
             for f in self.formulas:
                 rho = robustness[f.name] = f.formula.evaluate_at(trace, 0)
-                if f.clip != math.inf:
-                    rho = np.minimum(np.maximum(rho, -f.clip), f.clip)
-                total += f.weight * rho
+                if f.paid == "every_step":
+                    total += f.weight * f.clipped(rho)
         return total, robustness
+
+    def end_reward(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
+        """What the formulas paid ``at_end`` add at an agent's last step: ``sum_j c_j *
+        clip(rho_j)`` over them, from :meth:`score`'s robustness of the window ending there
+        (0.0 if the spec has none)."""
+        total: np.ndarray | float = 0.0
+        for f in self.at_end:
+            total = total + f.weight * f.clipped(robustness[f.name])
+        return total
 
     def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
         """An incremental window of this spec's signals for ``batch_shape`` traces."""
@@ -404,7 +436,14 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
             raise STLError(
                 f"{where} reads undeclared signal(s) {undeclared}; the spec declares: {', '.join(sorted(signals))}"
             )
-        formulas.append(SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", ""))))
+        paid = entry.get("paid", "every_step")
+        if paid not in PAID:
+            raise STLError(f"{where}: 'paid' must be one of {list(PAID)}, got {paid!r}")
+        if paid == "at_end" and entry["role"] == "safety":
+            raise STLError(f"{where}: a safety formula is paid every_step (the shield keeps it at every step)")
+        formulas.append(
+            SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", "")), paid)
+        )
 
     return Spec(
         name=name,
