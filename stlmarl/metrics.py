@@ -13,7 +13,9 @@ The infos convention (each agent's info dict, at reset and at every step it take
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
 over its signals up to and including ``t`` (step 0 is the reset), plus, at the agent's last step,
-the formulas the spec pays ``at_end`` (:meth:`stlmarl.stl.Spec.end_reward`), mixed with the team's
+the formulas the spec pays ``at_end`` (:meth:`stlmarl.stl.Spec.end_reward`), plus the change of
+the formulas paid ``progress`` since its previous step (:meth:`stlmarl.stl.Spec.potential`; 0
+before its first), mixed with the team's
 by the spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's
 own). An agent that has left the episode keeps its last values in the window and gets no further
 reward. ``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a
@@ -72,6 +74,7 @@ class EpisodeScore:
         self.ended = np.zeros(n, dtype=bool)  # the agent's last step has been scored
         self._ending = np.zeros(n, dtype=bool)  # the pushed step is the agent's last
         self._at_end = frozenset(f.name for f in spec.at_end)  # the formulas paid at_end
+        self._potential = np.zeros(n)  # each agent's potential (Spec.potential) at its latest step
         self.satisfied = {f.name: np.zeros(n, dtype=np.int64) for f in spec.formulas}
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
@@ -109,12 +112,17 @@ class EpisodeScore:
 
     def apply(self, present: np.ndarray, reward: np.ndarray, robustness: Mapping[str, np.ndarray]) -> dict[str, float]:
         """The second half of :meth:`step`: count the window's score (``reward`` ``[n]``, each
-        formula's robustness ``[n]``) for the ``present`` agents, and the ``at_end`` formulas for
-        those the pushed step ends; returns their training rewards (each agent's own, mixed with
-        the team's by the spec's ``team_share``)."""
+        formula's robustness ``[n]``) for the ``present`` agents (with the change of the
+        ``progress`` formulas), and the ``at_end`` formulas for those the pushed step ends;
+        returns their training rewards (each agent's own, mixed with the team's by the spec's
+        ``team_share``)."""
         ending = present & self._ending
         if ending.any() and self._at_end:
             reward = reward + np.where(ending, self.spec.end_reward(robustness), 0.0)
+        if self.spec.progress:
+            potential = np.where(present, self.spec.potential(robustness), self._potential)
+            reward = reward + potential - self._potential
+            self._potential = potential
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
         self.ended |= ending

@@ -34,18 +34,20 @@ formulas:
     role: task
     weight: 1.0
     formula: eventually[0, H] (cover_first <= eps_1)
-  # phi_i2: eventually stay at the second-stage landmark (the paper's F G[0,T]), paid once, at the
+  # phi_i2: eventually stay at the second-stage landmark (the paper's F G[0,T]), judged at the
   # episode's last step, over the window that ends there (25 of its 26 samples). Paid every step,
   # over a window that reaches the present step, it would read "be there now" (G only sees the
   # steps so far): rho = eps_2 - distance now, distance shaping, whatever the formula says. Trained
   # on that (MAPPO, 300k and 750k env steps), agents beat the scripted expert's STL return and
-  # ended a median 0.45 from the landmark, covering 1-5%. Weight 25: the 25 steps the per-step
-  # term was paid for; clip 1 (a miss by more than 1.1 costs the same as by 1.1).
+  # ended a median 0.45 from the landmark, covering 1-5%: ending at 0.05 rather than 0.45 was worth
+  # about 1 of a return of -15. Paid at_end instead (weight 25, clip 1), MAPPO learnt nothing in
+  # 180k env steps (visited 4-9%, covered 0%): one sparse term of +-25 drowned the others. Paid
+  # as progress, the end value 10 * rho accrues step by step (stlmarl.stl.spec: potential-based
+  # shaping), so an agent is paid for closing in, and the episode's total is the end value.
   - name: cover_second
     role: task
-    weight: 25.0
-    clip: 1.0
-    paid: at_end
+    weight: 10.0
+    paid: progress
     formula: eventually[0, H] always[0, H] (cover_second <= eps_2)
   # The flag's side of the implication is scaled to +-M/2 and the formula clipped at M/2 (M:
   # more than any distance in the arena). Then, once visited, its robustness is the constant M/2:

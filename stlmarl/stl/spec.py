@@ -19,7 +19,7 @@ A spec file::
       - name: reach_goal
         role: task
         weight: 25.0
-        paid: at_end      # optional: every_step (default) or at_end
+        paid: progress    # optional: every_step (default), at_end or progress
         formula: eventually[0, H] always[0, H] (dist_goal <= eps_2)
 
 Agent ``i``'s reward at step ``t`` is ``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` where ``w`` is
@@ -28,8 +28,12 @@ the formulas paid ``every_step``. A formula paid ``at_end`` adds ``c_j * clip(rh
 once, at the agent's last step of the episode, over the window that ends there
 (:meth:`Spec.end_reward`): a property of the whole episode, such as "end at the goal and stay",
 which over a window that reaches the present step would only say "be at the goal now" (the
-suffix after now is not yet known), so that paid each step it would be distance shaping. Signals
-are arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
+suffix after now is not yet known), so that paid each step it would be distance shaping. A
+formula paid ``progress`` pays the same total as it accrues: at each step the change of
+``c_j * clip(rho(phi_j, w, 0))`` since the agent's previous step (from 0 before its first;
+:meth:`Spec.potential`), which sums to its value at the agent's last step. That is potential-based
+shaping (Ng et al., 1999) of the ``at_end`` payment: dense, and with no discount the same optimal
+policies. Signals are arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
 
 With ``team_share`` = s, the reward an agent is trained on is ``(1 - s) r_i + s mean_j r_j``
 over the agents present at the step (mpe2's ``local_ratio`` mix, the other way round), for a
@@ -71,8 +75,9 @@ _SPEC_KEYS = {
 }
 _SHIELD_KEYS = {"gamma", "cut_in_margin"}
 _FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "paid", "description"}
-#: when a formula's robustness is paid: at every step over the window, or once at the agent's last step
-PAID = ("every_step", "at_end")
+#: when a formula's robustness is paid: at every step over the window; once, at the agent's last step;
+#: or that last value as it accrues, step by step
+PAID = ("every_step", "at_end", "progress")
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
 
@@ -123,6 +128,11 @@ class Spec:
     def at_end(self) -> tuple[SpecFormula, ...]:
         """The formulas paid once, at an agent's last step (``paid: at_end``; :meth:`end_reward`)."""
         return tuple(f for f in self.formulas if f.paid == "at_end")
+
+    @functools.cached_property
+    def progress(self) -> tuple[SpecFormula, ...]:
+        """The formulas paid as they progress (``paid: progress``; :meth:`potential`)."""
+        return tuple(f for f in self.formulas if f.paid == "progress")
 
     @functools.cached_property
     def signal_names(self) -> frozenset[str]:
@@ -184,14 +194,25 @@ class Spec:
         """What the formulas paid ``at_end`` add at an agent's last step: ``sum_j c_j *
         clip(rho_j)`` over them, from :meth:`score`'s robustness of the window ending there
         (0.0 if the spec has none)."""
-        total: np.ndarray | float = 0.0
-        for f in self.at_end:
-            total = total + f.weight * f.clipped(robustness[f.name])
-        return total
+        return _weighted(self.at_end, robustness)
+
+    def potential(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
+        """``sum_j c_j * clip(rho_j)`` over the formulas paid ``progress``, from :meth:`score`'s
+        robustness: an agent's reward adds its change since the agent's previous step (0.0 if
+        the spec has none)."""
+        return _weighted(self.progress, robustness)
 
     def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
         """An incremental window of this spec's signals for ``batch_shape`` traces."""
         return SignalWindow(self, batch_shape)
+
+
+def _weighted(formulas: Sequence[SpecFormula], robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
+    """``sum_j c_j * clip(rho_j)`` over ``formulas``."""
+    total: np.ndarray | float = 0.0
+    for f in formulas:
+        total = total + f.weight * f.clipped(robustness[f.name])
+    return total
 
 
 class SignalWindow:
@@ -439,7 +460,7 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
         paid = entry.get("paid", "every_step")
         if paid not in PAID:
             raise STLError(f"{where}: 'paid' must be one of {list(PAID)}, got {paid!r}")
-        if paid == "at_end" and entry["role"] == "safety":
+        if paid != "every_step" and entry["role"] == "safety":
             raise STLError(f"{where}: a safety formula is paid every_step (the shield keeps it at every step)")
         formulas.append(
             SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", "")), paid)

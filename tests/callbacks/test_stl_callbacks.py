@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
 from callbacks.stl import SCORE_KEY, STLCallbacks, stl_callbacks
@@ -17,15 +18,18 @@ def offline_rewards(episode, spec) -> dict[str, list[float]]:
     agents = sorted(episode.agent_episodes)
     score = EpisodeScore(spec, agents)
     score.start(episode.get_infos(0))
+    steps = [episode.get_infos(t) for t in range(1, episode.env_t + 1)]
+    last = {a: max(t for t, infos in enumerate(steps) if a in infos) for a in agents if any(a in i for i in steps)}
     rewards: dict[str, list[float]] = {a: [] for a in agents}
-    for t in range(1, episode.env_t + 1):
-        for agent, r in score.step(episode.get_infos(t)).items():
+    for t, infos in enumerate(steps):
+        ended = [a for a in infos if last[a] == t and episode.agent_episodes[a].is_done]
+        for agent, r in score.step(infos, ended).items():
             rewards[agent].append(r)
     return rewards
 
 
-def sample_one_episode(reward: str):
-    runner = MultiAgentEnvRunner(config=small_config(shield=True, reward=reward, envs_per_runner=1))
+def sample_one_episode(reward: str, spec=None):
+    runner = MultiAgentEnvRunner(config=small_config(shield=True, reward=reward, envs_per_runner=1, spec=spec))
     (episode,) = runner.sample(num_episodes=1)
     metrics = {k: v.peek() if hasattr(v, "peek") else v for k, v in runner.get_metrics().items()}
     runner.stop()
@@ -70,6 +74,30 @@ def test_rewards_of_several_envs_scored_together_are_each_episodes_own(ray_sessi
             np.testing.assert_allclose(got, expected[agent][: len(got)], rtol=1e-9)
             checked += len(got)
     assert checked > 300
+
+
+def test_a_formula_paid_at_end_is_written_at_each_agents_last_step(ray_session, tmp_path):
+    """With reaching the destination paid ``at_end`` (weight 50), the episode's rewards are the
+    offline ones, whose last step per agent carries the end term (and only it differs from the
+    step-only reward)."""
+    data = yaml.safe_load(SCENARIO.spec_path.read_text())
+    goal = next(f for f in data["formulas"] if f["name"] == "reach_destination")
+    goal.update(paid="at_end", weight=50.0)
+    path = tmp_path / "at_end.yaml"
+    path.write_text(yaml.safe_dump(data))
+    episode, metrics = sample_one_episode("stl", spec=path)
+    spec = load_spec(path)
+    expected = offline_rewards(episode, spec)
+    every_step = offline_rewards(
+        episode, load_spec({**data, "formulas": [f for f in data["formulas"] if f is not goal]})
+    )
+    for agent, agent_episode in episode.agent_episodes.items():
+        got = np.asarray(agent_episode.get_rewards())
+        np.testing.assert_allclose(got, expected[agent], rtol=1e-9)
+        differs = ~np.isclose(got, every_step[agent], rtol=1e-9, atol=1e-12)
+        assert differs[-1], agent  # the end term, at the last step
+        assert not differs[:-1].any(), agent  # and only there
+    assert metrics["stl_return"] == pytest.approx(sum(sum(v) for v in expected.values()))
 
 
 def test_bad_reward_mode_is_refused():

@@ -18,17 +18,18 @@ def small_config(
     env_runners: int = 0,
     envs_per_runner: int = 2,
     model: dict | None = None,
+    spec=None,
     **kw,
 ):
     """A tiny MAPPO config on Traffic-jam (batch 256, 2 epochs) for fast tests; ``model``: the
-    module's model_config."""
+    module's model_config; ``spec``: the STL spec file of the reward (default: the scenario's)."""
     register_scenario_env(ENV_NAME, SCENARIO.make_env)
     settings = PPOSettings(train_batch_size=256, minibatch_size=128, num_epochs=2, model=dict(model or {}))
     return mappo_config(
         env=ENV_NAME,
         env_config={"run_seed": kw.pop("run_seed", 0)},
         agents=AGENTS,
-        callbacks=stl_callbacks(SCENARIO.spec_path, reward=reward),
+        callbacks=stl_callbacks(spec or SCENARIO.spec_path, reward=reward),
         shield_spec=SCENARIO.spec_path if shield else None,
         env_runners=env_runners,
         envs_per_runner=envs_per_runner,
