@@ -91,21 +91,26 @@ def main(argv: list[str] | None = None) -> None:
     spec = load_spec(args.spec)
     print(f"spec {spec.name!r}: window L={spec.window}, bias b={spec.bias}, {len(spec.formulas)} formulas")
     for f in spec.formulas:
-        print(f"  [{f.role:6s}] c={f.weight:<5g} {f.name}: {' '.join(f.formula.text.split())}")
+        paid = "" if f.paid == "every_step" else f" (paid {f.paid})"
+        print(f"  [{f.role:6s}] c={f.weight:<5g} {f.name}{paid}: {' '.join(f.formula.text.split())}")
 
     episode = scripted_episode()
     window = spec.window_buffer((3,))
     wait = np.zeros(3, dtype=int)
     returns = np.zeros(3)
+    previous: np.ndarray | float = 0.0  # the progress formulas' potential at the previous step
     worst = {f.name: np.full(3, np.inf) for f in spec.formulas}
     print(f"\n{'step':>4s}  " + "  ".join(f"{'agent_' + str(i) + ' reward':>15s}" for i in range(3)))
     for t in range(STEPS):
         near = np.abs(episode["x"][:, t] - OBSTACLE_X) <= spec.constants["L_road"]
         wait = np.where(near & (episode["speed"][:, t] <= 0.5), wait + 1, wait)
         window.push(signals_at(episode, t, wait))
-        reward = window.reward()
+        reward, robustness = window.score()
+        potential = spec.potential(robustness)  # formulas paid as progress: the change since t - 1
+        reward = reward + potential - previous + (spec.end_reward(robustness) if t == STEPS - 1 else 0.0)
+        previous = potential
         returns += reward
-        for name, rho in window.robustness().items():
+        for name, rho in robustness.items():
             worst[name] = np.minimum(worst[name], rho)
         if t % args.every == 0 or t == STEPS - 1:
             print(f"{t:4d}  " + "  ".join(f"{r:15.2f}" for r in reward))

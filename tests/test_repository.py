@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from mlflow import MlflowClient
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -153,3 +154,29 @@ def test_the_stl_demo_runs():
     returns = [float(v) for v in re.findall(r"agent_\d (-?\d+\.\d)", result.stdout.split("STL return over")[1])[:3]]
     assert returns[0] > returns[1] > returns[2]  # straight through > wait and merge > crash
     assert "line 1, column" in result.stdout
+
+
+def demo_returns(spec: Path) -> list[float]:
+    result = subprocess.run(
+        [sys.executable, "-m", "jobs.stl_demo", "--every", "50", "--spec", str(spec)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    tail = result.stdout.split("STL return over")[1]
+    return [float(v) for v in re.findall(r"agent_\d (-?\d+\.\d)", tail)[:3]]
+
+
+def test_the_stl_demo_pays_a_formula_at_end_or_as_progress_the_same_total(tmp_path):
+    data = yaml.safe_load((ROOT / "envs/specs/traffic_jam.yaml").read_text())
+    goal = next(f for f in data["formulas"] if f["name"] == "reach_destination")
+    goal["weight"] = 1.0
+    returns = {}
+    for paid in ("every_step", "at_end", "progress"):
+        goal["paid"] = paid
+        (tmp_path / f"{paid}.yaml").write_text(yaml.safe_dump(data))
+        returns[paid] = demo_returns(tmp_path / f"{paid}.yaml")
+    assert returns["progress"] == pytest.approx(returns["at_end"], abs=0.11)  # printed to 0.1
+    assert returns["every_step"] != pytest.approx(returns["at_end"], abs=1.0)  # a distance paid 100 times

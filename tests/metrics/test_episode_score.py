@@ -150,45 +150,53 @@ def test_end_of_episode_flags_are_reported_as_shares_of_agents():
     assert "covered_second" not in plain.summary()  # only where the infos carry it
 
 
-def test_a_formula_paid_at_end_is_paid_once_at_each_agents_last_step():
+def test_a_formula_paid_at_end_or_as_progress_adds_its_value_at_each_agents_last_step():
     """Traffic-jam agents leave at different steps (arrived or crashed; the rest at the time
-    limit): each gets the at_end formula's weighted, clipped robustness over the window ending at
-    its own last step, once, on top of the rewards of the formulas paid every step."""
+    limit). A formula paid at_end adds its weighted, clipped robustness over the window ending at
+    the agent's own last step, once; paid as progress, the same value accrues step by step (the
+    change since the agent's previous step): both on top of the formulas paid every step, both
+    with the same return."""
     data = yaml.safe_load(spec_path("traffic_jam").read_text())
     goal = next(f for f in data["formulas"] if f["name"] == "stop_before_narrow_road")
+    every_step = load_spec({**data, "formulas": [f for f in data["formulas"] if f is not goal]})
     goal.update(paid="at_end", weight=3.0, clip=2.0)
     at_end = load_spec(data)
-    every_step = load_spec({**data, "formulas": [f for f in data["formulas"] if f is not goal]})
+    goal.update(paid="progress")
+    progress = load_spec(data)
     env = traffic_jam.parallel_env(n_agents=3)
     rng = np.random.default_rng(1)
     _, infos = env.reset(seed=1)
-    score, plain = EpisodeScore(at_end, env.possible_agents), EpisodeScore(every_step, env.possible_agents)
-    score.start(infos)
-    plain.start(infos)
+    specs = {"at_end": at_end, "progress": progress, "every_step": every_step}
+    scores = {name: EpisodeScore(spec, env.possible_agents) for name, spec in specs.items()}
+    for score in scores.values():
+        score.start(infos)
     history = {a: [infos[a]["stl_signals"]] for a in env.possible_agents}
 
-    def goal_robustness(agent: str) -> float:  # over the window ending at the agent's latest step
+    def goal_value(agent: str) -> float:  # 3 * clip(rho), over the window ending at the agent's latest step
         window = history[agent][-at_end.window :]
-        return float(
-            at_end.robustness({n: np.array([s[n] for s in window]) for n in at_end.signal_names})[goal["name"]]
-        )
+        rho = at_end.robustness({n: np.array([s[n] for s in window]) for n in at_end.signal_names})[goal["name"]]
+        return 3.0 * min(max(float(rho), -2.0), 2.0)
 
-    last_steps, satisfied = {}, []
+    last_steps, satisfied, previous = {}, [], dict.fromkeys(env.possible_agents, 0.0)
     while env.agents:
         _, _, terminations, truncations, infos = env.step({a: int(rng.integers(8)) for a in env.agents})
         ended = [a for a in infos if terminations[a] or truncations[a]]
-        rewards, expected = score.step(infos, ended), plain.step(infos)
+        rewards = {name: score.step(infos, ended) for name, score in scores.items()}
         for agent in infos:
             history[agent].append(infos[agent]["stl_signals"])
+            plain, value = rewards["every_step"][agent], goal_value(agent)
+            assert rewards["progress"][agent] == pytest.approx(plain + value - previous[agent], rel=1e-9, abs=1e-12)
+            previous[agent] = value
             if agent in ended:
                 last_steps[agent] = len(history[agent])
-                rho = goal_robustness(agent)
-                expected[agent] += 3.0 * min(max(rho, -2.0), 2.0)
-                satisfied.append(rho >= 0)
-            assert rewards[agent] == pytest.approx(expected[agent], rel=1e-9, abs=1e-12)
+                satisfied.append(value >= 0)
+            assert rewards["at_end"][agent] == pytest.approx(plain + value * (agent in ended), rel=1e-9, abs=1e-12)
     assert len(set(last_steps.values())) > 1  # the agents did leave at different steps
+    np.testing.assert_allclose(scores["progress"].stl_return, scores["at_end"].stl_return, rtol=1e-9)
     assert 0 < np.mean(satisfied) < 1, satisfied  # so that shares of ends and of steps differ
-    assert score.ended.all()
-    assert score.summary()["satisfaction/stop_before_narrow_road"] == pytest.approx(np.mean(satisfied))  # of the ends
+    assert scores["at_end"].ended.all()
+    for name in ("at_end", "progress"):  # satisfaction: of the ends for at_end, of the steps otherwise
+        share = scores[name].summary()["satisfaction/stop_before_narrow_road"]
+        assert (share == pytest.approx(np.mean(satisfied))) == (name == "at_end")
     with pytest.raises(STLError, match="ends at a step it has no info for"):
-        score.push({"agent_0": {"stl_signals": history["agent_0"][-1]}}, ["agent_1"])
+        scores["at_end"].push({"agent_0": {"stl_signals": history["agent_0"][-1]}}, ["agent_1"])

@@ -164,7 +164,10 @@ def _with(**changes):
         (_with(f0_role="safe"), r"formulas\[0\] 'safe': 'role' must be one of \['task', 'safety'\]"),
         (_with(f0_weight="heavy"), r"formulas\[0\] 'safe': 'weight' must be a finite number"),
         (_with(f0_colour="red"), r"formulas\[0\]: unknown key\(s\) \['colour'\]"),
-        (_with(f0_paid="sometimes"), r"formulas\[0\] 'safe': 'paid' must be one of \['every_step', 'at_end', 'progress'\]"),
+        (
+            _with(f0_paid="sometimes"),
+            r"formulas\[0\] 'safe': 'paid' must be one of \['every_step', 'at_end', 'progress'\]",
+        ),
         (_with(f0_paid="at_end"), r"formulas\[0\] 'safe': a safety formula is paid every_step"),
         (_with(f0_name="goal"), "duplicate formula name"),
         (_with(f0_formula="always (speed >= c)"), r"undeclared signal\(s\) \['speed'\]; the spec declares: x, y"),
@@ -267,3 +270,16 @@ def test_a_formula_paid_at_end_is_left_out_of_the_step_reward_and_paid_by_end_re
     np.testing.assert_allclose(robustness["goal"], [1.0, -7.0])  # still evaluated, unclipped
     np.testing.assert_allclose(spec.end_reward(robustness), [4.0 * 1.0, 4.0 * -3.0])  # clipped to 3
     assert plain.end_reward(plain.robustness({"x": x, "y": y})) == 0.0
+
+
+def test_a_formula_paid_as_progress_is_left_out_of_the_step_reward_and_gives_the_potential():
+    data = {**TOY, "formulas": [dict(f) for f in TOY["formulas"]]}
+    data["formulas"][1].update(paid="progress", weight=4.0, clip=3.0)
+    spec = load_spec(data)
+    assert [f.name for f in spec.progress] == ["goal"]
+    assert spec.at_end == ()
+    x, y = np.array([[3.0, 2.0, 4.0], [9.0, 9.0, 9.0]]), np.array([[2.0, 3.0, -1.0], [7.0, 8.0, 9.0]])
+    reward, robustness = spec.score({"x": x, "y": y})
+    np.testing.assert_allclose(reward, [2.0 * 1 + 0.5, 2.0 * 1.5 + 0.5])
+    np.testing.assert_allclose(spec.potential(robustness), [4.0 * 1.0, 4.0 * -3.0])
+    assert spec.end_reward(robustness) == 0.0
