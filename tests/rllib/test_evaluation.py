@@ -4,16 +4,15 @@ the evaluation's score pays the at_end formulas."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
+import yaml
 from ray.rllib.core.columns import Columns
 
 from envs.mpe import simple_coordination2
 from envs.specs import spec_path
-from stlmarl.metrics import EpisodeScore
 from stlmarl.rllib import ACTION_MASK, OBSERVATION, STATE
 from stlmarl.rllib.algorithms import SHARED_POLICY
-from stlmarl.rllib.evaluation import EVAL_SEED_BASE, evaluate, greedy_actions, random_policy, sampled_actions
+from stlmarl.rllib.evaluation import evaluate, greedy_actions, random_policy, sampled_actions
 from stlmarl.stl import load_spec
 
 from .test_mappo import module
@@ -53,25 +52,23 @@ def test_sampled_actions_follow_the_masked_policy_and_greedy_takes_its_mode():
     assert {sampled_actions(modules, only, rng)["agent_0"] for _ in range(50)} == {3}
 
 
-def test_evaluation_pays_the_at_end_formulas_at_the_last_step():
-    """Simple Coordination II pays cover_second at the episode's last step: the evaluation's STL
-    return is the step rewards plus that term, as the training callback writes them."""
-    spec = load_spec(spec_path("simple_coordination2"))
-    result = evaluate(
-        random_policy(5, seed=3), simple_coordination2.parallel_env, spec, episodes=2, record_episode=None
-    )
-    act = random_policy(5, seed=3)
-    for k, episode in enumerate(result.episodes):
-        env = simple_coordination2.parallel_env()
-        observations, infos = env.reset(seed=EVAL_SEED_BASE + k)
-        score, end_terms = EpisodeScore(spec, env.possible_agents), 0.0
-        score.start(infos)
-        while env.agents:
-            actions = act({a: {OBSERVATION: o} for a, o in observations.items()})
-            observations, _, terminations, truncations, infos = env.step(actions)
-            ended = [a for a in infos if terminations[a] or truncations[a]]
-            score.step(infos, ended)
-            if ended:
-                end_terms += float(np.sum(spec.end_reward(score.window.score()[1])))
-        assert episode["stl_return"] == pytest.approx(score.summary()["stl_return"], rel=1e-12)
-        assert end_terms < -1.0  # a random policy seldom covers: the end term weighs in
+def test_evaluation_pays_at_end_formulas_at_the_last_step():
+    """Simple Coordination II's cover_second paid at_end, as progress (the shipped spec) or every
+    step: on the same episodes of one random policy, at_end and progress give the same STL return
+    (the same total, paid at the last step or as it accrues), every_step another."""
+    data = yaml.safe_load(spec_path("simple_coordination2").read_text())
+    cover = next(f for f in data["formulas"] if f["name"] == "cover_second")
+    assert cover["paid"] == "progress"
+    returns = {}
+    for paid in ("at_end", "progress", "every_step"):
+        cover["paid"] = paid
+        result = evaluate(
+            random_policy(5, seed=3),
+            simple_coordination2.parallel_env,
+            load_spec(data),
+            episodes=2,
+            record_episode=None,
+        )
+        returns[paid] = np.array([episode["stl_return"] for episode in result.episodes])
+    np.testing.assert_allclose(returns["at_end"], returns["progress"], rtol=1e-9)
+    assert not np.allclose(returns["every_step"], returns["at_end"], atol=1.0)
