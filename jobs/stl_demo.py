@@ -8,8 +8,9 @@ drives straight through the open lane at 10 m/s (too fast past the stopped cars 
 phi_i1, which counts the leaders in the neighbouring lanes too), agent 1 brakes, waits and merges
 behind it, agent 2 keeps its speed and runs into the blockage. The scripted kinematics give the
 spec's signals step by step, computed by the Traffic-jam env's own signal functions; a
-:class:`SignalWindow` keeps the last L steps per agent and gives each agent's STL reward
-``sum_j c_j rho(phi_j, w, 0) + b`` at every step, as training will.
+:class:`stlmarl.metrics.EpisodeScore` keeps the last L steps per agent and gives each agent's STL
+reward ``sum_j c_j rho(phi_j, w, 0) + b`` at every step (with the formulas paid ``at_end`` or as
+``progress``), as training does.
 
 Results to expect: STL returns of about 298 (agent 0), 30 (agent 1) and -1582 (agent 2); every
 agent violates safe_distance at some window, only agent 2 violates bounded_wait. The last lines
@@ -24,6 +25,7 @@ import numpy as np
 
 from envs.specs import spec_path
 from envs.traffic_jam import scene
+from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import STLSyntaxError, load_spec, parse
 
 DT = 0.5  # seconds per step
@@ -95,27 +97,26 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  [{f.role:6s}] c={f.weight:<5g} {f.name}{paid}: {' '.join(f.formula.text.split())}")
 
     episode = scripted_episode()
-    window = spec.window_buffer((3,))
+    agents = [f"agent_{i}" for i in range(3)]
+    score = EpisodeScore(spec, agents, record_robustness=True)  # the rewards training pays
     wait = np.zeros(3, dtype=int)
-    returns = np.zeros(3)
-    previous: np.ndarray | float = 0.0  # the progress formulas' potential at the previous step
     worst = {f.name: np.full(3, np.inf) for f in spec.formulas}
-    print(f"\n{'step':>4s}  " + "  ".join(f"{'agent_' + str(i) + ' reward':>15s}" for i in range(3)))
+    print(f"\n{'step':>4s}  " + "  ".join(f"{agent + ' reward':>15s}" for agent in agents))
     for t in range(STEPS):
         near = np.abs(episode["x"][:, t] - OBSTACLE_X) <= spec.constants["L_road"]
         wait = np.where(near & (episode["speed"][:, t] <= 0.5), wait + 1, wait)
-        window.push(signals_at(episode, t, wait))
-        reward, robustness = window.score()
-        potential = spec.potential(robustness)  # formulas paid as progress: the change since t - 1
-        reward = reward + potential - previous + (spec.end_reward(robustness) if t == STEPS - 1 else 0.0)
-        previous = potential
-        returns += reward
-        for name, rho in robustness.items():
+        signals = signals_at(episode, t, wait)
+        infos = {a: {"stl_signals": {n: v[i] for n, v in signals.items()}} for i, a in enumerate(agents)}
+        before = score.stl_return.copy()
+        score.step(infos, agents if t == STEPS - 1 else ())
+        reward = score.stl_return - before
+        for name, rho in score.robustness_history[-1].items():
             worst[name] = np.minimum(worst[name], rho)
         if t % args.every == 0 or t == STEPS - 1:
             print(f"{t:4d}  " + "  ".join(f"{r:15.2f}" for r in reward))
 
-    print(f"\nSTL return over {STEPS} steps: " + ", ".join(f"agent_{i} {r:.1f}" for i, r in enumerate(returns)))
+    returns = ", ".join(f"{a} {r:.1f}" for a, r in zip(agents, score.stl_return, strict=True))
+    print(f"\nSTL return over {STEPS} steps: {returns}")
     print("worst window robustness per formula (>= 0: satisfied on every window):")
     for name, rho in worst.items():
         print(f"  {name:26s} " + "  ".join(f"{v:9.2f}" for v in rho))

@@ -11,15 +11,15 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``visited_first`` | optional bool (MPE): the agent's stage-1 landmark visited so far |
 | ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
 
-Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward (:meth:`stlmarl.stl.Spec.score`)
-over its signals up to and including ``t`` (step 0 is the reset), plus, at the agent's last step,
-the formulas the spec pays ``at_end`` (:meth:`stlmarl.stl.Spec.end_reward`), plus the change of
-the formulas paid ``progress`` since its previous step (:meth:`stlmarl.stl.Spec.potential`; 0
-before its first), mixed with the team's
-by the spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's
-own). An agent that has left the episode keeps its last values in the window and gets no further
-reward. ``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a
-formula paid ``at_end``, the share of agents' last steps.
+Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward
+(:meth:`stlmarl.stl.Spec.score`) over its signals up to and including ``t`` (step 0 is the reset),
+plus, at the agent's last step, the formulas the spec pays ``at_end``
+(:meth:`stlmarl.stl.Spec.end_reward`), plus the change of the formulas paid ``progress`` since its
+previous step (:meth:`stlmarl.stl.Spec.potential`; 0 before its first), mixed with the team's by the
+spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's own). An
+agent that has left the episode keeps its last values in the window and gets no further reward.
+``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a formula paid
+``at_end``, the share of agents' last steps.
 """
 
 from __future__ import annotations
