@@ -40,11 +40,18 @@ formulas:
   # 180k env steps (visited 4-9%, covered 0%): one sparse term of +-25 drowned the others. Paid
   # as progress, the end value 10 * rho accrues step by step (stlmarl.stl.spec: potential-based
   # shaping), so an agent is paid for closing in, and the episode's total is the end value.
+  # The conjunct (M * (visited_first - 0.5) >= 0) makes it the task's "covered": it is -M/2
+  # until the visit, so before it the robustness is min(eps_2 - d, -M/2), flat wherever the
+  # second landmark is within M/2 + eps_2, and after it eps_2 - d. Without it, the weight-10 pull
+  # towards the second landmark acted from the first step and competed with the stage-1 goal.
+  # With it, first_before_second paid as progress and no_collision at weight 0.2 (MAPPO, seeds
+  # 0-2, 300k env steps, greedy, 50 held-out episodes): visited 79-81%, covered 7-9%, the scripted
+  # expert's STL return; before these three changes 42-77% and 1-5% (README, MPE training).
   - name: cover_second
     role: task
     weight: 10.0
     paid: progress
-    formula: eventually[0, H] always[0, H] (dist_second <= eps_2)
+    formula: eventually[0, H] always[0, H] ((dist_second <= eps_2) and (M * (visited_first - 0.5) >= 0))
   # Requirement (4), stated in the paper's text only: no second-stage landmark before the first.
   # The flag's side of the implication is scaled to +-M/2 and the formula clipped at M/2 (M:
   # more than any distance in the arena). Then, once visited, its robustness is the constant M/2:
@@ -54,10 +61,16 @@ formulas:
   # (0% covering the second, Simple Coordination II, 300k env steps). Before the visit it still
   # pays for staying away from the second landmark (up to M/2), as the requirement intends, and
   # its sign is unchanged: negative exactly when the second is within eps_2 before the visit.
+  # Paid as progress, once in all (its end value, within +-M/2): a formula about the whole
+  # episode, over a window that grows from the reset, is the minimum so far, so paid every step a
+  # violation at step t was paid 25 - t times, and never nearing the second landmark up to
+  # 25 * M/2. That paid agents to stay put: random allowed actions scored 20.8 per agent on it,
+  # the scripted expert 18.2.
   - name: first_before_second
     role: task
     weight: 1.0
     clip: 1.5
+    paid: progress
     formula: always[0, H] ((dist_second <= eps_2) -> (M * (visited_first - 0.5) >= 0))
   # phi_i3: keep the safe distance to every other agent. The paper writes
   # always |p_i - p_j| >= D_safe. A particle is a damped double integrator: the action changes its
@@ -67,8 +80,11 @@ formulas:
   # pushed again (p to p + v dt / damping). It is never more than their distance, so the meaning
   # holds (agents never closer than D_safe) and is kept by staying, which the shield can always
   # do (envs/mpe/model.py, the dividing-line split between agents choosing at once).
+  # Weight 0.2: the shield keeps this formula at every step (0 collisions), so as a reward it
+  # only steers, and at weight 1 it paid up to 1 per step for a coast gap 1 beyond D_safe, i.e.
+  # for crawling far from the others (random allowed actions 8.7 per agent, the expert 5.0).
   - name: no_collision
     role: safety
-    weight: 1.0
+    weight: 0.2
     clip: 1.0
     formula: always[0, H] (coast_gap >= D_safe)

@@ -330,3 +330,28 @@ def test_stage_order_term_pays_nothing_for_distance_to_the_second_landmark_once_
     assert after[0] > 0
     before = [clipped([d], [0]) for d in (0.05, 0.3, 0.8)]
     assert before[0] < 0 < before[1] < before[2]
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_cover_term_pulls_towards_the_second_landmark_only_after_the_visit(name):
+    """The reward's cover_second is the task's "covered" (having visited the first): before the
+    visit its robustness is -M/2 wherever the second landmark is (within M/2 + eps_2), so it
+    does not pull agents off their stage-1 goal; after it, eps_2 - the last distance."""
+    spec = load_spec(get_scenario(name).spec_path)
+    first, second = ("dist_first", "dist_second") if name == "simple_coordination2" else ("cover_first", "cover_second")
+    eps, m = spec.constants["eps_2"], spec.constants["M"]
+
+    def rho(d_second, visited):
+        steps = len(d_second)
+        signals = {
+            first: np.ones(steps),
+            second: np.array(d_second),
+            "visited_first": np.array(visited, dtype=float),
+            "coast_gap": np.ones(steps),
+        }
+        return float(spec.robustness(signals)["cover_second"])
+
+    before = [rho([1.2, d], [0, 0]) for d in (1.2, 0.8, 0.3, 0.05)]
+    np.testing.assert_allclose(before, -m / 2)
+    after = [rho([1.2, 0.9, d], [0, 1, 1]) for d in (0.8, 0.3, 0.05)]
+    np.testing.assert_allclose(after, [eps - 0.8, eps - 0.3, eps - 0.05])
