@@ -305,24 +305,31 @@ def test_episodes_last_max_cycles(module):
     assert not any(terminations.values())
 
 
+def stage_robustness(name: str, d_second: list[float], visited: list[int]) -> dict[str, float]:
+    """Each formula's robustness in ``name``'s shipped spec over a trace with the given distances to
+    the second landmark and visit flags (the first landmark and the others 1 away)."""
+    spec = load_spec(get_scenario(name).spec_path)
+    first, second = MODULES[name].Scenario.SIGNALS
+    steps = len(d_second)
+    signals = {
+        first: np.ones(steps),
+        second: np.array(d_second),
+        "visited_first": np.array(visited, dtype=float),
+        "coast_gap": np.ones(steps),
+    }
+    return {formula: float(rho) for formula, rho in spec.robustness(signals).items()}
+
+
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_stage_order_term_pays_nothing_for_distance_to_the_second_landmark_once_visited(name):
     """The reward's first_before_second: after the visit its clipped robustness is one constant,
     whatever the distance to the second landmark (it must not cancel cover_second's pull);
     before the visit it is negative within eps_2 of the second landmark and grows with distance."""
     spec = load_spec(get_scenario(name).spec_path)
-    second = "dist_second" if name == "simple_coordination2" else "cover_second"
     (term,) = [f for f in spec.formulas if f.name == "first_before_second"]
 
     def clipped(d_second, visited):
-        steps = len(d_second)
-        signals = {
-            "dist_first" if name == "simple_coordination2" else "cover_first": np.ones(steps),
-            second: np.array(d_second),
-            "visited_first": np.array(visited, dtype=float),
-            "coast_gap": np.ones(steps),
-        }
-        rho = spec.robustness(signals)["first_before_second"]
+        rho = stage_robustness(name, d_second, visited)["first_before_second"]
         return float(np.clip(rho, -term.clip, term.clip))
 
     after = [clipped([1.2, 0.2, d], [0, 1, 1]) for d in (1.1, 0.8, 0.5, 0.05)]
@@ -337,19 +344,11 @@ def test_cover_term_pulls_towards_the_second_landmark_only_after_the_visit(name)
     """The reward's cover_second is the task's "covered" (having visited the first): before the
     visit its robustness is -M/2 wherever the second landmark is (within M/2 + eps_2), so it
     does not pull agents off their stage-1 goal; after it, eps_2 - the last distance."""
-    spec = load_spec(get_scenario(name).spec_path)
-    first, second = ("dist_first", "dist_second") if name == "simple_coordination2" else ("cover_first", "cover_second")
-    eps, m = spec.constants["eps_2"], spec.constants["M"]
+    constants = load_spec(get_scenario(name).spec_path).constants
+    eps, m = constants["eps_2"], constants["M"]
 
     def rho(d_second, visited):
-        steps = len(d_second)
-        signals = {
-            first: np.ones(steps),
-            second: np.array(d_second),
-            "visited_first": np.array(visited, dtype=float),
-            "coast_gap": np.ones(steps),
-        }
-        return float(spec.robustness(signals)["cover_second"])
+        return stage_robustness(name, d_second, visited)["cover_second"]
 
     before = [rho([1.2, d], [0, 0]) for d in (1.2, 0.8, 0.3, 0.05)]
     np.testing.assert_allclose(before, -m / 2)
