@@ -21,6 +21,7 @@ constants:
   H: 24
   eps_1: 0.1
   eps_2: 0.1
+  K: 20.0           # settle_second's slope [1 / world unit]: saturates 1/K = 0.05 from the disc's edge
   M: 3.0            # more than any distance in [-1, 1]^2 (2.83)
   D_safe: 0.3
 signals:
@@ -50,12 +51,27 @@ formulas:
   # towards the second landmark acted from the first step and competed with the stage-1 goal.
   # With it, first_before_second paid as progress and no_collision at weight 0.2 (MAPPO, seeds
   # 0-2, 300k env steps, greedy, 50 held-out episodes): visited 31-35%, covered 0-2%, as before
-  # (29-40%, 0-1%): this task's agents have not learnt who covers what (README, MPE training).
+  # (29-40%, 0-1%): this task's agents have not learnt who covers what (docs/mpe_training_history.md).
   - name: cover_second
     role: task
     weight: 10.0
     paid: progress
     formula: eventually[0, H] always[0, H] ((cover_second <= eps_2) and (M * (visited_first - 0.5) >= 0))
+  # The cover term's robustness values the final distance linearly: ending 0.2 rather than
+  # 0.05 from the landmark cost 1.5 of an agent's -13, and trained on it (MAPPO, seeds 0-2, 300k
+  # env steps, greedy) Simple Coordination II agents visited 79-81% and ended just outside the
+  # disc, covering 7-9% (the scripted expert 36%). settle_second is the same requirement with the
+  # predicate's robustness scaled by K and clipped at 1: +1 within eps_2 - 1/K of the landmark,
+  # -1 from eps_2 + 1/K on and before the visit, and its sign the cover's (positive exactly when
+  # covered). Paid as progress, ending covered rather than just outside is worth 2 x 5 = 10; the
+  # cover term still pulls from afar. With it (same runs on this task): visited 35-43%, covered
+  # 0-1%: no better at covering (README, MPE training).
+  - name: settle_second
+    role: task
+    weight: 5.0
+    clip: 1.0
+    paid: progress
+    formula: eventually[0, H] always[0, H] ((K * (eps_2 - cover_second) >= 0) and (M * (visited_first - 0.5) >= 0))
   # The flag's side of the implication is scaled to +-M/2 and the formula clipped at M/2 (M:
   # more than any distance in the arena). Then, once visited, its robustness is the constant M/2:
   # it no longer pays for distance to the second landmark. With the plain (visited_first >= 0.5),

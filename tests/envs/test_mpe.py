@@ -354,3 +354,26 @@ def test_cover_term_pulls_towards_the_second_landmark_only_after_the_visit(name)
     np.testing.assert_allclose(before, -m / 2)
     after = [rho([1.2, 0.9, d], [0, 1, 1]) for d in (0.8, 0.3, 0.05)]
     np.testing.assert_allclose(after, [eps - 0.8, eps - 0.3, eps - 0.05])
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_settle_term_pays_satisfaction_of_covering_not_distance(name):
+    """The reward's settle_second: the cover requirement with its predicate scaled by K and
+    clipped at 1. After the visit its clipped robustness has the sign of "covered" (d <= eps_2)
+    and saturates within 1/K of the disc's edge, so ending just inside rather than just outside
+    the disc is worth 2 x its weight while distances further out pay nothing more; before the
+    visit it is -1 wherever the second landmark is."""
+    spec = load_spec(get_scenario(name).spec_path)
+    (term,) = [f for f in spec.formulas if f.name == "settle_second"]
+    assert term.paid == "progress"
+    eps, k = spec.constants["eps_2"], spec.constants["K"]
+
+    def clipped(d_second, visited):
+        return float(term.clipped(np.array(stage_robustness(name, d_second, visited)["settle_second"])))
+
+    inside = [clipped([1.2, 0.9, d], [0, 1, 1]) for d in (0.0, eps - 1 / k, eps - 0.5 / k)]
+    outside = [clipped([1.2, 0.9, d], [0, 1, 1]) for d in (eps + 0.5 / k, eps + 1 / k, 0.4, 1.2)]
+    np.testing.assert_allclose(inside, [1.0, 1.0, 0.5])
+    np.testing.assert_allclose(outside, [-0.5, -1.0, -1.0, -1.0])
+    before = [clipped([1.2, d], [0, 0]) for d in (1.2, 0.3, eps - 1 / k, 0.0)]
+    np.testing.assert_allclose(before, -1.0)
