@@ -53,7 +53,6 @@ formulas:
     weight: 10.0
     paid: progress
     formula: eventually[0, H] always[0, H] ((dist_second <= eps_2) and (M * (visited_first - 0.5) >= 0))
-  # Requirement (4), stated in the paper's text only: no second-stage landmark before the first.
   # The cover term's robustness values the final distance linearly: ending 0.2 rather than
   # 0.05 from the landmark cost 1.5 of an agent's -13, and trained on it (MAPPO, seeds 0-2, 300k
   # env steps, greedy) Simple Coordination II agents visited 79-81% and ended just outside the
@@ -69,6 +68,7 @@ formulas:
     clip: 1.0
     paid: progress
     formula: eventually[0, H] always[0, H] ((K * (eps_2 - dist_second) >= 0) and (M * (visited_first - 0.5) >= 0))
+  # Requirement (4), stated in the paper's text only: no second-stage landmark before the first.
   # The flag's side of the implication is scaled to +-M/2 and the formula clipped at M/2 (M:
   # more than any distance in the arena). Then, once visited, its robustness is the constant M/2:
   # it no longer pays for distance to the second landmark. With the plain (visited_first >= 0.5),

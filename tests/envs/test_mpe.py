@@ -329,8 +329,7 @@ def test_stage_order_term_pays_nothing_for_distance_to_the_second_landmark_once_
     (term,) = [f for f in spec.formulas if f.name == "first_before_second"]
 
     def clipped(d_second, visited):
-        rho = stage_robustness(name, d_second, visited)["first_before_second"]
-        return float(np.clip(rho, -term.clip, term.clip))
+        return float(term.clipped(np.array(stage_robustness(name, d_second, visited)["first_before_second"])))
 
     after = [clipped([1.2, 0.2, d], [0, 1, 1]) for d in (1.1, 0.8, 0.5, 0.05)]
     assert len(set(after)) == 1
