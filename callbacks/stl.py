@@ -92,8 +92,16 @@ class STLCallbacks(RLlibCallback):
         if not pending:
             return
         scores = score_windows([score.window for _, score, _ in pending])
-        for (episode, score, present), (reward, robustness) in zip(pending, scores, strict=True):
-            rewards = score.apply(present, reward, robustness)
+        # difference rewards (the spec's credit: difference): the counterfactual windows, batched too
+        counterfactuals = (
+            score_windows([score.credit.window for _, score, _ in pending])
+            if self.spec.credit == "difference"
+            else [None] * len(pending)
+        )
+        for (episode, score, present), (reward, robustness), counterfactual in zip(
+            pending, scores, counterfactuals, strict=True
+        ):
+            rewards = score.apply(present, reward, robustness, counterfactual)
             if self.reward_mode == "stl":
                 episode.set_rewards(new_data=rewards, at_indices=-1)
 

@@ -260,6 +260,8 @@ def check_spec(spec_file: Path, env) -> list[str]:
         score = EpisodeScore(spec, env.possible_agents)
         score.start(infos)
         score.window.score()
+        if score.credit is not None:  # credit: difference, on the env's counterfactual signals
+            score.credit.window.score()
     except STLError as exc:
         raise STLError(f"{spec_file}: {exc}") from None
     return list(env.possible_agents)

@@ -10,13 +10,15 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``wait`` | optional number: steps the agent has waited so far |
 | ``visited_first`` | optional bool (MPE): the agent's stage-1 landmark visited so far |
 | ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
+| ``stl_counterfactual`` | ``credit: difference``: each row's task signals without this agent (:mod:`stlmarl.credit`) |
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward
 (:meth:`stlmarl.stl.Spec.score`) over its signals up to and including ``t`` (step 0 is the reset),
 plus, at the agent's last step, the formulas the spec pays ``at_end``
 (:meth:`stlmarl.stl.Spec.end_reward`), plus the change of the formulas paid ``progress`` since its
 previous step (:meth:`stlmarl.stl.Spec.potential`; 0 before its first), mixed with the team's by the
-spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`; the STL return counts the agent's own). An
+spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`), or with ``credit: difference`` its task part
+replaced by its difference reward (:mod:`stlmarl.credit`); the STL return counts the agent's own. An
 agent that has left the episode keeps its last values in the window and gets no further reward.
 ``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a formula paid
 ``at_end``, the share of agents' last steps.
@@ -31,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from stlmarl.credit import DifferenceCredit
 from stlmarl.stl import Spec, STLError
 
 
@@ -82,6 +85,8 @@ class EpisodeScore:
         #: the END_FLAGS the infos carry, each agent's latest value
         self.flags: dict[str, np.ndarray] = {}
         self.shield = ShieldTally()
+        #: with the spec's ``credit: difference``: the counterfactual task payments (:mod:`stlmarl.credit`)
+        self.credit = DifferenceCredit(spec, self.agents) if spec.credit == "difference" else None
 
     def start(self, infos: Mapping[str, Mapping]) -> None:
         """The reset step: every agent's first signals."""
@@ -110,12 +115,20 @@ class EpisodeScore:
             self._ending[self._index[agent]] = True
         return present
 
-    def apply(self, present: np.ndarray, reward: np.ndarray, robustness: Mapping[str, np.ndarray]) -> dict[str, float]:
+    def apply(
+        self,
+        present: np.ndarray,
+        reward: np.ndarray,
+        robustness: Mapping[str, np.ndarray],
+        counterfactual: tuple[np.ndarray, Mapping[str, np.ndarray]] | None = None,
+    ) -> dict[str, float]:
         """The second half of :meth:`step`: count the window's score (``reward`` ``[n]``, each
         formula's robustness ``[n]``) for the ``present`` agents (with the change of the
         ``progress`` formulas), and the ``at_end`` formulas for those the pushed step ends;
-        returns their training rewards (each agent's own, mixed with the team's by the spec's
-        ``team_share``)."""
+        returns their training rewards: each agent's own, mixed with the team's by the spec's
+        ``team_share``, or with ``credit: difference`` its difference reward
+        (:meth:`stlmarl.credit.DifferenceCredit.rewards`; ``counterfactual``: the score of
+        ``self.credit.window`` if already computed)."""
         ending = present & self._ending
         if ending.any() and self._at_end:
             reward = reward + np.where(ending, self.spec.end_reward(robustness), 0.0)
@@ -130,7 +143,11 @@ class EpisodeScore:
             self.satisfied[name] += (ending if name in self._at_end else present) & (rho >= 0)
         if self.robustness_history is not None:
             self.robustness_history.append({k: np.where(present, v, np.nan) for k, v in robustness.items()})
-        values = self.spec.share(reward, present).tolist()
+        if self.credit is not None:
+            training = self.credit.rewards(present, ending, reward, robustness, counterfactual)
+        else:
+            training = self.spec.share(reward, present)
+        values = training.tolist()
         return {agent: values[i] for i, agent in enumerate(self.agents) if present[i]}
 
     def record_shield(self, removed: Mapping[str, int], fallbacks: Mapping[str, bool]) -> None:
@@ -167,6 +184,8 @@ class EpisodeScore:
                 if flag in info:
                     self.flags.setdefault(flag, np.zeros(len(self.agents), dtype=bool))[i] = bool(info[flag])
         self.window.push(values)
+        if self.credit is not None:
+            self.credit.push(infos, self._index)
         return present
 
     def __deepcopy__(self, memo: dict) -> EpisodeScore:
@@ -179,7 +198,7 @@ class EpisodeScore:
     def __getstate__(self) -> dict[str, Any]:
         """Pickled (shipped with an episode to the learner) without spec and window: the totals
         travel, the compiled formulas do not; such a copy can report but not step."""
-        return {**self.__dict__, "spec": None, "window": None}
+        return {**self.__dict__, "spec": None, "window": None, "credit": None}
 
     def summary(self) -> dict[str, float]:
         """Flat metrics of the episode so far (names without a ``train/`` or ``eval/`` prefix)."""

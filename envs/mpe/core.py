@@ -10,7 +10,7 @@ physics: :meth:`StagedWorld.step` calls :meth:`TwoStageScenario.post_step`); ``r
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from pettingzoo.utils.conversions import aec_to_parallel_wrapper
 
 from envs.shielded import ShieldedParallelEnv
 from envs.specs import spec_path
+from stlmarl.credit import COUNTERFACTUAL_KEY
 from stlmarl.stl import STLError, load_spec
 
 from .model import MPEModel, nearest_agent_distance
@@ -50,7 +51,14 @@ class Frame:
     goal: np.ndarray
     other: np.ndarray
     collisions: np.ndarray
+    gaps: np.ndarray  # [N, N]: the distances between the agents' centres
     observations: np.ndarray  # [N, obs_dim] float32
+    #: the task signals had agent ``i`` not been there, ``[N removed, N rows]`` each (the spec's
+    #: signal names; ``visited_first`` over the counterfactual episode), or None where the
+    #: scenario has none (:meth:`TwoStageScenario.counterfactual_distances`; :mod:`stlmarl.credit`)
+    counterfactual: dict[str, np.ndarray] | None = None
+    #: the scenario's own per-agent signals, ``[N]`` each (:meth:`TwoStageScenario.agent_signals`)
+    agent_signals: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 class StagedWorld(World):
@@ -63,6 +71,8 @@ class StagedWorld(World):
         self.second_landmarks: list[Landmark] = []
         self.visited_first = np.zeros(0, dtype=bool)
         self.collided = np.zeros(0, dtype=bool)  # touched another agent at some step so far
+        #: [N removed, N rows]: row k's stage-1 landmark visited so far by an agent other than the removed one
+        self.visited_without = np.zeros((0, 0), dtype=bool)
         self.frame: Frame | None = None
 
     def step(self) -> None:
@@ -166,6 +176,7 @@ class TwoStageScenario(BaseScenario):
         n = len(world.agents)
         world.visited_first = np.zeros(n, dtype=bool)
         world.collided = np.zeros(n, dtype=bool)
+        world.visited_without = np.zeros((n, n), dtype=bool)
         self.refresh(world)
 
     def post_step(self, world: StagedWorld) -> None:
@@ -175,6 +186,24 @@ class TwoStageScenario(BaseScenario):
         """``(first, second)`` ``[N]``: what agent ``i``'s stage-1 visit and stage-2 cover are
         measured by (scenario-specific)."""
         raise NotImplementedError
+
+    def counterfactual_distances(
+        self, position: np.ndarray, first: np.ndarray, second: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(first, second)`` ``[N removed, N rows]``: :meth:`stage_distances` with agent ``i``
+        removed from the scene, for difference rewards; None (the default) where removing an
+        agent leaves nothing to measure (a scenario whose rows are the agents' own landmarks)."""
+        return None
+
+    def agent_signals(self, frame: Frame, first: np.ndarray, second: np.ndarray) -> dict[str, np.ndarray]:
+        """More STL signals, ``[N]`` each, from the frame and the landmarks' positions ``[N, 2]``
+        (scenario-specific; none by default)."""
+        return {}
+
+    def counterfactual_agent_signals(self, signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """:meth:`agent_signals` had agent ``i`` not been there, ``[N removed, N rows]`` each
+        (scenario-specific; needed when :meth:`counterfactual_distances` is not None)."""
+        return {}
 
     def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
         """``[N, obs_dim]`` (scenario-specific)."""
@@ -202,9 +231,22 @@ class TwoStageScenario(BaseScenario):
             goal=np.where(visited, second, first),
             other=np.where(visited, first, second),
             collisions=collisions,
+            gaps=gaps,
             observations=np.zeros(0),
         )
         frame.observations = self.observations(world, frame, parts).astype(np.float32)
+        frame.agent_signals = self.agent_signals(frame, first_pos, second_pos)
+        without = self.counterfactual_distances(position, first_pos, second_pos)
+        if without is not None:
+            first_without, second_without = without
+            world.visited_without = world.visited_without | (first_without <= self.eps_first)
+            names = self.SIGNALS
+            frame.counterfactual = {
+                names[0]: first_without,
+                names[1]: second_without,
+                "visited_first": world.visited_without.astype(float),
+                **self.counterfactual_agent_signals(frame.agent_signals),
+            }
         world.frame = frame
         return frame
 
@@ -225,7 +267,7 @@ class TwoStageScenario(BaseScenario):
         frame = world.frame
         covered = (frame.second <= self.eps_second) & frame.visited_first
         values = {name: v.tolist() for name, v in signals.items()}
-        return {
+        infos = {
             agent.name: {
                 "stl_signals": {name: v[i] for name, v in values.items()},
                 "collision": bool(frame.collisions[i] > 0),
@@ -235,6 +277,11 @@ class TwoStageScenario(BaseScenario):
             }
             for i, agent in enumerate(world.agents)
         }
+        if frame.counterfactual is not None:
+            rows = {name: v.tolist() for name, v in frame.counterfactual.items()}
+            for i, agent in enumerate(world.agents):
+                infos[agent.name][COUNTERFACTUAL_KEY] = {name: v[i] for name, v in rows.items()}
+        return infos
 
 
 def current_goals(first: np.ndarray, second: np.ndarray, visited_first: np.ndarray) -> np.ndarray:
@@ -360,7 +407,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
 
     def stl_signals(self) -> dict[str, np.ndarray]:
         """The spec's signals now, ``[N]`` each: the scenario's stage-1 and stage-2 distances,
-        ``visited_first`` (0/1), ``coast_gap`` and ``dist_nearest_agent`` (:mod:`.model`)."""
+        ``visited_first`` (0/1), ``coast_gap`` and ``dist_nearest_agent`` (:mod:`.model`), and the
+        scenario's :meth:`~TwoStageScenario.agent_signals`."""
         frame = self.world.frame
         first, second = self.scenario.SIGNALS
         gaps, _ = self._scene()
@@ -370,6 +418,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             "visited_first": frame.visited_first.astype(float),
             "coast_gap": gaps.min(axis=1),
             "dist_nearest_agent": nearest_agent_distance(frame.position),
+            **frame.agent_signals,
         }
 
     def _write_infos(self) -> None:

@@ -18,6 +18,10 @@ in the second step). That accelerates, brakes in time and settles on the target.
   assignment of least total distance), and stage-1 landmarks are assigned stage-2 ones in the
   same way (the agent at stage-1 landmark ``k`` goes on to the stage-2 landmark assigned to
   ``k``). An agent heads for its stage-1 landmark until that landmark is visited.
+- Simple Spread II with ``local=True``: no assignment; at every step each agent heads for the
+  nearest current goal (stage-1 landmark ``k`` until visited, then stage-2 landmark ``k``) that
+  no other agent is nearer to, or its nearest goal if there is none. Each agent needs only what
+  its own observation holds (``goal_rel``, ``others_rel``): a decentralized reactive reference.
 """
 
 from __future__ import annotations
@@ -38,8 +42,18 @@ def least_total_assignment(cost: np.ndarray) -> np.ndarray:
     return np.array(best)
 
 
-def expert_policy(env) -> Callable[[dict], dict[str, int]]:
-    """The expert for an MPE ``parallel_env`` (with ``shield=True`` it keeps to the masks)."""
+def nearest_free_goals(position: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``[N, 2]``: for each agent (``position`` ``[N, 2]``), the nearest of ``goals`` ``[M, 2]``
+    that no other agent is nearer to, or its nearest goal if every goal has a nearer agent."""
+    distance = np.linalg.norm(position[:, None] - goals[None], axis=-1)  # [agent, goal]
+    free = distance <= distance.min(axis=0, keepdims=True)  # no other agent is nearer
+    choice = np.where(free.any(axis=1), np.where(free, distance, np.inf).argmin(axis=1), distance.argmin(axis=1))
+    return goals[choice]
+
+
+def expert_policy(env, *, local: bool = False) -> Callable[[dict], dict[str, int]]:
+    """The expert for an MPE ``parallel_env`` (with ``shield=True`` it keeps to the masks);
+    ``local``: Simple Spread II's decentralized rule instead of the assignment (module docstring)."""
     raw = env.unwrapped
     model = raw.scenario_model()
     spread = raw.scenario.SIGNALS[0] == "cover_first"
@@ -51,6 +65,8 @@ def expert_policy(env) -> Callable[[dict], dict[str, int]]:
         position, _, first, second = world.positions()
         if not spread:
             return np.where(world.visited_first[:, None], second, first)
+        if local:
+            return nearest_free_goals(position, np.where(world.visited_first[:, None], second, first))
         if raw.steps == 0 or not plan:  # a new episode: assign the landmarks
             dist = np.linalg.norm(position[:, None] - first[None], axis=-1)
             plan["first"] = least_total_assignment(dist)

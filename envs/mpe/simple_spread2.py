@@ -14,10 +14,14 @@ stage-1 landmark (some agent within 0.1 of it), then cover every stage-2 landmar
 touching each other; who goes where they infer (the paper's "MPE Testbed"). Agent `i` answers
 in the spec and the infos for landmark `i` of each stage: `visited_first` is 1 once stage-1
 landmark `i` has been visited, `covered_second` when stage-2 landmark `i` is covered after that.
-The observation holds every landmark's position relative to the agent, in landmark order,
-every landmark's `visited_first` (`visited`), and `goal_rel`: each landmark pair's current goal
-relative to the agent (stage-1 landmark `i` until it is visited, then stage-2 landmark `i`; as
-in Simple Coordination II). Episodes last `max_cycles` steps (25). Agents start at rest at least
+The observation holds every landmark's position relative to the agent, every landmark pair's
+`visited_first` (`visited`), and `goal_rel`: each pair's current goal relative to the agent
+(stage-1 landmark `k` until it is visited, then stage-2 landmark `k`; as in Simple Coordination
+II), with the pairs ranked by the agent's distance to their current goal (nearest first, the same
+order in `first_rel`, `second_rel`, `visited` and `goal_rel`), and `others_rel` ranked by
+distance too. In landmark order, a policy has to find the nearest of N goals in N slots: trained
+on it, MAPPO agents visited 35-43% of the stage-1 landmarks, ranked 65% (README, MPE training).
+Episodes last `max_cycles` steps (25). Agents start at rest at least
 0.3 apart; each stage's landmarks are at least 0.3 apart.
 
 Reward (the paper's baseline): the team's `-c1 sum_i min_j |p_j - goal_i| + c2 sum_i min_j
@@ -26,7 +30,12 @@ the one not the goal), mixed with each agent's `-collision_penalty` per agent to
 `local_ratio` as mpe2's simple_spread mixes them.
 
 Infos per agent: `stl_signals` (`cover_first`, `cover_second`, `visited_first`, `coast_gap`,
-`dist_nearest_agent`), `collision`, `crashed`, `visited_first`, `covered_second`.
+`dist_nearest_agent`, and the agent's own `nearest_first`, `nearest_second`: its distance to the
+nearest stage-1 landmark and to the nearest open stage-2 one, whose stage-1 partner is visited,
+3 if none), `collision`, `crashed`, `visited_first`, `covered_second`, and (N >= 2)
+`stl_counterfactual`: those task signals of every row `k` (lists of N) as they would be without
+this agent (its own `nearest_*` row then 3: nobody there), for a spec with `credit: difference`
+(`stlmarl.credit`).
 
 ### Arguments
 
@@ -49,31 +58,68 @@ from .core import (
     TwoStageEnv,
     TwoStageScenario,
     current_goals,
-    others_relative,
     parallel_wrapper_fn,
 )
+
+#: world units: ``nearest_second`` while no stage-2 landmark is open, and an agent's own signals
+#: with it removed (more than the arena's diagonal, 2.83; distances beyond are capped at it)
+FAR = 3.0
 
 
 class Scenario(TwoStageScenario):
     SIGNALS = ("cover_first", "cover_second")
 
     def stage_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
-        """Landmark ``i``'s distance to the nearest agent, per stage."""
-        to_first = np.linalg.norm(position[:, None] - first[None, :], axis=-1)  # [agent, landmark]
-        to_second = np.linalg.norm(position[:, None] - second[None, :], axis=-1)
-        return to_first.min(axis=0), to_second.min(axis=0)
+        """Landmark ``i``'s distance to the nearest agent, per stage. Keeps the agent-landmark
+        distances ``[agent, landmark]`` for the frame's other quantities (the same refresh)."""
+        landmarks = np.concatenate([first, second])  # [2N, 2]
+        self._to = np.sqrt(((position[:, None] - landmarks[None]) ** 2).sum(axis=-1))  # [agent, 2N]
+        nearest = self._to.min(axis=0)
+        n = len(first)
+        return nearest[:n], nearest[n:]
+
+    def counterfactual_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
+        """Landmark ``k``'s distance to the nearest agent other than ``i``, ``[i, k]`` per stage
+        (None for one agent: removing it leaves no team): the nearest agent's removal leaves the
+        second nearest, anyone else's the nearest."""
+        n = len(position)
+        if n < 2:
+            return None
+        two = np.partition(self._to, 1, axis=0)[:2]  # [2, 2N]: the nearest and second nearest
+        nearest_is = self._to.argmin(axis=0)[None, :] == np.arange(n)[:, None]  # [removed, 2N]
+        without = np.where(nearest_is, two[1][None, :], two[0][None, :])
+        return without[:, :n], without[:, n:]
+
+    def agent_signals(self, frame: Frame, first: np.ndarray, second: np.ndarray) -> dict[str, np.ndarray]:
+        """Agent ``i``'s distance to its nearest stage-1 landmark, and to its nearest open
+        stage-2 landmark (one whose stage-1 partner has been visited; ``FAR`` if none), capped at
+        ``FAR``."""
+        n = len(first)
+        open_second = np.where(frame.visited_first[None, :], self._to[:, n:], FAR)
+        return {
+            "nearest_first": np.minimum(self._to[:, :n].min(axis=1), FAR),
+            "nearest_second": np.minimum(open_second.min(axis=1), FAR),
+        }
+
+    def counterfactual_agent_signals(self, signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Without agent ``i`` its own row reads ``FAR`` (nobody there); the others' are theirs."""
+        alone = np.eye(len(next(iter(signals.values()))), dtype=bool)
+        return {name: np.where(alone, FAR, v[None, :]) for name, v in signals.items()}
 
     def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+        """Each agent's view with the landmark pairs ranked by its distance to their current
+        goal and the other agents by their distance to it (the module docstring's table)."""
         position, velocity, first, second = parts
         n = len(position)
-
-        def relative(landmarks: np.ndarray) -> np.ndarray:  # [N, 2N]: every landmark, from every agent
-            return (landmarks[None, :] - position[:, None]).reshape(n, 2 * n)
-
-        visited = np.broadcast_to(frame.visited_first.astype(float), (n, n))
-        goals = current_goals(first, second, frame.visited_first)
-        parts = [velocity, position, relative(first), relative(second), visited, relative(goals)]
-        return np.concatenate([*parts, others_relative(position)], axis=1)
+        visited = frame.visited_first
+        goals = current_goals(first, second, visited)
+        rank = np.argsort(np.where(visited[None, :], self._to[:, n:], self._to[:, :n]), axis=1)  # [agent, N]
+        pairs = np.stack([first, second, goals], axis=1)[rank] - position[:, None, None]  # [agent, N, 3, 2]
+        ranked = pairs.transpose(0, 2, 1, 3).reshape(n, 3, 2 * n)  # first_rel, second_rel, goal_rel
+        others = others_by_distance(position, frame.gaps)
+        return np.concatenate(
+            [velocity, position, ranked[:, 0], ranked[:, 1], visited[rank], ranked[:, 2], others], axis=1
+        )
 
 
 class raw_env(TwoStageEnv):  # noqa: N801 (mpe2's name)
@@ -84,3 +130,12 @@ class raw_env(TwoStageEnv):  # noqa: N801 (mpe2's name)
 
 env = make_env(raw_env)
 parallel_env = parallel_wrapper_fn(env, "simple_spread2")
+
+
+def others_by_distance(position: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    """``[N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
+    own, nearest first (``gaps`` ``[N, N]``: the distances between them)."""
+    n = len(position)
+    relative = position[None, :] - position[:, None]  # [agent, other, 2]
+    nearest = np.argsort(gaps + np.diag(np.full(n, np.inf)), axis=1)[:, : n - 1]  # itself last
+    return np.take_along_axis(relative, nearest[:, :, None], axis=1).reshape(n, 2 * (n - 1))

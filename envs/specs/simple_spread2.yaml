@@ -6,11 +6,17 @@ name: simple_spread2
 description: Unassigned landmarks, two stages, no collisions.
 window: 25
 bias: 0.0
-# Each agent trains on the team's mean STL reward: agent i's formulas speak for landmark i, which
-# any agent may cover, so its own reward hardly depends on its own actions (the hand reward's
-# global part is shared the same way). Measured, seed 0, 300k env steps, greedy on held-out seeds:
-# STL return -26.3 with each agent's own reward, +3.9 with the team's (stlmarl.stl.Spec.share).
-team_share: 1.0
+# Difference rewards (stlmarl.credit): agent i is trained on what the task formulas pay over every
+# row, less what they would pay without it. The landmark rows (cover_first, cover_second: landmark
+# k, covered by whoever is nearest) credit an agent with the landmarks it alone brings near; the
+# agent rows (nearest_first, nearest_second: the agent's own distances) are its own. Before,
+# each agent trained on the team's mean (team_share: 1; its own landmark row alone measured worse,
+# seed 0: -26.3 against +3.9 with version 1 of this spec), which credited agent i with a third of
+# every other agent's own terms too. With the team's mean and the landmark rows alone, MAPPO
+# visited 35-43% and covered 0-1%; with difference rewards alone 40% / 43% (seeds 0, 1), no better:
+# an agent nearest to no landmark gets no signal from min-over-agents rows at all, hence the agent
+# rows (README, MPE training).
+credit: difference
 shield:
   # The CBF condition h(x') >= (1 - gamma) h(x) with gamma = 1: the next coast gap >= D_safe. The
   # particle model is exact (envs/mpe/model.py), so no margin for model error is needed; a smaller
@@ -28,6 +34,8 @@ signals:
   cover_first: min over agents j of the distance from j to first-stage landmark i
   cover_second: min over agents j of the distance from j to second-stage landmark i
   visited_first: 1 once first-stage landmark i has been covered in this episode, else 0
+  nearest_first: distance from agent i to its nearest first-stage landmark (at most 3)
+  nearest_second: distance from agent i to its nearest second-stage landmark whose first-stage partner has been visited (3 if none; at most 3)
   dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
   coast_gap: the least distance between agent i's coasting capsule and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
 formulas:
@@ -35,6 +43,29 @@ formulas:
     role: task
     weight: 1.0
     formula: eventually[0, H] (cover_first <= eps_1)
+  # The agent rows: agent i itself reaches a stage-1 landmark, then ends on an open stage-2 one
+  # (the cover and settle terms below, read for the agent's nearest landmark instead of landmark
+  # i's nearest agent). Every agent is pulled towards a landmark, not only the nearest agent to
+  # each; which landmark is left to the landmark rows, whose difference reward pays an agent for
+  # covering one that no other agent covers. With these three, ranked observations and difference
+  # rewards (MAPPO, seeds 0-2, 300k env steps, greedy, 50 held-out episodes): visited 65-70%,
+  # covered 12-39%, against 35-43% / 0-1% with version 4 (docs/mpe_training_history.md); with
+  # difference rewards and these rows but the pairs in landmark order, 29-36% in training.
+  - name: reach_first
+    role: task
+    weight: 1.0
+    formula: eventually[0, H] (nearest_first <= eps_1)
+  - name: end_near_second
+    role: task
+    weight: 5.0
+    paid: progress
+    formula: eventually[0, H] always[0, H] (nearest_second <= eps_2)
+  - name: settle_near_second
+    role: task
+    weight: 5.0
+    clip: 1.0
+    paid: progress
+    formula: eventually[0, H] always[0, H] (K * (eps_2 - nearest_second) >= 0)
   # phi_i2: eventually stay at the second-stage landmark (the paper's F G[0,T]), judged at the
   # episode's last step, over the window that ends there (25 of its 26 samples). Paid every step,
   # over a window that reaches the present step, it would read "be there now" (G only sees the

@@ -7,6 +7,7 @@ A spec file::
     bias: 0.0             # b
     clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
     team_share: 0.0       # optional, in [0, 1]: the share of the team's mean in each agent's reward
+    credit: own           # optional: own (default) or difference (stlmarl.credit: difference rewards)
     constants: {eps_1: 2.0, H: 24}
     shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin
     signals:              # every signal the formulas may read, with its meaning and unit
@@ -40,10 +41,16 @@ over the agents present at the step (mpe2's ``local_ratio`` mix, the other way r
 task where agent ``i``'s formulas speak for a part of the team's job that any agent may do
 (Simple Spread II: landmark ``i``, covered by whoever). The STL return reported stays each
 agent's own ``r_i``; its mean over the agents is the same either way.
+
+With ``credit: difference`` (no ``team_share`` then), agent ``i`` is trained on its own safety
+formulas plus its difference reward for the team's task formulas, ``sum_k r_k - sum_k r_k^{-i}``:
+what the task formulas pay over every agent row ``k``, less what they would pay had agent ``i``
+not been there (:mod:`stlmarl.credit`; the env supplies those counterfactual signals).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import numbers
@@ -68,6 +75,7 @@ _SPEC_KEYS = {
     "bias",
     "clip",
     "team_share",
+    "credit",
     "constants",
     "signals",
     "formulas",
@@ -78,6 +86,8 @@ _FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "paid", "descripti
 #: when a formula's robustness is paid: at every step over the window; once, at the agent's last step;
 #: or that last value as it accrues, step by step
 PAID = ("every_step", "at_end", "progress")
+#: how an agent is credited for the task formulas: its own rows' payment, or its difference reward
+CREDITS = ("own", "difference")
 _REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
 
@@ -114,6 +124,8 @@ class Spec:
     shield: Mapping[str, float] = field(default_factory=dict)
     #: in [0, 1]: the team's mean reward's share in each agent's training reward (:meth:`share`)
     team_share: float = 0.0
+    #: one of CREDITS: ``difference`` trains each agent on its difference reward (:mod:`stlmarl.credit`)
+    credit: str = "own"
 
     @property
     def task(self) -> tuple[SpecFormula, ...]:
@@ -123,6 +135,19 @@ class Spec:
     def safety(self) -> tuple[SpecFormula, ...]:
         """The safety formulas (``role: safety``): what the shield enforces."""
         return tuple(f for f in self.formulas if f.role == "safety")
+
+    @functools.cached_property
+    def task_spec(self) -> Spec:
+        """This spec's task formulas alone, without bias or sharing (what difference rewards
+        evaluate on counterfactual signals)."""
+        return dataclasses.replace(
+            self, name=f"{self.name} (task)", formulas=self.task, bias=0.0, team_share=0.0, credit="own"
+        )
+
+    @functools.cached_property
+    def every_step(self) -> tuple[SpecFormula, ...]:
+        """The formulas paid at every step (``paid: every_step``, the default)."""
+        return tuple(f for f in self.formulas if f.paid == "every_step")
 
     @functools.cached_property
     def at_end(self) -> tuple[SpecFormula, ...]:
@@ -189,6 +214,11 @@ class Spec:
                 if f.paid == "every_step":
                     total += f.weight * f.clipped(rho)
         return total, robustness
+
+    def step_reward(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
+        """:meth:`reward` from :meth:`score`'s robustness: ``sum_j c_j * clip(rho_j) + b`` over the
+        formulas paid ``every_step`` (``robustness`` may hold other formulas too)."""
+        return _weighted(self.every_step, robustness) + self.bias
 
     def end_reward(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
         """What the formulas paid ``at_end`` add at an agent's last step: ``sum_j c_j *
@@ -390,6 +420,11 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
     team_share = _number(data.get("team_share", 0.0), f"{source}: 'team_share'")
     if not 0.0 <= team_share <= 1.0:
         raise STLError(f"{source}: 'team_share' must be in [0, 1], got {team_share!r}")
+    credit = data.get("credit", "own")
+    if credit not in CREDITS:
+        raise STLError(f"{source}: 'credit' must be one of {list(CREDITS)}, got {credit!r}")
+    if credit == "difference" and team_share:
+        raise STLError(f"{source}: 'credit: difference' replaces sharing; set 'team_share' to 0 or drop it")
     default_clip = math.inf if data.get("clip") is None else _number(data["clip"], f"{source}: 'clip'", positive=True)
     try:
         constants = check_constants(data.get("constants") or {})
@@ -466,6 +501,8 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
             SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", "")), paid)
         )
 
+    if credit == "difference" and not any(f.role == "task" for f in formulas):
+        raise STLError(f"{source}: 'credit: difference' credits the task formulas, and the spec has none")
     return Spec(
         name=name,
         window=window,
@@ -477,4 +514,5 @@ def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
         source=source,
         shield=dict(shield),
         team_share=team_share,
+        credit=credit,
     )

@@ -8,6 +8,7 @@ import yaml
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
 from callbacks.stl import SCORE_KEY, STLCallbacks, stl_callbacks
+from envs.scenarios import get_scenario
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import load_spec
 from tests.rllib.tiny import SCENARIO, small_config
@@ -74,6 +75,32 @@ def test_rewards_of_several_envs_scored_together_are_each_episodes_own(ray_sessi
             np.testing.assert_allclose(got, expected[agent][: len(got)], rtol=1e-9)
             checked += len(got)
     assert checked > 300
+
+
+def test_difference_rewards_scored_in_one_batch_are_each_episodes_own(ray_session, tmp_path):
+    """With ``credit: difference`` (Simple Spread II) the callback scores the counterfactual
+    windows of a vector step together too; every reward is still the one the episode's own
+    infos give, step by step."""
+    data = yaml.safe_load(get_scenario("simple_spread2").spec_path.read_text())
+    data.pop("team_share", None)
+    path = tmp_path / "difference.yaml"
+    path.write_text(yaml.safe_dump({**data, "credit": "difference"}))
+    spread = get_scenario("simple_spread2")
+    runner = MultiAgentEnvRunner(config=small_config(scenario=spread, envs_per_runner=3, spec=path))
+    chunks = runner.sample(num_timesteps=120) + runner.sample(num_episodes=3)
+    runner.stop()
+    spec, own = load_spec(path), load_spec({**data, "credit": "own"})
+    checked = 0
+    for episode in chunks:
+        if episode.env_t_started != 0:
+            continue
+        expected, unshared = offline_rewards(episode, spec), offline_rewards(episode, own)
+        for agent, agent_episode in episode.agent_episodes.items():
+            got = np.asarray(agent_episode.get_rewards())
+            np.testing.assert_allclose(got, expected[agent][: len(got)], rtol=1e-9)
+            assert not np.allclose(got, unshared[agent][: len(got)])
+            checked += len(got)
+    assert checked > 200
 
 
 def test_a_formula_paid_at_end_is_written_at_each_agents_last_step(ray_session, tmp_path):

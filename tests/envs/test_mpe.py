@@ -3,11 +3,14 @@ reward against a hand computation, the stage rule on scripted trajectories, the 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test, render_test
 
 from envs.mpe import simple_coordination2, simple_spread2
+from envs.mpe.expert import expert_policy
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import load_spec
@@ -123,6 +126,7 @@ def place(env, agents, first, second, velocity=None) -> None:
         for entity, v in zip(world.agents, velocity, strict=True):
             entity.state.p_vel = np.array(v, dtype=float)
     world.visited_first[:] = False
+    world.visited_without[:] = False
     world.collided[:] = False
     env.unwrapped.scenario.refresh(world)
 
@@ -199,8 +203,9 @@ def test_second_stage_counts_only_after_the_first(name):
     assert (infos[2]["visited_first"], infos[2]["covered_second"]) == (True, False)  # memory
     assert (infos[3]["visited_first"], infos[3]["covered_second"]) == (True, True)
     assert [i["stl_signals"]["visited_first"] for i in infos] == [0.0, 1.0, 1.0, 1.0]
-    # the STL reward sees the order: first_before_second is violated by the first step only
-    spec = load_spec(get_scenario(name).spec_path)
+    # the STL reward sees the order: first_before_second is violated by the first step only (agent
+    # 0's row scored alone: without Simple Spread II's difference credit, which needs every row)
+    spec = dataclasses.replace(load_spec(get_scenario(name).spec_path), credit="own")
     score = EpisodeScore(spec, ["agent_0"])
     score.start({"agent_0": infos[0]})
     for info in infos[1:]:
@@ -253,6 +258,35 @@ def test_observation_layout_and_the_goal_switching_at_the_visit(name):
         assert after["goal_rel"] == pytest.approx(np.ravel([second[0], first[1], first[2]]))
 
 
+def test_spread_ranks_the_pairs_and_the_others_by_distance_and_gives_each_agent_its_nearest():
+    env = simple_spread2.parallel_env(N=3)
+    env.reset(seed=0)
+    agents = [[0.0, 0.0], [0.9, 0.9], [-0.9, 0.5]]
+    first = np.array([[0.8, 0.0], [0.0, 0.3], [-0.5, -0.5]])  # from agent 0: 0.8, 0.3, 0.71
+    second = np.array([[0.5, -0.8], [-0.8, -0.8], [0.3, 0.9]])
+    place(env, agents, first, second)
+    world = env.unwrapped.world
+    view = observation_parts("simple_spread2", world.frame.observations[0], 3)
+    assert view["first_rel"] == pytest.approx(first[[1, 2, 0]].ravel())  # nearest goal first
+    assert view["second_rel"] == pytest.approx(second[[1, 2, 0]].ravel())  # its pair's, in the same order
+    assert view["goal_rel"] == pytest.approx(first[[1, 2, 0]].ravel())
+    assert view["others_rel"] == pytest.approx(np.ravel([agents[2], agents[1]]))  # 1.03 before 1.27
+    signals = env.unwrapped.stl_signals()
+    assert signals["nearest_first"] == pytest.approx([0.3, np.hypot(0.1, 0.9), np.hypot(0.9, 0.2)])
+    assert signals["nearest_second"] == pytest.approx([3.0, 3.0, 3.0])  # no stage-2 landmark open yet
+    world.visited_first[1] = True  # pair 1 visited: its goal is now stage-2 landmark 1, 1.13 away
+    env.unwrapped.scenario.refresh(world)
+    view = observation_parts("simple_spread2", world.frame.observations[0], 3)
+    assert view["goal_rel"] == pytest.approx(np.ravel([first[2], first[0], second[1]]))
+    assert view["visited_first"] == pytest.approx([0.0, 0.0, 1.0])
+    signals = env.unwrapped.stl_signals()
+    assert signals["nearest_second"] == pytest.approx(np.linalg.norm(second[1] - np.array(agents), axis=1))
+    counterfactual = world.frame.counterfactual  # without agent i, its own row reads 3: nobody there
+    for name in ("nearest_first", "nearest_second"):
+        expected = np.where(np.eye(3, dtype=bool), 3.0, signals[name][None, :])
+        assert counterfactual[name] == pytest.approx(expected)
+
+
 def test_spread_landmark_may_be_covered_by_any_agent():
     env = simple_spread2.parallel_env(N=2)
     env.reset(seed=0)
@@ -267,6 +301,33 @@ def test_spread_landmark_may_be_covered_by_any_agent():
     _, _, _, _, infos = coordination.step(dict.fromkeys(coordination.agents, 0))
     assert not infos["agent_0"]["visited_first"]
     assert not infos["agent_1"]["visited_first"]
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_spread_counterfactual_signals_leave_each_agent_out(n):
+    """Agent i's ``stl_counterfactual``: every landmark's nearest distance among the other
+    agents, and whether one of them has visited it so far (the expert drives, so some have)."""
+    env = simple_spread2.parallel_env(N=n, shield=True)
+    policy = expert_policy(env)
+    obs, infos = env.reset(seed=n)
+    eps = env.unwrapped.scenario.eps_first
+    visited = np.zeros((n, n), dtype=bool)
+    while True:
+        position, _, first, second = env.unwrapped.world.positions()
+        for i in range(n):
+            others = np.delete(position, i, axis=0)
+            to_first = np.linalg.norm(others[:, None] - first[None], axis=-1).min(axis=0)
+            visited[i] |= to_first <= eps
+            counterfactual = infos[f"agent_{i}"]["stl_counterfactual"]
+            assert counterfactual["cover_first"] == pytest.approx(to_first, rel=1e-12)
+            to_second = np.linalg.norm(others[:, None] - second[None], axis=-1).min(axis=0)
+            assert counterfactual["cover_second"] == pytest.approx(to_second, rel=1e-12)
+            assert counterfactual["visited_first"] == visited[i].astype(float).tolist()
+        if not env.agents:
+            break
+        obs, *_, infos = env.step(policy(obs))
+    assert visited.any()  # the others visit some landmarks without agent i
+    assert not visited.all()  # and not all
 
 
 def test_collision_and_crashed_follow_mpe2s_size_rule():
@@ -317,6 +378,8 @@ def stage_robustness(name: str, d_second: list[float], visited: list[int]) -> di
         "visited_first": np.array(visited, dtype=float),
         "coast_gap": np.ones(steps),
     }
+    if name == "simple_spread2":  # the agent rows: its own nearest landmarks, as far as the rest
+        signals |= {"nearest_first": np.ones(steps), "nearest_second": np.ones(steps)}
     return {formula: float(rho) for formula, rho in spec.robustness(signals).items()}
 
 

@@ -43,6 +43,11 @@ CORPUS = [
     ("train", ["--spec", "{tmp}/missing.yaml"], "spec: no file '{tmp}/missing.yaml'"),
     ("train", [*SPREAD, "{tmp}/bad.yaml"], f"file line {FORMULA_LINE}): line 1, column 34: unexpected ')'"),
     ("train", [*SPREAD, "{tmp}/unknown.yaml"], "undeclared signal(s) ['cover_frist']; the spec declares: coast_gap"),
+    (
+        "train",
+        ["--scenario", "simple_coordination2", "--spec", "{tmp}/difference.yaml"],
+        "pays difference rewards (credit: difference), and agent 'agent_0''s info has no 'stl_counterfactual'",
+    ),
     ("train", ["--no-such-flag"], "unrecognized arguments: --no-such-flag"),
     ("train", ["--resume", "0123456789abcdef"], "--resume 0123456789abcdef: Run with id=0123456789abcdef not found"),
     ("train", ["--resume", "0123456789abcdef", "--seed", "3"], "drop --seed 3"),
@@ -91,6 +96,8 @@ def answers(tmp_path_factory) -> dict[int, tuple[subprocess.CompletedProcess, Pa
     text = SPEC.read_text()
     assert GOOD_FORMULA in text
     (tmp / "bad.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_first <= )"))
+    coordination = (ROOT / "envs" / "specs" / "simple_coordination2.yaml").read_text()
+    (tmp / "difference.yaml").write_text(coordination + "credit: difference\n")  # its env has no counterfactuals
     (tmp / "unknown.yaml").write_text(text.replace(GOOD_FORMULA, "eventually[0, H] (cover_frist <= eps_1)"))
     with ThreadPoolExecutor(2) as pool:
         results = list(pool.map(lambda case: invoke(case[0], case[1], tmp, *case[3:]), CORPUS))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import pickle
 
 import numpy as np
@@ -135,8 +136,9 @@ def test_arrival_rate_fallback_share_and_the_robustness_history():
 
 
 def test_end_of_episode_flags_are_reported_as_shares_of_agents():
-    spec = load_spec(spec_path("simple_spread2"))
+    spec = dataclasses.replace(load_spec(spec_path("simple_spread2")), credit="own")  # rows scored alone
     signals = {"cover_first": 1.0, "cover_second": 1.0, "visited_first": 0.0, "coast_gap": 1.0}
+    signals |= {"nearest_first": 1.0, "nearest_second": 1.0}
     score = EpisodeScore(spec, ["a", "b"])
     info = {"stl_signals": signals, "visited_first": False, "covered_second": False}
     score.start({"a": info, "b": info})

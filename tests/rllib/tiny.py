@@ -19,18 +19,21 @@ def small_config(
     envs_per_runner: int = 2,
     model: dict | None = None,
     spec=None,
+    scenario=SCENARIO,
     **kw,
 ):
     """A tiny MAPPO config on Traffic-jam (batch 256, 2 epochs) for fast tests; ``model``: the
-    module's model_config; ``spec``: the STL spec file of the reward (default: the scenario's)."""
-    register_scenario_env(ENV_NAME, SCENARIO.make_env)
+    module's model_config; ``spec``: the STL spec file of the reward (default: the scenario's);
+    ``scenario``: another scenario of three agents (``envs.scenarios``)."""
+    env_name = ENV_NAME if scenario is SCENARIO else f"{scenario.name}_test"
+    register_scenario_env(env_name, scenario.make_env)
     settings = PPOSettings(train_batch_size=256, minibatch_size=128, num_epochs=2, model=dict(model or {}))
     return mappo_config(
-        env=ENV_NAME,
+        env=env_name,
         env_config={"run_seed": kw.pop("run_seed", 0)},
         agents=AGENTS,
-        callbacks=stl_callbacks(spec or SCENARIO.spec_path, reward=reward),
-        shield_spec=SCENARIO.spec_path if shield else None,
+        callbacks=stl_callbacks(spec or scenario.spec_path, reward=reward),
+        shield_spec=scenario.spec_path if shield else None,
         env_runners=env_runners,
         envs_per_runner=envs_per_runner,
         settings=settings,

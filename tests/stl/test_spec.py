@@ -159,6 +159,12 @@ def _with(**changes):
         (_with(clip=-1), "'clip' must be positive"),
         (_with(team_share=1.5), r"'team_share' must be in \[0, 1\], got 1.5"),
         (_with(team_share="all"), "'team_share' must be a finite number"),
+        (_with(credit="team"), r"'credit' must be one of \['own', 'difference'\], got 'team'"),
+        (_with(credit="difference", team_share=0.5), "'credit: difference' replaces sharing"),
+        (
+            _with(credit="difference", formulas=TOY["formulas"][:1]),
+            "'credit: difference' credits the task formulas, and the spec has none",
+        ),
         (_with(constants={"c": float("inf")}), "constant 'c' must be finite"),
         (_with(formulas=[]), "'formulas' must be a non-empty list"),
         (_with(f0_role="safe"), r"formulas\[0\] 'safe': 'role' must be one of \['task', 'safety'\]"),
@@ -283,3 +289,17 @@ def test_a_formula_paid_as_progress_is_left_out_of_the_step_reward_and_gives_the
     np.testing.assert_allclose(reward, [2.0 * 1 + 0.5, 2.0 * 1.5 + 0.5])
     np.testing.assert_allclose(spec.potential(robustness), [4.0 * 1.0, 4.0 * -3.0])
     assert spec.end_reward(robustness) == 0.0
+
+
+def test_task_spec_keeps_the_task_formulas_and_step_reward_is_the_reward_from_robustness():
+    spec = load_spec(_with(credit="difference"))
+    assert spec.credit == "difference"
+    assert load_spec(TOY).credit == "own"
+    task = spec.task_spec
+    assert [f.name for f in task.formulas] == ["goal"]
+    assert (task.bias, task.credit, task.team_share) == (0.0, "own", 0.0)
+    signals = {"x": np.array([[2.0, 0.5, 3.0], [1.0, 1.0, 1.0]]), "y": np.array([[1.0, -1.0, 2.0], [3.0, 2.0, 1.0]])}
+    reward, robustness = spec.score(signals)
+    np.testing.assert_allclose(spec.step_reward(robustness), reward)  # bias 0.5 included
+    np.testing.assert_allclose(task.step_reward(robustness), task.reward(signals))
+    np.testing.assert_allclose(task.reward(signals), -0.5 * np.array([1.0, -1.0]))  # eventually (y <= 0): -min y
