@@ -19,10 +19,11 @@ The observation holds every landmark's position relative to the agent, every lan
 (stage-1 landmark `k` until it is visited, then stage-2 landmark `k`; as in Simple Coordination
 II), with the pairs ranked by the agent's distance to their current goal (nearest first, the same
 order in `first_rel`, `second_rel`, `visited` and `goal_rel`), and `others_rel` ranked by
-distance too. In landmark order, a policy has to find the nearest of N goals in N slots: trained
-on it, MAPPO agents visited 35-43% of the stage-1 landmarks, ranked 65% (README, MPE training).
-Episodes last `max_cycles` steps (25). Agents start at rest at least
-0.3 apart; each stage's landmarks are at least 0.3 apart.
+distance too. In landmark order, a policy has to find the nearest of N goals in N slots, and
+trained on it MAPPO agents visited 35-43% of the stage-1 landmarks; ranked, with the agent rows
+and difference rewards of the spec, 65-70% (README, MPE training). Episodes last `max_cycles`
+steps (25). Agents start at rest at least 0.3 apart; each stage's landmarks are at least 0.3
+apart.
 
 Reward (the paper's baseline): the team's `-c1 sum_i min_j |p_j - goal_i| + c2 sum_i min_j
 |p_j - other_i|` (goal: stage-1 landmark `i` until visited, then stage-2 landmark `i`; other:

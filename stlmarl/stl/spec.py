@@ -42,10 +42,11 @@ task where agent ``i``'s formulas speak for a part of the team's job that any ag
 (Simple Spread II: landmark ``i``, covered by whoever). The STL return reported stays each
 agent's own ``r_i``; its mean over the agents is the same either way.
 
-With ``credit: difference`` (no ``team_share`` then), agent ``i`` is trained on its own safety
-formulas plus its difference reward for the team's task formulas, ``sum_k r_k - sum_k r_k^{-i}``:
-what the task formulas pay over every agent row ``k``, less what they would pay had agent ``i``
-not been there (:mod:`stlmarl.credit`; the env supplies those counterfactual signals).
+With ``credit: difference`` (no ``team_share`` then), agent ``i`` is trained on its own reward
+with its own row's task payment ``t_i`` replaced by its difference reward ``sum_k t_k - sum_k
+t_k^{-i}``: what the task formulas pay over every row ``k``, less what they would pay had agent
+``i`` not been there (:mod:`stlmarl.credit`; the env supplies those counterfactual signals). Its
+safety formulas and the bias stay its own.
 """
 
 from __future__ import annotations
