@@ -87,23 +87,16 @@ class DifferenceCredit:
         reward ``r`` (every formula, with its ``at_end`` and ``progress`` payments), ``robustness``
         the real rows' (``[n]`` per formula), ``present`` / ``ending`` bool ``[n]``; ``counterfactual``:
         this window's score (``self.window.score()``, or batched by :func:`stlmarl.stl.score_windows`)."""
-        own, self._potential = self._payment(robustness, present, ending, self._potential)
+        task = self.task
+        own, self._potential = task.payment(task.step_reward(robustness), robustness, present, ending, self._potential)
         cf_reward, cf_robustness = self.window.score() if counterfactual is None else counterfactual
         both = present[:, None] & present[None, :]
-        cf_rows, self._counterfactual_potential = self._payment(
-            cf_robustness, both, ending[None, :] & both, self._counterfactual_potential, base=cf_reward
+        cf_rows, self._counterfactual_potential = task.payment(
+            cf_reward, cf_robustness, both, ending[None, :] & both, self._counterfactual_potential
         )
         team = np.where(present, own, 0.0).sum()
         without = np.where(both, cf_rows, 0.0).sum(axis=1)  # [n]: the team's task payment without agent i
         return np.where(present, reward - own + team - without, 0.0)
-
-    def _payment(self, robustness, present, ending, potential, base=None) -> tuple[np.ndarray, np.ndarray]:
-        """The task formulas' payment of the rows ``present`` and their new potential."""
-        task = self.task
-        paid = task.step_reward(robustness) if base is None else base
-        paid = paid + np.where(ending, task.end_reward(robustness), 0.0)
-        new_potential = np.where(present, task.potential(robustness), potential)
-        return paid + new_potential - potential, new_potential
 
     def __deepcopy__(self, memo: dict) -> DifferenceCredit:
         """A copy that shares the immutable task spec (the window copies its own buffers)."""

@@ -130,12 +130,7 @@ class EpisodeScore:
         (:meth:`stlmarl.credit.DifferenceCredit.rewards`; ``counterfactual``: the score of
         ``self.credit.window`` if already computed)."""
         ending = present & self._ending
-        if ending.any() and self._at_end:
-            reward = reward + np.where(ending, self.spec.end_reward(robustness), 0.0)
-        if self.spec.progress:
-            potential = np.where(present, self.spec.potential(robustness), self._potential)
-            reward = reward + potential - self._potential
-            self._potential = potential
+        reward, self._potential = self.spec.payment(reward, robustness, present, ending, self._potential)
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
         self.ended |= ending

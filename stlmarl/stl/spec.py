@@ -233,6 +233,27 @@ class Spec:
         the spec has none)."""
         return _weighted(self.progress, robustness)
 
+    def payment(
+        self,
+        reward: np.ndarray,
+        robustness: Mapping[str, np.ndarray],
+        present: np.ndarray,
+        ending: np.ndarray,
+        potential: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """What one step pays each row and the rows' new potential: ``reward`` (the formulas
+        paid ``every_step``, :meth:`score`'s), plus :meth:`end_reward` where ``ending``, plus the
+        change of :meth:`potential` since ``potential`` (each row's at its previous step) for the
+        rows ``present``; the others keep their potential. ``present``, ``ending``: bool, the
+        batch shape."""
+        if self.at_end and ending.any():
+            reward = reward + np.where(ending, self.end_reward(robustness), 0.0)
+        if self.progress:
+            new_potential = np.where(present, self.potential(robustness), potential)
+            reward = reward + new_potential - potential
+            potential = new_potential
+        return reward, potential
+
     def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
         """An incremental window of this spec's signals for ``batch_shape`` traces."""
         return SignalWindow(self, batch_shape)
