@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -16,10 +17,37 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent  # the venv's ray and mlflow
 
 
+_PORT_FLOOR = 20_000  # above Ray's worker ports (10002-19999) and its fixed defaults
+_handed_out: set[int] = set()
+
+
+def ephemeral_floor() -> int:
+    """The lowest port the kernel hands out for ``bind(0)`` and outgoing connections."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32_768  # Linux's default
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A port nothing holds, below the kernel's ephemeral range and never handed out twice in
+    this process. A port from ``bind(0)`` is not enough: Ray picks its own unpinned ports (the
+    runtime-env and metrics agents) at random in that range once the port is released, and a CI
+    run's head gave its runtime-env agent the very port its job agent had been told to take
+    (dashboard_agent.log: "address already in use", then "No available agent to submit job")."""
+    ceiling = max(min(ephemeral_floor(), 32_768), _PORT_FLOOR + 1000)  # a floor below 21000: no safe range
+    for _ in range(1000):
+        port = random.randrange(_PORT_FLOOR, ceiling)
+        if port in _handed_out:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("", port))  # every interface: a node on the interface address binds there
+            except OSError:
+                continue
+        _handed_out.add(port)
+        return port
+    raise RuntimeError(f"no free port in [{_PORT_FLOOR}, {ceiling})")
 
 
 def wait_for_port(port: int, process: subprocess.Popen, timeout: float) -> None:
