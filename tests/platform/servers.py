@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import random
 import signal
@@ -21,8 +22,9 @@ _PORT_FLOOR = 20_000  # above Ray's worker ports (10002-19999) and its fixed def
 _handed_out: set[int] = set()
 
 
+@functools.cache
 def ephemeral_floor() -> int:
-    """The lowest port the kernel hands out for ``bind(0)`` and outgoing connections."""
+    """The lowest port the kernel hands out for ``bind(0)`` and outgoing connections (read once)."""
     try:
         return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
     except (OSError, ValueError, IndexError):
@@ -35,7 +37,8 @@ def free_port() -> int:
     runtime-env and metrics agents) at random in that range once the port is released, and a CI
     run's head gave its runtime-env agent the very port its job agent had been told to take
     (dashboard_agent.log: "address already in use", then "No available agent to submit job")."""
-    ceiling = max(min(ephemeral_floor(), 32_768), _PORT_FLOOR + 1000)  # a floor below 21000: no safe range
+    # a kernel range reaching below 21000 leaves no port Ray cannot pick: keep 1000 to draw from
+    ceiling = max(min(ephemeral_floor(), 32_768), _PORT_FLOOR + 1000)
     for _ in range(1000):
         port = random.randrange(_PORT_FLOOR, ceiling)
         if port in _handed_out:

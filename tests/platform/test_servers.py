@@ -20,7 +20,8 @@ def test_a_held_port_is_never_handed_out(monkeypatch):
         held.bind(("", 0))
         held.listen()
         taken = held.getsockname()[1]
-        picks = iter([taken, taken + 1 if taken + 1 < 32_768 else taken - 1])
+        picks = iter([taken, *range(20_000, 20_100)])  # the held port first, then free candidates
         monkeypatch.setattr("tests.platform.servers.random.randrange", lambda lo, hi: next(picks))
-        monkeypatch.setattr("tests.platform.servers._PORT_FLOOR", 0)
-        assert free_port() != taken
+        port = free_port()
+        assert port != taken
+        assert 20_000 <= port < 20_100
