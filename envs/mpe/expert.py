@@ -22,6 +22,8 @@ in the second step). That accelerates, brakes in time and settles on the target.
   nearest current goal (stage-1 landmark ``k`` until visited, then stage-2 landmark ``k``) that
   no other agent is nearer to, or its nearest goal if there is none. Each agent needs only what
   its own observation holds (``goal_rel``, ``others_rel``): a decentralized reactive reference.
+  With ``free=False`` as well, each agent heads for its nearest current goal, whoever else is
+  nearer (two agents may chase one landmark): the rule MAPPO's version-5 policies match.
 """
 
 from __future__ import annotations
@@ -42,6 +44,11 @@ def least_total_assignment(cost: np.ndarray) -> np.ndarray:
     return np.array(best)
 
 
+def nearest_goals(position: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``[N, 2]``: for each agent (``position`` ``[N, 2]``), the nearest of ``goals`` ``[M, 2]``."""
+    return goals[np.linalg.norm(position[:, None] - goals[None], axis=-1).argmin(axis=1)]
+
+
 def nearest_free_goals(position: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """``[N, 2]``: for each agent (``position`` ``[N, 2]``), the nearest of ``goals`` ``[M, 2]``
     that no other agent is nearer to, or its nearest goal if every goal has a nearer agent."""
@@ -51,9 +58,12 @@ def nearest_free_goals(position: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return goals[choice]
 
 
-def expert_policy(env, *, local: bool = False) -> Callable[[dict], dict[str, int]]:
+def expert_policy(env, *, local: bool = False, free: bool = True) -> Callable[[dict], dict[str, int]]:
     """The expert for an MPE ``parallel_env`` (with ``shield=True`` it keeps to the masks);
-    ``local``: Simple Spread II's decentralized rule instead of the assignment (module docstring)."""
+    ``local``: Simple Spread II's decentralized rule instead of the assignment, ``free`` (with
+    ``local``): its goal no other agent is nearer to, else simply its nearest (module docstring)."""
+    if not free and not local:
+        raise ValueError("free=False picks among the nearest goals: it needs local=True")
     raw = env.unwrapped
     model = raw.scenario_model()
     spread = raw.scenario.SIGNALS[0] == "cover_first"
@@ -66,7 +76,8 @@ def expert_policy(env, *, local: bool = False) -> Callable[[dict], dict[str, int
         if not spread:
             return np.where(world.visited_first[:, None], second, first)
         if local:
-            return nearest_free_goals(position, np.where(world.visited_first[:, None], second, first))
+            pick = nearest_free_goals if free else nearest_goals
+            return pick(position, np.where(world.visited_first[:, None], second, first))
         if raw.steps == 0 or not plan:  # a new episode: assign the landmarks
             dist = np.linalg.norm(position[:, None] - first[None], axis=-1)
             plan["first"] = least_total_assignment(dist)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs.mpe import simple_coordination2, simple_spread2
-from envs.mpe.expert import expert_policy, least_total_assignment, nearest_free_goals
+from envs.mpe.expert import expert_policy, least_total_assignment, nearest_free_goals, nearest_goals
 
 
 def test_least_total_assignment_is_the_optimum():
@@ -36,13 +36,13 @@ def test_nearest_free_goal_is_the_nearest_no_other_agent_is_nearer_to():
 
 def outcomes(module, policy_name: str, episodes: int = 30) -> tuple[float, float, int]:
     env = module.parallel_env(N=3, shield=True)
-    expert = expert_policy(env, local=policy_name == "local")
+    expert = expert_policy(env, local=policy_name in ("local", "nearest"), free=policy_name != "nearest")
     rng = np.random.default_rng(0)
     covered = visited = crashed = 0
     for seed in range(episodes):
         obs, infos = env.reset(seed=seed)
         while env.agents:
-            if policy_name in ("expert", "local"):
+            if policy_name in ("expert", "local", "nearest"):
                 actions = expert(obs)
                 for agent, action in actions.items():
                     assert obs[agent]["action_mask"][action] == 1  # only allowed actions
@@ -73,3 +73,15 @@ def test_the_local_rule_covers_without_an_assignment_and_less_than_the_expert():
     assert crashed == 0
     assert visited >= 0.7
     assert 0.3 <= covered < expert_covered
+
+
+def test_the_nearest_goal_rule_lets_two_agents_chase_one_goal_and_covers_less_than_the_local_rule():
+    crowded = np.array([[0.1, 0.0], [0.2, 0.0], [0.25, 0.0]])
+    goals = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_allclose(nearest_goals(crowded, goals), goals[[0, 0, 0]])
+    covered, _, crashed = outcomes(simple_spread2, "nearest")
+    local_covered, _, _ = outcomes(simple_spread2, "local")
+    assert crashed == 0
+    assert covered < local_covered
+    with pytest.raises(ValueError, match="local=True"):
+        expert_policy(simple_spread2.parallel_env(N=3), free=False)
