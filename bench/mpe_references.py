@@ -31,7 +31,6 @@ from envs.scenarios import get_scenario
 from envs.specs import spec_path
 from stlmarl.stl import load_spec
 
-SCENARIOS = ("simple_coordination2", "simple_spread2")
 #: policy name -> expert_policy keywords (None: random allowed actions), per scenario
 REFERENCES: dict[str, dict[str, dict | None]] = {
     "simple_coordination2": {"expert": {}, "random": None},
@@ -70,9 +69,10 @@ def references(
 
     if scenario not in REFERENCES:
         raise ValueError(f"scenario: one of {list(REFERENCES)}, got {scenario!r}")
-    spec_file = spec_file or spec_path(get_scenario(scenario).spec)
+    named = get_scenario(scenario)
+    spec_file = spec_file or spec_path(named.spec)
     spec = load_spec(spec_file)
-    base = get_scenario(scenario).make_env
+    base = named.make_env
 
     def make_env(**kwargs):
         return base(N=n_agents, spec=spec_file, **kwargs)
@@ -90,7 +90,7 @@ def references(
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenario", choices=SCENARIOS, default="simple_spread2")
+    parser.add_argument("--scenario", choices=sorted(REFERENCES), default="simple_spread2")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--N", type=int, default=3)
     parser.add_argument("--seed", type=int, default=0, help="the random policy's draws")

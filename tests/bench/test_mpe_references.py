@@ -18,7 +18,7 @@ def spread():
     return references("simple_spread2", episodes=EPISODES)
 
 
-def test_each_reference_is_the_expert_on_the_held_out_episodes(spread):
+def test_the_local_row_is_the_rule_run_by_hand_on_the_held_out_episodes(spread):
     """The bench's local rule scores what the rule does when run by hand on the same seeds."""
     env = simple_spread2.parallel_env(N=3, shield=True)
     policy = expert_policy(env, local=True)
