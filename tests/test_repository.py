@@ -89,10 +89,10 @@ def test_ruff_lint_and_format_are_clean():
 
 
 @pytest.mark.slow
+@pytest.mark.quickstart  # 3 minutes on a fast day, 15 on a slow one: .ci/run leaves it out (see there)
 def test_the_quick_start_main_job_reproduces_the_quick_table(tmp_path):
-    """The README's first command, after its install steps, in a fresh directory (about 10
-    minutes): the quick sweep's eight trainings under one parent run, its report, the dashboard
-    addresses."""
+    """The README's first command, after its install steps, in a fresh directory: the quick
+    sweep's eight trainings under one parent run, its report, the dashboard addresses."""
     command = quick_start_commands()[0].split("&&")[-1].split()
     assert command[:3] == [".venv/bin/python", "-m", "jobs.reproduce"]
     env = {k: v for k, v in os.environ.items() if k not in {"RAY_ADDRESS", "MLFLOW_TRACKING_URI"}}

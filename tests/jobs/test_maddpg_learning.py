@@ -1,13 +1,15 @@
 """Slow: MADDPG learns mpe2's stock Simple Spread (N = 3, 25 steps, its own reward) past a random
 policy, with the paper's hyper-parameters (``MADDPGSettings``), seed 0.
 
-300,000 env steps on 2 env runners x 8 envs (updates from 25,600 on, one per 100 env steps),
-then a greedy evaluation on 50 held-out episodes (``EVAL_SEED_BASE + k``). About 8 minutes on 2
-cores. Measured here (seed 0): greedy -42.7 at 300,000 env steps against the random policy's
--73.2 on the same episodes (MAPPO, same budget: -47.9); at 60,000 env steps only -65.1, so the
-budget is not cut. The bar (``MARGIN`` above the random policy) is half the measured gain: a
-MADDPG whose critic or actor update is broken stays at the random policy's level or below it
-(its first updates make it worse).
+150,000 env steps on 2 env runners x 8 envs (updates from 25,600 on, one per 100 env steps),
+then a greedy evaluation on 50 held-out episodes (``EVAL_SEED_BASE + k``). About a minute on a
+fast day, five on a slow one. Measured here (2026-12-24), greedy at 150,000 env steps: -53.8 /
+-53.8 / -53.1 on seeds 0 / 1 / 2 against the random policy's -73.2 on the same episodes (a gain
+of 19-20); at 300,000 env steps seed 0 reaches -42.7 to -43.2 (MAPPO, same budget: -47.9), at
+60,000 only -65.1. The bar (``MARGIN`` above the random policy) is half the gain measured at
+this budget: a MADDPG whose critic or actor update is broken stays at the random policy's level
+or below it (its first updates make it worse). The budget was 300,000 until the slow suite
+outgrew CI's 90 minutes on a slow machine.
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ from mlflow import MlflowClient
 from jobs import stock_spread
 from stlmarl.rllib.evaluation import episode_returns, random_policy
 
-ENV_STEPS = 300_000
-MARGIN = 15.0  # episode return (3 agents x 25 steps) above the random policy's
+ENV_STEPS = 150_000
+MARGIN = 10.0  # episode return (3 agents x 25 steps) above the random policy's
 
 
 @pytest.mark.slow
