@@ -37,6 +37,8 @@ def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert quick_start_commands()[1] in ci
     assert "set -euo pipefail" in ci
+    # the slow suite after it, less only the main command run whole (marker quickstart)
+    assert '.venv/bin/python -m pytest -m "slow and not quickstart" -n 0' in ci
 
 
 def test_platform_is_not_a_package_and_shadows_nothing():
