@@ -14,15 +14,19 @@ prints is an upper bound on what any policy reaches, shielded or not:
 - the other agents: ignored (no avoidance, no detours; their contact forces cannot push an agent
   under the shield, which keeps them apart, and are left out).
 
+Then the same question without the first relaxation, exactly for Discrete(5)
+(:func:`envs.mpe.planner.plan_two_stages`, a mixed-integer program): the share of agents with a
+plan inside the inscribed 16-gon (they can do it) and the share not ruled out by the
+circumscribed one (no more can). Then for the team at once (:func:`envs.mpe.planner.team_bound`):
+the most agents of each episode that joint controls bring through both stages while every pair
+stays ``D_safe`` apart after every step, which the shield's coast gap implies (so this bounds every
+shielded policy). The expert (``envs.mpe.expert``) runs the same episodes, with and without the
+shield, for comparison.
+
 Dynamics (mpe2's, exact): ``p' = p + v dt``, ``v' = (1 - d) v + sensitivity u dt / m`` from rest,
 so every position is linear in the controls and each question is one linear feasibility problem
 (per agent and visiting step; scipy's HiGHS).
 
-Then the same question without the first relaxation, exactly for Discrete(5)
-(:func:`envs.mpe.planner.plan_two_stages`, a mixed-integer program): the share of agents with a
-plan inside the inscribed 16-gon (they can do it) and the share not ruled out by the
-circumscribed one (no more can). The expert (``envs.mpe.expert``) runs the same episodes, with
-and without the shield, for comparison.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from scipy.optimize import linprog
 from envs.mpe import simple_coordination2
 from envs.mpe.expert import expert_policy
 from envs.mpe.model import ACTION_DIRECTIONS
-from envs.mpe.planner import Dynamics, control_map, plan_two_stages
+from envs.mpe.planner import Dynamics, control_map, plan_two_stages, team_bound
 from stlmarl.rllib.evaluation import EVAL_SEED_BASE
 
 OCTAGON = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)
@@ -113,10 +117,12 @@ def main(argv: list[str] | None = None) -> None:
     dynamics = Dynamics.of(raw.scenario_model())
     _, c = control_map(dynamics, raw.max_cycles)
     eps = {"eps_first": scenario.eps_first, "eps_second": scenario.eps_second}
-    relaxed, outer, inner = [], [], []
+    d_safe = scenario.spacing  # the spec's D_safe (envs.mpe.core.TwoStageEnv)
+    relaxed, outer, inner, team = [], [], [], []
     for k in range(args.episodes):
         env.reset(seed=EVAL_SEED_BASE + k)
         position, velocity, first, second = world.positions()
+        team.append(team_bound(dynamics, raw.max_cycles, position, velocity, first, second, **eps, d_safe=d_safe))
         for i in range(args.N):
             relaxed.append(can_do_both_stages(c, position[i], first[i], second[i], **eps))
             scene = (dynamics, raw.max_cycles, position[i], velocity[i], first[i], second[i])
@@ -133,6 +139,7 @@ def main(argv: list[str] | None = None) -> None:
         f"  Discrete(5), alone, exact (MILP):  {np.mean(inner):6.1%} to {np.mean(outer):.1%} "
         "(a plan found / not ruled out)"
     )
+    print(f"  Discrete(5), team, D_safe apart:   {sum(team) / agents:6.1%} at most (MILP, every pair, every step)")
     for shield in (False, True):
         share = expert_covered(args.N, args.episodes, shield)
         print(f"  scripted expert, shield {'on ' if shield else 'off'}:      {share:6.1%} cover at the end")

@@ -19,7 +19,8 @@ A disc of radius ``eps`` is not linear; it is bracketed by regular polygons of `
 
 So the two answers bound what any policy can make one agent do in the episode's time, with the
 real action set (``bench.mpe_reachability``). Contact forces and the other agents are left out: a
-plan is for an agent alone.
+plan is for an agent alone. :func:`team_bound` asks the same of a whole team at once, with every
+pair kept apart: an upper bound on how many agents any policy under the shield brings through.
 """
 
 from __future__ import annotations
@@ -71,6 +72,23 @@ def polygon(eps: float, sides: int, *, inner: bool) -> tuple[np.ndarray, float]:
     return normals, eps * np.cos(np.pi / sides) - INNER_MARGIN if inner else eps
 
 
+def polygon_rows(  # noqa: PLR0917 (the position's terms, then the polygon)
+    a: np.ndarray,
+    c: np.ndarray,
+    t: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    centre: np.ndarray,
+    normals: np.ndarray,
+    bound: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(coefficients [sides, 4 steps], room [sides])``: ``p_t`` lies in the polygon ``normals @
+    (x - centre) <= bound`` exactly when ``coefficients @ pushes <= room`` (``pushes``: one
+    agent's push binaries, step-major, as :func:`plan_two_stages` lays them out)."""
+    coefficients = np.einsum("j,sk->sjk", c[t], normals @ PUSHES.T).reshape(len(normals), -1)
+    return coefficients, bound - normals @ (position + a[t] * velocity - centre)
+
+
 def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two landmarks)
     dynamics: Dynamics,
     steps: int,
@@ -100,10 +118,8 @@ def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two l
     rows, lower, upper = [], [], []
 
     def within(t: int, centre: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-        normals, bound = polygon(eps, sides, inner=inner)
-        coefficients = np.zeros((sides, n_vars))
-        coefficients[:, :n_push] = np.einsum("j,sk->sjk", c[t], normals @ PUSHES.T).reshape(sides, n_push)
-        return coefficients, bound - normals @ (position + a[t] * velocity - centre)
+        coefficients, room = polygon_rows(a, c, t, position, velocity, centre, *polygon(eps, sides, inner=inner))
+        return np.pad(coefficients, ((0, 0), (0, n_vars - n_push))), room
 
     end, end_room = within(steps, second, eps_second)
     rows.append(end), lower.append(np.full(sides, -np.inf)), upper.append(end_room)
@@ -133,3 +149,101 @@ def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two l
         raise RuntimeError(f"HiGHS could not decide the plan (scipy milp status {result.status}: {result.message})")
     pushes = np.round(result.x[:n_push]).reshape(steps, 4)
     return np.where(pushes.any(axis=1), pushes.argmax(axis=1) + 1, STAY).astype(np.int64)
+
+
+def team_bound(  # noqa: PLR0917 (a scene: where the agents are and their landmarks)
+    dynamics: Dynamics,
+    steps: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    first: np.ndarray,
+    second: np.ndarray,
+    *,
+    eps_first: float,
+    eps_second: float,
+    d_safe: float,
+    visited: np.ndarray | None = None,
+    sides: int = 16,
+) -> int:
+    """The most agents of a team (``position``, ``velocity``, ``first``, ``second``: ``[N, 2]``,
+    agent ``i``'s own landmarks in row ``i``) that any joint Discrete(5) controls bring to visit
+    their stage-1 landmark (unless ``visited``) and end the ``steps`` on their stage-2 one, while
+    every pair stays ``d_safe`` apart after every step: an upper bound, since the landmark discs
+    are relaxed to their circumscribed polygons and the ``d_safe`` disc between two agents to its
+    inscribed one (kept out by one binary per pair, step and side). Contact forces are left out:
+    ``d_safe`` apart (two radii), mpe2's softened contact pushes with at most 0.07 (an action
+    with 5), and 0.01 further apart with under 1e-5. One mixed-integer program (HiGHS) that
+    maximizes the count; raises ``ValueError`` when no controls keep the pairs apart (agents that
+    start closer, or converging too fast) and ``RuntimeError`` when it stops undecided."""
+    n = len(position)
+    position, velocity = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
+    visited = np.zeros(n, dtype=bool) if visited is None else np.asarray(visited, dtype=bool)
+    a, c = control_map(dynamics, steps)
+    n_push = 4 * steps
+    per_agent = n_push + steps + 1  # pushes, the visiting step, and "done" (visits and ends on it)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    n_vars = n * per_agent + len(pairs) * steps * sides
+    # every big-M row is slack when its binary is off: |n . (p - landmark)| and |n . (p_i - p_j)|
+    # are at most 2 sqrt(2) (reach + landmark) for unit n, any coordinate of any p_t within reach
+    reach = np.abs(position).max() + np.abs(a).max() * np.abs(velocity).max() + np.abs(c).sum(axis=1).max()
+    big = 2 * np.sqrt(2) * (reach + max(np.abs(first).max(), np.abs(second).max())) + d_safe + 1.0
+    rows, lower, upper = [], [], []
+
+    def add(coefficients: np.ndarray, low, high) -> None:
+        rows.append(coefficients), lower.append(np.broadcast_to(low, len(coefficients)))
+        upper.append(np.broadcast_to(high, len(coefficients)))
+
+    def pushes_of(i: int, coefficients: np.ndarray) -> np.ndarray:
+        """``coefficients`` over agent ``i``'s pushes, as rows over every variable."""
+        out = np.zeros((len(coefficients), n_vars))
+        out[:, i * per_agent : i * per_agent + n_push] = coefficients
+        return out
+
+    for i in range(n):
+        visit, done = i * per_agent + n_push, i * per_agent + n_push + steps
+        one_push = np.zeros((steps, n_push))
+        one_push[np.repeat(np.arange(steps), 4), np.arange(n_push)] = 1.0
+        add(pushes_of(i, one_push), 0.0, 1.0)
+        circumscribed = polygon(eps_second, sides, inner=False)
+        end, room = polygon_rows(a, c, steps, position[i], velocity[i], second[i], *circumscribed)
+        end = pushes_of(i, end)
+        end[:, done] = big  # done -> ends in the polygon
+        add(end, -np.inf, room + big)
+        some_visit = np.zeros((1, n_vars))
+        some_visit[0, visit : visit + steps] = 1.0
+        some_visit[0, done] = 0.0 if visited[i] else -1.0  # done -> some visiting step
+        add(some_visit, 0.0, np.inf)
+        circumscribed = polygon(eps_first, sides, inner=False)
+        for t in range(1, steps + 1):
+            near, room = polygon_rows(a, c, t, position[i], velocity[i], first[i], *circumscribed)
+            near = pushes_of(i, near)
+            near[:, visit + t - 1] = big  # visiting at step t -> in the polygon then
+            add(near, -np.inf, room + big)
+    normals, apothem = polygon(d_safe, sides, inner=True)
+    zero = np.zeros(2)
+    for q, (i, j) in enumerate(pairs):
+        for t in range(1, steps + 1):
+            side = n * per_agent + (q * steps + t - 1) * sides  # side s: n_s . (p_i - p_j) >= apothem
+            coefficients_i, room_i = polygon_rows(a, c, t, position[i], velocity[i], zero, normals, 0.0)
+            coefficients_j, room_j = polygon_rows(a, c, t, position[j], velocity[j], zero, normals, 0.0)
+            apart = pushes_of(i, coefficients_i) - pushes_of(j, coefficients_j)
+            apart[np.arange(sides), side + np.arange(sides)] = -big
+            add(apart, apothem - big + room_i - room_j, np.inf)  # room_* = -n . (p_0 + a v_0)
+            one_side = np.zeros((1, n_vars))
+            one_side[0, side : side + sides] = 1.0
+            add(one_side, 1.0, np.inf)
+    count = np.zeros(n_vars)
+    count[[i * per_agent + n_push + steps for i in range(n)]] = -1.0
+    result = milp(
+        count,
+        constraints=LinearConstraint(np.vstack(rows), np.concatenate(lower), np.concatenate(upper)),
+        integrality=np.ones(n_vars),
+        bounds=Bounds(0, 1),
+    )
+    if result.status == MILP_INFEASIBLE:  # failing every agent is allowed: only the separation can be
+        raise ValueError(f"no controls keep every pair {d_safe} apart from this scene (step 1 follows from it)")
+    if result.status != MILP_OPTIMAL:
+        raise RuntimeError(
+            f"HiGHS could not decide the team's bound (scipy milp status {result.status}: {result.message})"
+        )
+    return round(-result.fun)

@@ -8,7 +8,8 @@ import pytest
 from scipy.optimize import OptimizeResult
 
 from envs.mpe import planner, simple_coordination2
-from envs.mpe.planner import Dynamics, control_map, plan_two_stages
+from envs.mpe.expert import expert_policy
+from envs.mpe.planner import Dynamics, control_map, plan_two_stages, team_bound
 
 EPS = 0.1
 RADII = {"eps_first": EPS, "eps_second": EPS}
@@ -153,3 +154,67 @@ def test_the_polygons_bracket_the_disc_at_its_edge(distance, angle):
     assert (plan[True] is not None) == (
         distance < EPS * np.cos(np.pi / 16)
     )  # the inscribed one: only what is surely in
+
+
+def team_scene(*agents):
+    """``(position, velocity, first, second)`` ``[N, 2]`` each from one ``(position, first,
+    second)`` per agent, all at rest."""
+    position, first, second = (np.array(column, dtype=float) for column in zip(*agents, strict=True))
+    return position, np.zeros_like(position), first, second
+
+
+TEAM = {**RADII, "d_safe": 0.3, "sides": 8}
+
+
+def test_the_team_bound_counts_the_agents_that_can_do_both_stages_alone_when_far_apart():
+    easy = [((-0.8, -0.8), (-0.8, -0.5), (-0.5, -0.5)), ((0.8, 0.8), (0.8, 0.5), (0.5, 0.5))]
+    across_and_back = ((-0.95, 0.0), (0.95, 0.0), (-0.95, 0.0))  # 40 steps needed (above)
+    assert team_bound(Dynamics(), 25, *team_scene(*easy), **TEAM) == 2
+    assert team_bound(Dynamics(), 25, *team_scene(*easy, across_and_back), **TEAM) == 2
+    assert team_bound(Dynamics(), 25, *team_scene(across_and_back), **TEAM) == 0
+
+
+def test_two_agents_cannot_both_end_on_one_spot_d_safe_apart():
+    spot = (0.0, 0.0)  # within 0.1 of it, two agents are at most 0.2 apart
+    scene = team_scene(((-0.5, 0.0), (-0.3, 0.0), spot), ((0.5, 0.0), (0.3, 0.0), spot))
+    assert team_bound(Dynamics(), 25, *scene, **TEAM) == 1
+    assert team_bound(Dynamics(), 25, *scene, **{**TEAM, "d_safe": 0.1}) == 2  # room enough at 0.1
+
+
+def test_a_visited_agent_needs_only_its_second_landmark():
+    scene = team_scene(((0.0, 0.0), (0.95, 0.95), (0.3, 0.0)))
+    assert team_bound(Dynamics(), 6, *scene, **TEAM) == 0  # the first landmark is too far
+    assert team_bound(Dynamics(), 6, *scene, **TEAM, visited=np.array([True])) == 1
+
+
+def test_the_team_bound_is_never_below_what_the_shielded_expert_does_nor_above_the_lone_plans():
+    env = simple_coordination2.parallel_env(N=3, shield=True)
+    raw = env.unwrapped
+    dynamics = Dynamics.of(raw.scenario_model())
+    policy = expert_policy(env)
+    for seed in range(3):
+        observations, infos = env.reset(seed=seed)
+        position, velocity, first, second = raw.world.positions()
+        bound = team_bound(dynamics, raw.max_cycles, position, velocity, first, second, **TEAM)
+        alone = sum(
+            plan_two_stages(dynamics, 25, position[i], velocity[i], first[i], second[i], **RADII, inner=False)
+            is not None
+            for i in range(3)
+        )
+        while env.agents:
+            observations, _, _, _, infos = env.step(policy(observations))
+        covered = sum(bool(infos[a]["covered_second"]) for a in env.possible_agents)
+        assert covered <= bound <= alone, (seed, covered, bound, alone)
+
+
+def test_a_team_that_cannot_be_kept_apart_is_named():
+    too_close = team_scene(((0.0, 0.0), (0.5, 0.5), (0.5, 0.5)), ((0.1, 0.0), (-0.5, 0.5), (-0.5, 0.5)))
+    with pytest.raises(ValueError, match=r"0\.3 apart"):  # at rest 0.1 apart: the first step cannot part them
+        team_bound(Dynamics(), 5, *too_close, **TEAM)
+
+
+def test_a_team_solve_that_fails_is_an_error_not_a_bound(monkeypatch):
+    failed = OptimizeResult(status=1, message="time limit reached", x=None, fun=None)
+    monkeypatch.setattr(planner, "milp", lambda *args, **kwargs: failed)
+    with pytest.raises(RuntimeError, match="status 1"):
+        team_bound(Dynamics(), 5, *team_scene(((0, 0), (1, 1), (1, 1))), **TEAM)
