@@ -89,6 +89,78 @@ def polygon_rows(  # noqa: PLR0917 (the position's terms, then the polygon)
     return coefficients, bound - normals @ (position + a[t] * velocity - centre)
 
 
+class Rows:
+    """Constraint rows ``lower <= coefficients @ x <= upper``, gathered block by block."""
+
+    def __init__(self) -> None:
+        self.coefficients: list[np.ndarray] = []
+        self.lower: list[np.ndarray] = []
+        self.upper: list[np.ndarray] = []
+
+    def add(self, coefficients: np.ndarray, low, high) -> None:
+        """Rows ``[R, n_vars]`` with bounds (scalars or ``[R]``)."""
+        self.coefficients.append(coefficients)
+        self.lower.append(np.broadcast_to(low, len(coefficients)))
+        self.upper.append(np.broadcast_to(high, len(coefficients)))
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.vstack(self.coefficients), np.concatenate(self.lower), np.concatenate(self.upper)
+
+
+def big_m(position: np.ndarray, velocity: np.ndarray, a: np.ndarray, c: np.ndarray, *landmarks: np.ndarray) -> float:
+    """A constant that leaves every big-M row slack when its binary is off: ``|n . (p - q)|`` for
+    a unit ``n``, any ``p_t`` of the agents (``position``, ``velocity``) and any landmark or agent
+    ``q`` is at most ``2 sqrt(2)`` (reach + the landmarks' extent), each coordinate of a ``p_t``
+    within reach of the origin."""
+    reach = np.abs(position).max() + np.abs(a).max() * np.abs(velocity).max() + np.abs(c).sum(axis=1).max()
+    return 2 * np.sqrt(2) * (reach + max(np.abs(q).max() for q in landmarks)) + 1.0
+
+
+def two_stage_rows(  # noqa: PLR0917 (a scene: where the agent is and its two landmarks)
+    a: np.ndarray,
+    c: np.ndarray,
+    steps: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    first: np.ndarray,
+    second: np.ndarray,
+    *,
+    eps_first: float,
+    eps_second: float,
+    visited: bool,
+    inner: bool,
+    sides: int,
+    big: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(rows, lower, upper)`` over one agent's variables ``[pushes (4 steps), visiting step
+    (steps), done (1)]``: at most one push per step, and ``done`` -> some visiting step (unless
+    ``visited``) with ``p_t`` in ``first``'s polygon at that step, and ``p_steps`` in ``second``'s.
+    With ``done`` fixed at 1 these are the plan's constraints; free, ``done`` says who made it."""
+    n_push = 4 * steps
+    width = n_push + steps + 1
+    done = width - 1
+    rows = Rows()
+
+    def within(t: int, centre: np.ndarray, eps: float, switch: int) -> None:
+        """``switch`` on -> ``p_t`` in the polygon of radius ``eps`` around ``centre``."""
+        coefficients, room = polygon_rows(a, c, t, position, velocity, centre, *polygon(eps, sides, inner=inner))
+        coefficients = np.pad(coefficients, ((0, 0), (0, width - n_push)))
+        coefficients[:, switch] = big
+        rows.add(coefficients, -np.inf, room + big)
+
+    one_push = np.zeros((steps, width))  # at most one push per step (none: stay)
+    one_push[np.repeat(np.arange(steps), 4), np.arange(n_push)] = 1.0
+    rows.add(one_push, 0.0, 1.0)
+    within(steps, second, eps_second, done)
+    for t in range(1, steps + 1):  # visiting at step t, or this row is slack
+        within(t, first, eps_first, n_push + t - 1)
+    some_visit = np.zeros((1, width))
+    some_visit[0, n_push:done] = 1.0
+    some_visit[0, done] = 0.0 if visited else -1.0
+    rows.add(some_visit, 0.0, np.inf)
+    return rows.stacked()
+
+
 def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two landmarks)
     dynamics: Dynamics,
     steps: int,
@@ -112,36 +184,20 @@ def plan_two_stages(  # noqa: PLR0917 (a scene: where the agent is and its two l
         raise ValueError(f"a plan needs at least one step, got steps={steps}")
     a, c = control_map(dynamics, steps)
     position, velocity = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
-    n_push = 4 * steps  # x[4j + k]: push k at step j; then one binary per visiting step 1..steps
-    n_vars = n_push + (0 if visited else steps)
-    # n . (p_t - centre) = n . (p_0 + a_t v_0 - centre) + sum_j C[t, j] (n . PUSHES) . x_j
-    rows, lower, upper = [], [], []
-
-    def within(t: int, centre: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-        coefficients, room = polygon_rows(a, c, t, position, velocity, centre, *polygon(eps, sides, inner=inner))
-        return np.pad(coefficients, ((0, 0), (0, n_vars - n_push))), room
-
-    end, end_room = within(steps, second, eps_second)
-    rows.append(end), lower.append(np.full(sides, -np.inf)), upper.append(end_room)
-    one_push = np.zeros((steps, n_vars))  # at most one push per step (none: stay)
-    for j in range(steps):
-        one_push[j, 4 * j : 4 * j + 4] = 1.0
-    rows.append(one_push), lower.append(np.zeros(steps)), upper.append(np.ones(steps))
-    if not visited:
-        big = 10.0 + np.abs(a).max() * np.abs(velocity).sum() + np.abs(c).sum(axis=1).max()  # > any |n . (p - centre)|
-        big += np.abs(position - first).sum()
-        for t in range(1, steps + 1):  # visiting at step t, or this row is slack
-            visit, room = within(t, first, eps_first)
-            visit[:, n_push + t - 1] = big
-            rows.append(visit), lower.append(np.full(sides, -np.inf)), upper.append(room + big)
-        some_visit = np.zeros((1, n_vars))
-        some_visit[0, n_push:] = 1.0
-        rows.append(some_visit), lower.append(np.ones(1)), upper.append(np.full(1, np.inf))
+    n_push = 4 * steps  # x[4j + k]: push k at step j; then one binary per visiting step 1..steps, then done
+    big = big_m(position, velocity, a, c, first, second)
+    rows, lower, upper = two_stage_rows(
+        a, c, steps, position, velocity, first, second,
+        eps_first=eps_first, eps_second=eps_second, visited=visited, inner=inner, sides=sides, big=big,
+    )  # fmt: skip
+    n_vars = rows.shape[1]
+    done_fixed = np.zeros(n_vars)
+    done_fixed[-1] = 1.0  # the plan must do both stages
     result = milp(
         np.zeros(n_vars),  # any plan: feasibility alone is what HiGHS decides fastest
-        constraints=LinearConstraint(np.vstack(rows), np.concatenate(lower), np.concatenate(upper)),
+        constraints=LinearConstraint(rows, lower, upper),
         integrality=np.ones(n_vars),
-        bounds=Bounds(0, 1),
+        bounds=Bounds(done_fixed, 1),
     )
     if result.status == MILP_INFEASIBLE:
         return None
@@ -180,45 +236,24 @@ def team_bound(  # noqa: PLR0917 (a scene: where the agents are and their landma
     visited = np.zeros(n, dtype=bool) if visited is None else np.asarray(visited, dtype=bool)
     a, c = control_map(dynamics, steps)
     n_push = 4 * steps
-    per_agent = n_push + steps + 1  # pushes, the visiting step, and "done" (visits and ends on it)
+    per_agent = n_push + steps + 1  # two_stage_rows' block: pushes, the visiting step, done
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
     n_vars = n * per_agent + len(pairs) * steps * sides
-    # every big-M row is slack when its binary is off: |n . (p - landmark)| and |n . (p_i - p_j)|
-    # are at most 2 sqrt(2) (reach + landmark) for unit n, any coordinate of any p_t within reach
-    reach = np.abs(position).max() + np.abs(a).max() * np.abs(velocity).max() + np.abs(c).sum(axis=1).max()
-    big = 2 * np.sqrt(2) * (reach + max(np.abs(first).max(), np.abs(second).max())) + d_safe + 1.0
-    rows, lower, upper = [], [], []
+    big = big_m(position, velocity, a, c, first, second) + d_safe
+    rows = Rows()
 
-    def add(coefficients: np.ndarray, low, high) -> None:
-        rows.append(coefficients), lower.append(np.broadcast_to(low, len(coefficients)))
-        upper.append(np.broadcast_to(high, len(coefficients)))
-
-    def pushes_of(i: int, coefficients: np.ndarray) -> np.ndarray:
-        """``coefficients`` over agent ``i``'s pushes, as rows over every variable."""
+    def block_of(i: int, coefficients: np.ndarray, width: int) -> np.ndarray:
+        """``coefficients`` over the first ``width`` of agent ``i``'s variables, as rows over every variable."""
         out = np.zeros((len(coefficients), n_vars))
-        out[:, i * per_agent : i * per_agent + n_push] = coefficients
+        out[:, i * per_agent : i * per_agent + width] = coefficients
         return out
 
     for i in range(n):
-        visit, done = i * per_agent + n_push, i * per_agent + n_push + steps
-        one_push = np.zeros((steps, n_push))
-        one_push[np.repeat(np.arange(steps), 4), np.arange(n_push)] = 1.0
-        add(pushes_of(i, one_push), 0.0, 1.0)
-        circumscribed = polygon(eps_second, sides, inner=False)
-        end, room = polygon_rows(a, c, steps, position[i], velocity[i], second[i], *circumscribed)
-        end = pushes_of(i, end)
-        end[:, done] = big  # done -> ends in the polygon
-        add(end, -np.inf, room + big)
-        some_visit = np.zeros((1, n_vars))
-        some_visit[0, visit : visit + steps] = 1.0
-        some_visit[0, done] = 0.0 if visited[i] else -1.0  # done -> some visiting step
-        add(some_visit, 0.0, np.inf)
-        circumscribed = polygon(eps_first, sides, inner=False)
-        for t in range(1, steps + 1):
-            near, room = polygon_rows(a, c, t, position[i], velocity[i], first[i], *circumscribed)
-            near = pushes_of(i, near)
-            near[:, visit + t - 1] = big  # visiting at step t -> in the polygon then
-            add(near, -np.inf, room + big)
+        agent_rows, low, high = two_stage_rows(
+            a, c, steps, position[i], velocity[i], first[i], second[i],
+            eps_first=eps_first, eps_second=eps_second, visited=bool(visited[i]), inner=False, sides=sides, big=big,
+        )  # fmt: skip
+        rows.add(block_of(i, agent_rows, per_agent), low, high)
     normals, apothem = polygon(d_safe, sides, inner=True)
     zero = np.zeros(2)
     for q, (i, j) in enumerate(pairs):
@@ -226,17 +261,17 @@ def team_bound(  # noqa: PLR0917 (a scene: where the agents are and their landma
             side = n * per_agent + (q * steps + t - 1) * sides  # side s: n_s . (p_i - p_j) >= apothem
             coefficients_i, room_i = polygon_rows(a, c, t, position[i], velocity[i], zero, normals, 0.0)
             coefficients_j, room_j = polygon_rows(a, c, t, position[j], velocity[j], zero, normals, 0.0)
-            apart = pushes_of(i, coefficients_i) - pushes_of(j, coefficients_j)
+            apart = block_of(i, coefficients_i, n_push) - block_of(j, coefficients_j, n_push)
             apart[np.arange(sides), side + np.arange(sides)] = -big
-            add(apart, apothem - big + room_i - room_j, np.inf)  # room_* = -n . (p_0 + a v_0)
+            rows.add(apart, apothem - big + room_i - room_j, np.inf)  # room_* = -n . (p_0 + a v_0)
             one_side = np.zeros((1, n_vars))
             one_side[0, side : side + sides] = 1.0
-            add(one_side, 1.0, np.inf)
+            rows.add(one_side, 1.0, np.inf)
     count = np.zeros(n_vars)
     count[[i * per_agent + n_push + steps for i in range(n)]] = -1.0
     result = milp(
         count,
-        constraints=LinearConstraint(np.vstack(rows), np.concatenate(lower), np.concatenate(upper)),
+        constraints=LinearConstraint(*rows.stacked()),
         integrality=np.ones(n_vars),
         bounds=Bounds(0, 1),
     )
