@@ -22,11 +22,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bench.mpe_references import COLUMNS, REFERENCES
+from bench.mpe_references import REFERENCES, reference_envs, scored
 from envs.mpe.expert import expert_policy
-from envs.scenarios import get_scenario
-from envs.specs import spec_path
-from stlmarl.stl import load_spec
 
 Demonstrations = tuple[np.ndarray, np.ndarray, np.ndarray]  # observations [T, D], masks [T, A], actions [T]
 
@@ -103,26 +100,18 @@ def clones(
     scenario: str, *, n_agents: int = 3, demos: int = 2400, hidden: tuple[int, ...] = (64, 64), episodes: int = 50
 ) -> dict[str, dict[str, float]]:
     """``{reference: {"agreement", *COLUMNS}}``: each scripted reference's clone (module docstring)."""
-    from stlmarl.rllib.evaluation import evaluate  # torch and RLlib: after the flags
+    make_env, spec = reference_envs(scenario, n_agents)
 
-    if scenario not in REFERENCES:
-        raise ValueError(f"scenario: one of {list(REFERENCES)}, got {scenario!r}")
-    named = get_scenario(scenario)
-    spec = load_spec(spec_path(named.spec))
-
-    def make_env(**kwargs):
-        return named.make_env(N=n_agents, **kwargs)
+    def shielded():
+        return make_env(shield=True)
 
     table = {}
     for name, keywords in REFERENCES[scenario].items():
         if keywords is None:  # the random floor: nothing to clone
             continue
-        shielded = lambda: make_env(shield=True)  # noqa: E731
         net = clone(demonstrations(shielded, keywords, range(demos)), hidden)
         held_out = demonstrations(shielded, keywords, range(demos, demos + max(demos // 10, 1)))
-        result = evaluate(greedy(net), make_env, spec, shield_spec=spec, episodes=episodes, record_episode=None)
-        table[name] = {"agreement": agreement(net, held_out)}
-        table[name] |= {key: float(np.mean([e[key] for e in result.episodes])) for key in COLUMNS}
+        table[name] = {"agreement": agreement(net, held_out), **scored(greedy(net), make_env, spec, episodes)}
     return table
 
 

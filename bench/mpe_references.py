@@ -29,7 +29,7 @@ import numpy as np
 from envs.mpe.expert import expert_policy
 from envs.scenarios import get_scenario
 from envs.specs import spec_path
-from stlmarl.stl import load_spec
+from stlmarl.stl import Spec, load_spec
 
 #: policy name -> expert_policy keywords (None: random allowed actions), per scenario
 REFERENCES: dict[str, dict[str, dict | None]] = {
@@ -60,31 +60,44 @@ def scripted(make_env: Callable, keywords: dict) -> tuple[Callable, Callable]:
     return policy, make
 
 
+def reference_envs(scenario: str, n_agents: int, spec_file: str | Path | None = None) -> tuple[Callable, Spec]:
+    """``(make_env, spec)``: ``make_env(**kw)`` builds the scenario with ``n_agents`` on
+    ``spec_file`` (default: the scenario's own), and ``spec`` is that file loaded."""
+    if scenario not in REFERENCES:
+        raise ValueError(f"scenario: one of {list(REFERENCES)}, got {scenario!r}")
+    named = get_scenario(scenario)
+    spec_file = spec_file or spec_path(named.spec)
+
+    def make_env(**kwargs):
+        return named.make_env(N=n_agents, spec=spec_file, **kwargs)
+
+    return make_env, load_spec(spec_file)
+
+
+def scored(policy: Callable, make_env: Callable, spec: Spec, episodes: int) -> dict[str, float]:
+    """``{metric: mean over the episodes}`` (:data:`COLUMNS`) of ``policy`` run through the
+    training's evaluation, under the shield, on its held-out episodes."""
+    from stlmarl.rllib.evaluation import evaluate  # torch and RLlib: after the flags
+
+    result = evaluate(policy, make_env, spec, shield_spec=spec, episodes=episodes, record_episode=None)
+    return {key: float(np.mean([e[key] for e in result.episodes])) for key in COLUMNS}
+
+
 def references(
     scenario: str, *, n_agents: int = 3, episodes: int = 50, seed: int = 0, spec_file: str | Path | None = None
 ) -> dict[str, dict[str, float]]:
     """``{policy: {metric: mean over the episodes}}`` for the scenario's references (module
     docstring), under the shield, on the training evaluation's held-out episodes."""
-    from stlmarl.rllib.evaluation import evaluate, random_policy  # torch and RLlib: after the flags
+    from stlmarl.rllib.evaluation import random_policy  # torch and RLlib: after the flags
 
-    if scenario not in REFERENCES:
-        raise ValueError(f"scenario: one of {list(REFERENCES)}, got {scenario!r}")
-    named = get_scenario(scenario)
-    spec_file = spec_file or spec_path(named.spec)
-    spec = load_spec(spec_file)
-    base = named.make_env
-
-    def make_env(**kwargs):
-        return base(N=n_agents, spec=spec_file, **kwargs)
-
+    make_env, spec = reference_envs(scenario, n_agents, spec_file)
     table = {}
     for name, keywords in REFERENCES[scenario].items():
         if keywords is None:
             policy, make = random_policy(make_env().action_space("agent_0").n, seed=seed), make_env
         else:
             policy, make = scripted(make_env, keywords)
-        result = evaluate(policy, make, spec, shield_spec=spec, episodes=episodes, record_episode=None)
-        table[name] = {key: float(np.mean([e[key] for e in result.episodes])) for key in COLUMNS}
+        table[name] = scored(policy, make, spec, episodes)
     return table
 
 
