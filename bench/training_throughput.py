@@ -51,6 +51,7 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 from callbacks.stl import stl_callbacks
 from envs.scenarios import get_scenario
 from jobs.train import TrainConfig
+from stlmarl.local_ray import start_local_ray
 from stlmarl.rllib import MODELS, PPOSettings, mappo_config, register_scenario_env
 from stlmarl.rllib.algorithms import maddpg_config
 from stlmarl.rllib.settings import MADDPGSettings
@@ -238,7 +239,7 @@ def backend_shares(  # noqa: PLR0917
 def compare_pair(variants: dict, iterations: int) -> tuple[dict, dict]:
     """Two variants side by side (one env runner each: both fit 2 CPUs): the table, then each
     one's learner seconds per iteration. Returns env steps/s and learner seconds per variant."""
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    start_local_ray(log_to_driver=False)
     steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
     ray.shutdown()
     rates, _ = print_table(steps, agent_steps, seconds)
@@ -268,7 +269,7 @@ def compare_models(common: dict, iterations: int) -> None:
 def compare_maddpg(common: dict, iterations: int) -> None:
     """Ours on Simple Coordination II with MAPPO and with MADDPG: env steps/s, learner updates/s."""
     variants = {f"ours, {name}, SC-II": mpe_config(name, **common) for name in ("mappo", "maddpg")}
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    start_local_ray(log_to_driver=False)
     steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
     ray.shutdown()
     rates, _ = print_table(steps, agent_steps, seconds)
@@ -296,7 +297,7 @@ def main() -> None:
     common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
     print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
     if args.compare in ("backends", "all"):
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        start_local_ray(log_to_driver=False)
         variants = {
             f"ours, {backend} backend": bench_config(ours=True, backend=backend, **common)
             for backend in ("compiled", "highway")
@@ -309,7 +310,7 @@ def main() -> None:
         for name in variants:
             print(name)
             iteration_shares(last[name], seconds[name] / args.iterations)
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        start_local_ray(log_to_driver=False)
         own = own_cost_per_env_step(args.envs_per_runner, args.batch)
         ray.shutdown()
         per_iteration = {name: seconds[name] / args.iterations for name in variants}
@@ -321,7 +322,7 @@ def main() -> None:
     if args.compare in ("maddpg", "all"):
         compare_maddpg(common, args.iterations)
     if args.compare in ("overhead", "all"):
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        start_local_ray(log_to_driver=False)
         variants = {name: bench_config(ours=ours, **common) for name, ours in
                     (("ours (STL reward + shield)", True), ("plain PPO", False))}  # fmt: skip
         steps, agent_steps, seconds, _ = timed_rounds(variants, args.iterations)
@@ -333,7 +334,7 @@ def main() -> None:
             f"overhead per agent step: {plain_agents / ours_agents - 1:+.1%} (without the shield agents crash and "
             "leave, so plain PPO's env steps carry fewer agent steps: the learner and RLlib work per agent step)"
         )
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        start_local_ray(log_to_driver=False)
         own = own_cost_per_env_step(args.envs_per_runner, args.batch)
         ray.shutdown()
         plain_step = 1.0 / plain

@@ -269,16 +269,18 @@ def check_spec(spec_file: Path, env) -> list[str]:
 
 def init_ray() -> None:
     """Join the cluster in ``$RAY_ADDRESS`` (``ray job submit``), else start a new local Ray on
-    2 CPUs (``address="local"``: a bare ``ray.init()`` would join whatever head ``ray start``
-    last started on this machine)."""
+    2 CPUs, every server on 127.0.0.1 (:func:`stlmarl.local_ray.start_local_ray`; a bare
+    ``ray.init()`` would join whatever head ``ray start`` last started on this machine)."""
     import ray
+
+    from stlmarl.local_ray import start_local_ray
 
     if ray.is_initialized():
         return
     if os.environ.get("RAY_ADDRESS"):
         ray.init()
     else:
-        ray.init(address="local", num_cpus=2, include_dashboard=False)
+        start_local_ray()
 
 
 def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, str] | None = None) -> str:

@@ -14,7 +14,7 @@ from mlflow import MlflowClient
 from jobs.experiment import load_experiment
 from jobs.sweep import PARENT, cell_id, sweep
 from stlmarl.tracking.reap import orphaned_runs
-from tests.platform.servers import group_alive
+from tests.platform.servers import assert_loopback_only, group_alive, ray_sockets
 from tests.tracking.test_reap import killed_run
 
 from .experiments import tiny_experiment
@@ -94,6 +94,7 @@ def test_a_sweep_killed_mid_cell_resumes_without_duplicates(ray_session, store, 
         assert driver.poll() is None, "the sweep ended before it could be killed"
         assert time.monotonic() < deadline, "no checkpoint within 300 s"
         time.sleep(0.2)
+    assert_loopback_only(ray_sockets(driver.pid, settle=0))  # the sweep's own local Ray
     os.killpg(driver.pid, signal.SIGKILL)  # the driver and the Ray it started: a crash
     driver.wait()
     while group_alive(driver.pid):

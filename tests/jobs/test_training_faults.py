@@ -20,7 +20,15 @@ import pytest
 from mlflow import MlflowClient
 
 from stlmarl.rllib.quiet import DROPPED
-from tests.platform.servers import ROOT, free_port, group_alive, mlflow_env, serving
+from tests.platform.servers import (
+    ROOT,
+    assert_loopback_only,
+    free_port,
+    group_alive,
+    mlflow_env,
+    ray_sockets,
+    serving,
+)
 
 BATCH, ITERATIONS = 256, 80
 ITERATION = re.compile(r"^iter\s+(\d+)\s")
@@ -112,6 +120,9 @@ def test_a_training_rides_out_a_server_outage_and_a_killed_env_runner(tmp_path):
             )
             output = Output(driver)
             output.wait_for_iteration(3)
+            sockets = ray_sockets(driver.pid, settle=0)  # the training's own local Ray, on loopback only
+            assert sum("MultiAgentEnvRunner" in name for name, _, _ in sockets) >= 2, sockets
+            assert_loopback_only(sockets)
         # the server is gone (stopped by its PID): the training goes on
         output.wait_for_iteration(6)
         runners = env_runner_pids(driver.pid)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import ipaddress
 import os
 import random
 import signal
@@ -13,6 +14,8 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+
+import psutil
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent  # the venv's ray and mlflow
@@ -197,3 +200,38 @@ def ray_status(env: dict, **overrides: str) -> subprocess.CompletedProcess:
         timeout=120,
         check=False,
     )
+
+
+def listening_sockets(session: int) -> list[tuple[str, str, int]]:
+    """(process name, address, port) of every listening TCP socket of the processes of
+    ``session``, as ``ss -ltnp`` lists them."""
+    found = []
+    for conn in psutil.net_connections(kind="tcp"):
+        if conn.status != psutil.CONN_LISTEN or conn.pid is None:
+            continue
+        with contextlib.suppress(psutil.Error, ProcessLookupError):
+            if os.getsid(conn.pid) == session:
+                found.append((psutil.Process(conn.pid).name(), conn.laddr.ip, conn.laddr.port))
+    return sorted(found)
+
+
+def is_loopback(address: str) -> bool:
+    ip = ipaddress.ip_address(address)
+    return (getattr(ip, "ipv4_mapped", None) or ip).is_loopback  # ::ffff:127.0.0.1 too
+
+
+def ray_sockets(session: int, *, timeout: float = 120, settle: float = 3) -> list[tuple[str, str, int]]:
+    """The listening sockets of ``session`` once a Ray node of it is up: its GCS and raylet
+    listen, and ``settle`` seconds more for the agents' own servers (they follow within a
+    second)."""
+    deadline = time.monotonic() + timeout
+    while not {"gcs_server", "raylet"} <= {name for name, _, _ in listening_sockets(session)}:
+        assert time.monotonic() < deadline, f"no Ray node of session {session} listens: {listening_sockets(session)}"
+        time.sleep(0.5)
+    time.sleep(settle)
+    return listening_sockets(session)
+
+
+def assert_loopback_only(sockets: list[tuple[str, str, int]]) -> None:
+    exposed = [s for s in sockets if not is_loopback(s[1])]
+    assert not exposed, f"listening beyond loopback: {exposed}"

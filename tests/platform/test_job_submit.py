@@ -6,16 +6,12 @@ The head runs as a subprocess with its own ports and token file, and is stopped 
 
 from __future__ import annotations
 
-import contextlib
-import ipaddress
-import os
 import time
 
-import psutil
 import pytest
 from mlflow import MlflowClient
 
-from .servers import head_env, ray_cli, ray_status, serving, submit
+from .servers import head_env, is_loopback, listening_sockets, ray_cli, ray_status, serving, submit
 
 
 @pytest.fixture(scope="module")
@@ -25,24 +21,6 @@ def head(tmp_path_factory):
     with serving("start_ray_head.sh", env, int(env["RAY_DASHBOARD_PORT"]), tmp / "head.log") as process:
         env["HEAD_SESSION"] = str(process.pid)  # the script's session: every process of the head
         yield env, tmp
-
-
-def listening_sockets(session: int) -> list[tuple[str, str, int]]:
-    """(process name, address, port) of every listening TCP socket of the processes of
-    ``session``, as ``ss -ltnp`` lists them."""
-    found = []
-    for conn in psutil.net_connections(kind="tcp"):
-        if conn.status != psutil.CONN_LISTEN or conn.pid is None:
-            continue
-        with contextlib.suppress(psutil.Error, ProcessLookupError):
-            if os.getsid(conn.pid) == session:
-                found.append((psutil.Process(conn.pid).name(), conn.laddr.ip, conn.laddr.port))
-    return sorted(found)
-
-
-def is_loopback(address: str) -> bool:
-    ip = ipaddress.ip_address(address)
-    return (getattr(ip, "ipv4_mapped", None) or ip).is_loopback  # ::ffff:127.0.0.1 too
 
 
 def test_every_socket_of_the_head_listens_on_loopback_only(head):
