@@ -4,6 +4,7 @@ ones where there is a list), exit code 2 (argparse's convention)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEC = ROOT / "envs" / "specs" / "simple_spread2.yaml"
@@ -134,3 +136,30 @@ def test_the_door_imports_no_heavy_library():
     probe = f"import sys, jobs.train, jobs.evaluate; print(sorted(set(sys.modules) & {set(HEAVY)!r}))"
     result = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]", result.stdout
+
+
+def test_resuming_a_finished_run_is_refused_and_trains_nothing(tmp_path):
+    """``--resume`` of a FINISHED run: exit 2, "nothing to resume", and the store holds the one
+    run as it was (a door that trained it again, in a new run or the same, fails this)."""
+    from mlflow import MlflowClient
+
+    from jobs.train import TrainConfig
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    experiment = client.create_experiment("traffic_jam", artifact_location=str(tmp_path / "artifacts"))
+    run_id = client.create_run(experiment, run_name="done").info.run_id
+    config = TrainConfig(env_steps=256, env_runners=0, eval_episodes=0, output=str(tmp_path / "runs"))
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(dataclasses.asdict(config)))
+    client.log_artifact(run_id, str(tmp_path / "config.yaml"))  # a valid config: a resume could train it
+    client.log_metric(run_id, "eval/stl_return", -1.0, step=256)
+    client.set_terminated(run_id, status="FINISHED")
+    result = invoke("train", ["--resume", run_id], tmp_path)
+    errors = [line for line in result.stderr.splitlines() if "error:" in line]
+    assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
+    assert len(errors) == 1, result.stderr[-2000:]
+    assert f"--resume {run_id}: run {run_id} is FINISHED: nothing to resume" in errors[0]
+    assert "Started a local Ray instance" not in result.stdout + result.stderr
+    (run,) = client.search_runs([experiment])
+    assert (run.info.run_id, run.info.status) == (run_id, "FINISHED")
+    assert [p.step for p in client.get_metric_history(run_id, "eval/stl_return")] == [256]
+    assert not (tmp_path / "runs").exists()

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from mlflow import MlflowClient
+from scipy import stats
 
 from jobs import report
 
@@ -168,3 +169,33 @@ def test_the_cli_writes_the_report(store, tmp_path, capsys):
 )
 def test_each_baseline_is_compared_with_the_stl_method_on_its_own_algorithm(method, present, reference):
     assert report.reference_method(method, present) == reference
+
+
+def hand_bootstrap_width(statistic, *samples: np.ndarray, level: float = 0.95, resamples: int = 20_000) -> float:
+    """The width of the percentile bootstrap interval, by hand: every sample resampled with
+    replacement on its own, the statistic's ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles."""
+    rng = np.random.default_rng(1)
+    drawn = [s[rng.integers(0, len(s), size=(resamples, len(s)))] for s in samples]
+    low, high = np.quantile(statistic(*drawn, axis=-1), [(1 - level) / 2, (1 + level) / 2])
+    return float(high - low)
+
+
+def test_the_intervals_are_percentile_bootstraps_of_both_samples_at_95_percent():
+    """The report's intervals are scipy's percentile bootstrap over every sample at 95% (the same
+    call by hand, same seed: equal), and, independently of scipy, as wide as a bootstrap by hand:
+    an interval that held the baseline fixed (about 1/sqrt(2) as wide here) or used another level
+    (50%: about a third) fails."""
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(0.3, 1.0, 40), rng.normal(0.0, 1.0, 40)
+    for statistic, samples in ((report.iqm, (x,)), (report.probability_of_improvement, (x, y))):
+        seed = np.random.default_rng(0)
+        expected = stats.bootstrap(
+            samples, statistic, n_resamples=2000, confidence_level=0.95, method="percentile", rng=seed
+        ).confidence_interval
+        point, low, high = report.interval(statistic, *samples)
+        assert point == pytest.approx(statistic(*samples))
+        assert (low, high) == pytest.approx((expected.low, expected.high))
+        assert high - low == pytest.approx(hand_bootstrap_width(statistic, *samples), rel=0.12)
+    held = hand_bootstrap_width(lambda a, axis: report.probability_of_improvement(a, y, axis=axis), x)
+    both = hand_bootstrap_width(report.probability_of_improvement, x, y)
+    assert held < 0.85 * both  # the check above can tell the two apart

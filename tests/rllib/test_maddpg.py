@@ -10,7 +10,7 @@ import torch
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 
 from stlmarl.rllib.joint_replay import JointReplayBuffer, joint_steps
-from stlmarl.rllib.maddpg import ACTOR_LOSS, CRITIC_LOSS, MADDPGConfig, critic_target, maddpg_losses
+from stlmarl.rllib.maddpg import ACTOR_LOSS, CRITIC_LOSS, Q_MEAN, MADDPGConfig, critic_target, maddpg_losses
 from stlmarl.rllib.maddpg_module import MADDPGModule
 
 AGENTS = ["a0", "a1", "a2"]
@@ -195,6 +195,37 @@ def test_the_critic_target_is_the_hand_computed_bellman_target():
     # the mask matters on these rows: unmasked, some target action would differ
     unmasked = [_numpy_mlp(m.target_actor, np_rows["next_obs_all"][:, j]).argmax(1) for j, m in enumerate(modules)]
     assert any((np_rows["next_mask_all"][np.arange(6), j, a] == 0).any() for j, a in enumerate(unmasked))
+
+
+def test_the_losses_critic_sees_the_whole_joint_action():
+    """The critic's Q in the loss is the critic called by hand on the state and every agent's
+    action (the centralized critic), and the actor's loss changes when only another agent's
+    action changes: a critic fed only the agent's own action (the others' slots zeroed or
+    overwritten) fails both."""
+    rows = _rows(np.random.default_rng(8))
+    module, config = _module(), MADDPGConfig()
+    config.actor_regularization = 0.0
+
+    def losses(rows):
+        torch.manual_seed(12)  # the same Gumbel noise every time
+        with torch.no_grad():
+            return maddpg_losses(rows, module, [module] * 3, config)
+
+    terms = losses(rows)
+    np_rows = {k: v.numpy() for k, v in rows.items()}
+    x = np.concatenate([np_rows["state"], np_rows["joint_actions"].reshape(6, -1)], axis=1)
+    q_by_hand = _numpy_mlp(module.critic, x)[:, 0]
+    np.testing.assert_allclose(terms[Q_MEAN].numpy(), q_by_hand, rtol=1e-5, atol=1e-6)
+    y = critic_target(rows, module, [module] * 3, gamma=config.gamma).detach().numpy()
+    np.testing.assert_allclose(float(terms[CRITIC_LOSS]), np.mean((q_by_hand - y) ** 2), rtol=1e-5)
+
+    other = rows["joint_actions"].clone()  # another agent's action changes, the own one stays
+    index = rows["agent_index"].numpy()
+    partner = (index + 1) % 3
+    other[np.arange(6), partner] = torch.roll(other[np.arange(6), partner], 1, dims=-1)
+    changed = losses({**rows, "joint_actions": other})
+    assert not torch.allclose(changed[Q_MEAN], terms[Q_MEAN])
+    assert not torch.isclose(changed[ACTOR_LOSS], terms[ACTOR_LOSS])
 
 
 def test_one_backward_pass_gives_each_optimizer_only_its_own_loss():
