@@ -42,6 +42,8 @@ LEVEL_GAP = 1.0
 YIELD_GAP = 16.0
 #: [m/s] the least speed that carries a lane change under way through (none happens standing still)
 CREEP_SPEED = 2.0
+#: [m/s] at or below this an agent stands (for :func:`_held`)
+STANDING_SPEED = 0.1
 #: [m/s^2] the deceleration the expert plans with (gentler than the 5 m/s^2 brake limit)
 PLAN_DECELERATION = 2.5
 
@@ -64,6 +66,7 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP, yield_gap: float = YIELD_G
         snap = env.snapshot()
         live = [a for a in observations if a in env.agents]  # a finished agent's last observation stays out
         live_index = [index[a] for a in live]
+        held = {index[a] for a in live if _held(observations[a]["action_mask"], snap, index[a], levels)}
         actions = {}
         for agent in live:
             i = index[agent]
@@ -74,7 +77,7 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP, yield_gap: float = YIELD_G
                 continue
             # the zipper: stay far enough behind the cars that go first to let them in
             first = np.zeros_like(snap.active)
-            first[_in_the_way(snap, i, live_index, open_lane)] = True
+            first[[j for j in _in_the_way(snap, i, live_index, open_lane) if j not in held]] = True
             wanted = _stop_behind(snap, i, first, yield_gap, max_speed)
             if snap.target_lane[i] != open_lane:  # hold back in time: room to turn out later
                 wanted = min(wanted, _hold_speed(snap, i, hold_gap, max_speed, snap.target_lane[i]))
@@ -84,6 +87,18 @@ def expert_policy(env, *, hold_gap: float = HOLD_GAP, yield_gap: float = YIELD_G
         return actions
 
     return policy
+
+
+def _held(mask: np.ndarray, snap, i: int, levels: np.ndarray) -> bool:
+    """Agent ``i`` stands and the shield lets it do nothing that would move it (no throttle
+    level above 0, a kept set-point of 0): it cannot go first, so nobody waits for it. (A car
+    stopped at 45 degrees mid-change beside one that waits for it would otherwise hold both for
+    good: its next move would bring its corner too near the other.)"""
+    if snap.speed[i] > STANDING_SPEED:
+        return False
+    allowed = np.flatnonzero(mask)
+    rises = [a for a in allowed if a > BRAKE and levels[a - BRAKE - 1] > 0]
+    return not rises and not (KEEP in allowed and snap.target_speed[i] > STANDING_SPEED)
 
 
 def _in_the_way(snap, i: int, live: list[int], open_lane: int) -> list[int]:

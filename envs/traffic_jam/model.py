@@ -191,12 +191,18 @@ class TrafficJamModel:
         changing lanes (off its target lane's centre line, or not yet straight). Braking keeps a
         lane change going (the lateral controller steers on), so one predicted step does not show
         how close it brings the vehicle to others; the shield then looks further ahead."""
+        return self.maneuvering_agents(snap).any(axis=-1)
+
+    def maneuvering_agents(self, snap: scene.Snapshot) -> np.ndarray:
+        """``[..., N]`` bool: which agents' vehicles are moving and still changing lanes (see
+        :meth:`maneuvering`). Whatever such an agent commands, its vehicle goes on sideways (up to
+        45 degrees at a crawl), toward the cars of the next lane."""
         n = self.n_agents
         y = snap.position[..., :n, 1]
         off_line = np.abs(y - snap.target_lane[..., :n] * snap.lane_width) > self.SETTLED_OFFSET
         turned = np.abs(snap.heading[..., :n]) > self.SETTLED_HEADING
         moving = snap.active[..., :n] & (snap.speed[..., :n] > 0.0)
-        return (moving & (off_line | turned)).any(axis=-1)
+        return moving & (off_line | turned)
 
     def slack(self, snap: scene.Snapshot) -> np.ndarray:
         """``[...]`` per scene: an upper bound [m] on how much braking can still shrink a box

@@ -12,20 +12,35 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
    vehicle braking (``model.worst_action``) for up to ``model.lookahead_steps`` steps, no active
    agent's barrier may fall below 0 (or below its value, where it is negative already) until
    the maneuvers are over. Braking from a viable scene leads to a viable scene, so braking
-   stays available all the way (the backup-set idea of backup CBFs).
+   stays available all the way (the backup-set idea of backup CBFs). A vehicle still changing
+   lanes (``model.maneuvering_agents``) goes on sideways whatever its agent commands (up to 45
+   degrees at a crawl), so every action that leaves it changing lanes, not just a lane change,
+   answers for the other agents' barriers too: those its braking keeps admissible (after the
+   step and along the look ahead) must stay admissible under the action. Without that, a car
+   creeping at 45 degrees beside a standing one in the next lane led it, step by step, to
+   where even braking broke the standing car's barrier: a fallback from a state whose barriers
+   all held (six agents, seed 5081369, pinned in ``tests/envs/test_traffic_jam_shield.py``).
 2. The barrier jumps when another vehicle becomes a leader (one drawing level in the next
    lane): ``(1 - gamma) h`` can then be out of reach although nothing is unsafe. An agent left
    with no certified action first gets the actions that keep its barriers >= 0 (``gamma = 1``)
    and are viable; only with none of those does it fall back.
 3. Agents choose at once: a lane change is checked against the follower braking, while the
-   follower may speed up within its own mask. So each certified lane change is checked again
-   with every other agent taking its fastest allowed non-interacting action, and once more with
-   each other agent's certified lane change taken at the same time: all barriers >= 0 (or no
-   worse) after the step, and viable.
+   follower may speed up within its own mask. So each certified lane change, and each
+   certified action that leaves its vehicle changing lanes (braking aside: the backup), is
+   checked again with every other agent taking its fastest allowed non-interacting action (a
+   lane change once more with each other agent's certified lane change taken at the same
+   time): all barriers >= 0, or no worse than now or than with the owner's reference action
+   (keeping lane and speed for a lane change, braking otherwise), after the step, and viable.
+   Without the second kind, two cars finishing lane changes side by side, one speeding up, the
+   other keeping its speed, each certified against the other braking, together broke a barrier
+   (six agents, seed 22, pinned too). Pairing those with the others' lane changes as well
+   found nothing more on 1,000 expert episodes (six agents and Expansion, 500 seeds each) and
+   cost 40% more look ahead, so it is not done.
 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
-(edited in place), ``active`` ``[E, N]``. Models without ``maneuvering``, ``select`` and
-``rollout`` skip this: their one-step prediction shows everything. A model's optional ``slack``
+(edited in place), ``active`` ``[E, N]``. Models without ``maneuvering``,
+``maneuvering_agents``, ``select`` and ``rollout`` skip this: their one-step prediction shows
+everything. A model's optional ``slack``
 (an upper bound on how much braking can still lower a barrier) lets scenes whose barriers all
 stay above it skip the look ahead.
 """
@@ -49,20 +64,33 @@ def certify(  # noqa: PLR0917
     model = shield.model
     if not _looks_ahead(model):
         return
-    _withdraw_unviable(shield, predicted, h, safe, active, batched)
+    sideways = _sideways(shield, predicted, batched)
+    _withdraw_unviable(shield, predicted, h, safe, active, sideways, batched)
     stuck = active & ~safe.any(axis=2)  # [E, N]: no certified action left
     if stuck.any():
         _, _, relaxed, _, _ = kernels.check(
             h, active, shield._interacting, int(model.reference_action), 1.0, shield.cut_in_margin, TOLERANCE
         )
         relaxed &= stuck[:, :, None]
-        _withdraw_unviable(shield, predicted, h, relaxed, active, batched)
+        _withdraw_unviable(shield, predicted, h, relaxed, active, sideways, batched)
         safe |= relaxed
-    _check_cut_ins(shield, current, predicted, h, safe, active, batched)
+    _check_cut_ins(shield, current, predicted, h, safe, active, sideways, batched)
+
+
+def _sideways(shield, predicted: Any, batched: bool) -> np.ndarray:
+    """``[E, N, A]`` bool: agent ``i``'s vehicle is still changing lanes after taking the
+    non-interacting action ``a`` (``model.maneuvering_agents`` of row ``1 + i*A + a``). Such an
+    action moves the vehicle sideways, toward others, as a lane change does."""
+    model = shield.model
+    n, n_actions = model.n_agents, model.n_actions
+    moving = np.asarray(model.maneuvering_agents(predicted))  # [(E,) 1 + N*A, N]
+    moving = moving if batched else moving[None]
+    rows = moving[:, 1:].reshape(len(moving), n, n_actions, n)
+    return rows[:, np.arange(n), :, np.arange(n)].transpose(1, 0, 2) & ~shield._interacting
 
 
 def _looks_ahead(model) -> bool:
-    return all(hasattr(model, name) for name in ("maneuvering", "select", "rollout"))
+    return all(hasattr(model, name) for name in ("maneuvering", "maneuvering_agents", "select", "rollout"))
 
 
 def _floor(h: np.ndarray) -> np.ndarray:
@@ -123,26 +151,58 @@ def _rows(predicted: Any, shield, env: np.ndarray, row: np.ndarray, batched: boo
     return shield.model.select(predicted, (env, row) if batched else (row,))
 
 
-def _withdraw_unviable(shield, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
+def _withdraw_unviable(shield, predicted, h, safe, active, sideways, batched) -> None:  # noqa: PLR0917
     """Step 1: ``safe`` rows whose predicted scene is not viable become unsafe (in place). A
     row answers for its own agent's barriers (an agent in trouble whatever ``i`` does must not
     take ``i``'s braking away), a lane change for every active agent's: what it does to others
-    can show only steps later, when the car has come over."""
-    n_actions = shield.model.n_actions
+    can show only steps later, when the car has come over. A row whose agent's vehicle is still
+    changing lanes after the step also answers for the others its braking spares
+    (:func:`_spared_by_braking`), from the first step on."""
+    model = shield.model
     env, agent, action = np.nonzero(safe & active[:, :, None])
     if not env.size:
         return
-    row = 1 + agent * n_actions + action
+    row = 1 + agent * model.n_actions + action
+    scenes = _rows(predicted, shield, env, row, batched)
     checked = _answering(agent, action, active[env], shield._interacting)
-    ok = viable(shield, _rows(predicted, shield, env, row, batched), h[env, row], checked)
+    ok = np.ones(env.size, dtype=bool)
+    m = np.flatnonzero(sideways[env, agent, action])  # a lane change answers for everyone already
+    if m.size:
+        pairs, which = np.unique(np.stack([env[m], agent[m]], axis=1), axis=0, return_inverse=True)
+        extra = _spared_by_braking(shield, predicted, h, pairs[:, 0], pairs[:, 1], active, batched)[which.ravel()]
+        ok[m] = ~((h[env[m], row[m]] < _floor(h[env[m], 0]) - TOLERANCE) & extra[..., None]).any(axis=(1, 2))
+        checked[m] |= extra
+    live = np.flatnonzero(ok)
+    ok[live] = viable(shield, model.select(scenes, (live,)), h[env[live], row[live]], checked[live])
     safe[env[~ok], agent[~ok], action[~ok]] = False
 
 
+def _spared_by_braking(shield, predicted, h, env, agent, active, batched) -> np.ndarray:  # noqa: PLR0917
+    """``[P, N]`` bool: for each pair ``(env[p], agent[p])``, the other active agents whose
+    barriers stay admissible (>= 0, or no worse where negative) when that agent brakes: after
+    the step and along the look ahead, each judged alone (one copy of the braking row per other
+    agent, so that one agent in trouble anyway does not hide another)."""
+    model = shield.model
+    n, pairs = model.n_agents, env.size
+    row = 1 + agent * model.n_actions + int(model.worst_action)
+    copy_env, copy_row, other = np.repeat(env, n), np.repeat(row, n), np.tile(np.arange(n), pairs)
+    alone = np.zeros((pairs * n, n), dtype=bool)
+    alone[np.arange(pairs * n), other] = True
+    scenes = _rows(predicted, shield, copy_env, copy_row, batched)
+    ahead = viable(shield, scenes, h[copy_env, copy_row], alone).reshape(pairs, n)
+    first = (h[env, row] >= _floor(h[env, 0]) - TOLERANCE).all(axis=2)  # [P, N]
+    spared = ahead & first & active[env]
+    spared[np.arange(pairs), agent] = False
+    return spared
+
+
 class _CutIns(NamedTuple):
-    """One env's rows of step 3: certified lane change ``r`` is agent ``agents[r]`` taking
-    ``actions[r]``; row ``q < P`` of ``joint`` ``[2P, N]`` is the lane change ``owner[q]`` with
-    the others at their fastest (and, past the first ``len(agents)`` rows, one other agent's
-    lane change too), row ``P + q`` the same with the owner's reference action instead."""
+    """One env's rows of step 3: certified action ``r`` is agent ``agents[r]`` taking
+    ``actions[r]`` (a lane change, or an action that leaves its vehicle changing lanes); row
+    ``q < P`` of ``joint`` ``[2P, N]`` is the action of ``owner[q]`` with the others at their
+    fastest (and, past the first ``len(agents)`` rows, a lane change with one other agent's lane
+    change too), row ``P + q`` the same with the owner's reference instead (keep lane and speed
+    for a lane change, braking for the rest)."""
 
     agents: np.ndarray
     actions: np.ndarray
@@ -150,41 +210,48 @@ class _CutIns(NamedTuple):
     joint: np.ndarray
 
 
-def _cut_in_rows(model, speeds: np.ndarray, safe: np.ndarray, active: np.ndarray, interacting) -> _CutIns:
+def _cut_in_rows(model, speeds: np.ndarray, safe: np.ndarray, active: np.ndarray, interacting, owners) -> _CutIns:  # noqa: PLR0917
     """The joint actions step 3 checks in one env (``speeds`` ``[1 + N*A, V]`` predicted,
-    ``safe`` ``[N, A]``, ``active`` ``[N]``)."""
+    ``safe`` and ``owners`` ``[N, A]`` (the certified actions checked), ``active`` ``[N]``)."""
     n, n_actions = model.n_agents, model.n_actions
     own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
     own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
     calm = safe & ~interacting[None, :]
     fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
     fastest = np.where(active, fastest, model.worst_action)
-    agents, actions = np.nonzero(safe & interacting[None, :] & active[:, None])
-    first, second = np.nonzero(agents[:, None] != agents[None, :])  # pairs of different agents
+    agents, actions = np.nonzero(owners)
+    changes = np.flatnonzero(interacting[actions])  # the owners' rows that are lane changes
+    # each lane change again with each other agent's lane change at the same time
+    first, second = np.nonzero(agents[changes][:, None] != agents[changes][None, :])
+    first = changes[first]
     owner = np.concatenate([np.arange(len(agents)), first])
-    partner = np.concatenate([np.full(len(agents), -1), second])
+    partner = np.concatenate([np.full(len(agents), -1), changes[second]])
     p = len(owner)
     joint = np.repeat(fastest[None, :], 2 * p, axis=0)
     paired = partner >= 0
     joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
     joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
     joint[np.arange(p), agents[owner]] = actions[owner]
-    joint[p + np.arange(p), agents[owner]] = int(model.reference_action)
+    reference = np.where(interacting[actions], int(model.reference_action), int(model.worst_action))
+    joint[p + np.arange(p), agents[owner]] = reference[owner]
     return _CutIns(agents, actions, owner, joint)
 
 
-def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None:  # noqa: PLR0917
-    """Step 3: each certified interacting action again, the others at their fastest allowed:
-    every active agent must keep its barriers >= 0 (or no worse than now, or than with the
-    reference action instead) after the step, and viably. Every env of the pass in one
-    prediction and one look ahead (each env's rows padded to the longest with its first)."""
+def _check_cut_ins(shield, current, predicted, h, safe, active, sideways, batched) -> None:  # noqa: PLR0917
+    """Step 3: each certified interacting action again, and each action but braking that leaves
+    its agent's vehicle changing lanes, the others at their fastest allowed: every active agent must keep
+    its barriers >= 0 (or no worse than now, or than with the owner's reference action instead)
+    after the step, and viably. Every env of the pass in one prediction and one look ahead (each
+    env's rows padded to the longest with its first)."""
     model = shield.model
     interacting = shield._interacting
-    envs = np.flatnonzero((safe & interacting[None, None, :] & active[:, :, None]).any(axis=(1, 2)))
+    braking = np.arange(model.n_actions) == model.worst_action  # the backup: no worse than itself
+    owners = safe & (interacting | (sideways & ~braking)) & active[:, :, None]
+    envs = np.flatnonzero(owners.any(axis=(1, 2)))
     if not envs.size:
         return
     speeds = np.asarray(predicted.speed if batched else predicted.speed[None])  # [E, 1 + N*A, V]
-    plans = [_cut_in_rows(model, speeds[e], safe[e], active[e], interacting) for e in envs]
+    plans = [_cut_in_rows(model, speeds[e], safe[e], active[e], interacting, owners[e]) for e in envs]
     width = max(len(plan.joint) for plan in plans)
     joints = np.stack([np.concatenate([c.joint, np.repeat(c.joint[:1], width - len(c.joint), axis=0)]) for c in plans])
     scenes = model.select(current, (envs,)) if batched else model.stack([current])
@@ -198,7 +265,12 @@ def _check_cut_ins(shield, current, predicted, h, safe, active, batched) -> None
     floor = np.minimum(_floor(h[env, 0]), h_reference)
     checked = active[env]
     ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
-    ok &= viable(shield, model.select(after, (scene, row)), h_change, checked)
+    # an action whose row failed after one step is out: its other rows need no look ahead
+    firsts = np.cumsum([0] + [len(plan.agents) for plan in plans])[:-1]
+    action_of = np.concatenate([first + plan.owner for first, plan in zip(firsts, plans, strict=True)])
+    ok &= ~np.isin(action_of, action_of[~ok])
+    live = np.flatnonzero(ok)
+    ok[live] = viable(shield, model.select(after, (scene[live], row[live])), h_change[live], checked[live])
     for m, (e, plan) in enumerate(zip(envs, plans, strict=True)):
         bad = np.unique(plan.owner[~ok[scene == m]])
         safe[e, plan.agents[bad], plan.actions[bad]] = False

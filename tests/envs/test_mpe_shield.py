@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from mpe2 import simple_spread_v4
 
 from envs.mpe import simple_coordination2, simple_spread2
+from envs.mpe.expert import expert_policy
 from envs.mpe.model import STAY, MPEModel, coast_gap, dividing_lines, nearest_agent_distance
 from envs.scenarios import get_scenario
 from envs.shielded import ShieldedParallelEnv
@@ -140,40 +141,67 @@ def test_the_shield_removes_actions_toward_a_near_agent():
     assert not mask[0, 2]
     assert mask[0, 1]
     assert mask[0, STAY]
-    assert mask[1].all() or not mask[1, 1]  # agent 1 may not close in either
+    # agent 1, at rest on the other side of the 0.35 gap: pushing left toward agent 0 would take
+    # more than its half of it; standing or moving away is allowed
+    assert mask[1].tolist() == [True, False, True, True, True]
 
 
-def random_episodes(module, n: int, shield: bool, episodes: int) -> tuple[int, int, int]:
-    """A uniformly random policy over the allowed actions: episodes with a collision, collision
-    agent-steps, fallbacks."""
+def shielded_episodes(module, n: int, policy: str, episodes: int, shield: bool = True) -> dict[str, float]:
+    """Episodes of ``policy`` (``random`` over the allowed actions, or the scripted ``expert``)
+    on seeds ``0..episodes-1``: episodes with a collision, collision agent-steps, fallbacks, and
+    the least distance between two agents' centres after any step (the barrier's, D_safe)."""
     env = module.parallel_env(N=n, shield=shield)
     rng = np.random.default_rng(n)
-    with_collision = collision_steps = fallbacks = 0
+    expert = expert_policy(env) if policy == "expert" else None
+    out = {"with_collision": 0, "collision_steps": 0, "fallbacks": 0, "least_distance": np.inf}
     for k in range(episodes):
         observations, _ = env.reset(seed=k)
         collided = False
         while env.agents:
-            actions = {}
-            for agent in env.agents:
-                allowed = np.flatnonzero(observations[agent]["action_mask"]) if shield else np.arange(5)
-                actions[agent] = int(rng.choice(allowed))
+            if expert is not None:
+                actions = expert(observations)
+            else:
+                actions = {}
+                for agent in env.agents:
+                    allowed = np.flatnonzero(observations[agent]["action_mask"]) if shield else np.arange(5)
+                    actions[agent] = int(rng.choice(allowed))
             observations, _, _, _, infos = env.step(actions)
             hits = sum(info["collision"] for info in infos.values())
-            collision_steps += hits
+            out["collision_steps"] += hits
             collided |= hits > 0
-            fallbacks += sum(info["shield"]["fallback"] for info in infos.values()) if shield else 0
-        with_collision += collided
-    return with_collision, collision_steps, fallbacks
+            out["fallbacks"] += sum(info["shield"]["fallback"] for info in infos.values()) if shield else 0
+            least = float(nearest_agent_distance(env.snapshot().position).min())
+            out["least_distance"] = min(out["least_distance"], least)
+        out["with_collision"] += collided
+    return out
 
 
-@pytest.mark.parametrize("module", [simple_coordination2, simple_spread2], ids=lambda m: m.__name__.split(".")[-1])
+MODULES = pytest.mark.parametrize(
+    "module", [simple_coordination2, simple_spread2], ids=lambda m: m.__name__.split(".")[-1]
+)
+
+
+@MODULES
 @pytest.mark.parametrize("n", [3, 4])
 def test_random_policy_under_the_shield_never_collides(module, n):
-    """The issue's target: 200 fixed-seed episodes, 0 collisions; unshielded, the same policy
-    collides in many of them (so this test can fail)."""
-    assert random_episodes(module, n, shield=True, episodes=200) == (0, 0, 0)
-    with_collision, _, _ = random_episodes(module, n, shield=False, episodes=40)
-    assert with_collision >= 8
+    """The issue's target: 200 fixed-seed episodes, 0 collisions, no fallback, and every pair at
+    least D_safe apart after every step (a shield that let each agent take the whole gap between
+    two agents, not its half, keeps them from touching but not D_safe apart); unshielded, the
+    same policy collides in many of them (so this test can fail)."""
+    r = shielded_episodes(module, n, "random", episodes=200)
+    assert (r["with_collision"], r["collision_steps"], r["fallbacks"]) == (0, 0, 0), r
+    assert r["least_distance"] >= D_SAFE - 1e-9, r
+    assert shielded_episodes(module, n, "random", episodes=40, shield=False)["with_collision"] >= 8
+
+
+@MODULES
+def test_the_expert_under_the_shield_keeps_the_invariant(module):
+    """The scripted expert heads for its landmarks, so agents meet near them: under the shield,
+    200 seeds, no collision, no fallback (every state it reaches is safe), every pair at least
+    D_safe apart after every step."""
+    r = shielded_episodes(module, 3, "expert", episodes=200)
+    assert (r["with_collision"], r["collision_steps"], r["fallbacks"]) == (0, 0, 0), r
+    assert r["least_distance"] >= D_SAFE - 1e-9, r
 
 
 def test_a_masked_action_sent_anyway_is_replaced():
@@ -203,7 +231,12 @@ def test_batched_masks_equal_one_by_one():
     shield = Shield(SPEC, mpe)
     rng = np.random.default_rng(5)
     snaps = [random_safe_scene(rng, 3, mpe) for _ in range(6)]
+    crowded = mpe.snapshot(
+        np.array([[0.0, 0.0], [0.75, 0.0], [0.0, 0.8]]), np.array([[1.0, 0.0], [0.0, 0.0], [0.0, -1.0]])
+    )
+    snaps.append(crowded)  # agents closing in: actions are masked
     masks, fell_back = shield.mask_batch(snaps)
     for k, snap in enumerate(snaps):
         assert np.array_equal(masks[k], shield.mask(snap))
     assert not fell_back.any()
+    assert (~masks[-1]).sum() >= 2  # the comparison is not all-True against all-True

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import yaml
@@ -10,6 +12,7 @@ from pettingzoo.test import parallel_api_test
 from envs import traffic_jam
 from envs.specs import spec_path
 from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
+from envs.traffic_jam.expert import expert_policy
 from envs.traffic_jam.model import TrafficJamModel
 from stlmarl.shield import Shield, backup
 from stlmarl.stl import load_spec
@@ -236,17 +239,20 @@ def guarantee_policy(name: str, env, rng):
     return act
 
 
-def run_guarantee(factory, policy: str, episodes: int) -> dict[str, float]:
-    """Episodes under the shield, checking at every step the barrier invariant: from a state whose
-    barriers are all >= 0 (active agents) no agent falls back, and after the step every barrier
-    is still >= 0. Returns the counts the assertions read."""
+def run_guarantee(factory, policy: str, seeds: int | range) -> dict[str, float]:
+    """Episodes under the shield (``seeds``: a count from 0, or a range), checking at every step
+    the barrier invariant: from a state whose barriers are all >= 0 (active agents) no agent
+    falls back, and after the step every barrier is still >= 0. ``policy``: one of
+    :func:`guarantee_policy`'s, or ``expert`` (:mod:`envs.traffic_jam.expert`). Returns the counts
+    the assertions read."""
     env = factory(shield=True)
     shield, model = env.shield, env.shield.model
     out = {"collisions": 0, "fallbacks_from_safe": 0, "left_safe_set": 0, "arrived": 0, "agents": 0}
     out["min_barrier_after_safe"] = np.inf
-    for seed in range(episodes):
+    expert = expert_policy(env) if policy == "expert" else None
+    for seed in range(seeds) if isinstance(seeds, int) else seeds:
         rng = np.random.default_rng(seed)
-        act = guarantee_policy(policy, env, rng)
+        act = guarantee_policy(policy, env, rng) if expert is None else None
         obs, _ = env.reset(seed=seed)
         while env.agents:
             before = env.snapshot()
@@ -254,7 +260,8 @@ def run_guarantee(factory, policy: str, episodes: int) -> dict[str, float]:
             inside = bool((shield.barrier_values(before)[active] >= 0).all())
             if inside and (shield.fell_back & active).any():
                 out["fallbacks_from_safe"] += 1
-            obs, *_ = env.step({a: act(a, obs[a]["action_mask"]) for a in env.agents})
+            actions = expert(obs) if expert else {a: act(a, obs[a]["action_mask"]) for a in env.agents}
+            obs, *_ = env.step(actions)
             after = env.snapshot()
             still = active & model.active_agents(after)
             if inside and still.any():
@@ -277,23 +284,55 @@ def test_the_guarantee_no_collision_and_the_barriers_stay_invariant(factory, pol
     rest)."""
     expansion = factory is traffic_jam.expansion_parallel_env
     # 30 episodes, Expansion's 15 (6 agents: twice the steps; bench.shield_safety runs 200 of each)
-    r = run_guarantee(factory, policy, episodes=15 if expansion else 30)
+    r = run_guarantee(factory, policy, 15 if expansion else 30)
     assert r["collisions"] == 0, r
     if policy == "go-open":
         assert r["arrived"] / r["agents"] >= 0.15, r
     # Expansion's aggressive policy (both cars of a merge swinging over at once) once left the safe
-    # set by up to 0.34 m in these seeds; since lane changes keep a cut-in margin (the shield's
-    # backup look-ahead) it neither falls back from a safe state nor leaves the set: 0 and 0 in
-    # seeds 0-29, measured 2026-12-19, so it takes the strict assertions below like every policy
-    if expansion and policy == "go-open":
-        # One residual of that kind remains: seed 14, step 35 (a car mid-change at 45 degrees beside one
-        # moving over two lanes to its left; the look-ahead brakes both and finds no viable
-        # action, though the barrier stays >= 0). bench.shield_safety: 1 fallback in 100 episodes.
-        assert r["fallbacks_from_safe"] <= 1, r
-        assert r["left_safe_set"] == 0, r
-        return
+    # set by up to 0.34 m in these seeds, until lane changes kept a cut-in margin; its go-open
+    # policy fell back once from a safe state (seed 14, step 35: a car mid-change at 45 degrees
+    # beside one moving over two lanes to its left), until a car still changing lanes answered
+    # for the others whatever its command (stlmarl.shield.backup): strict for every policy now
     assert r["fallbacks_from_safe"] == 0, r
     assert r["left_safe_set"] == 0, r
+
+
+#: the denser six-agent Traffic-jam (two start rows, as the issue's report): seed 5081369 is pinned
+DENSE = functools.partial(traffic_jam.parallel_env, n_agents=6)
+
+
+@pytest.mark.parametrize(
+    ("factory", "seeds"),
+    [(traffic_jam.parallel_env, 60), (traffic_jam.expansion_parallel_env, 24), (DENSE, 20)],
+    ids=["traffic_jam", "expansion", "dense"],
+)
+def test_the_expert_keeps_the_invariant_and_gets_through(factory, seeds):
+    """The scripted expert merges in zipper order, creeps through lane changes beside standing
+    cars and goes at full throttle once in the open lane: the guarantee holds for it on many
+    seeds (no collision, no fallback from a safe state, no barrier below 0 after a step from
+    one), and it gets most agents through (measured with this check on seeds 0-499, 2026-12-24:
+    99.2% / 92.8% / 88.8% arriving, none of the three violations)."""
+    r = run_guarantee(factory, "expert", seeds)
+    assert r["collisions"] == 0, r
+    assert r["fallbacks_from_safe"] == 0, r
+    assert r["left_safe_set"] == 0, r
+    assert r["arrived"] / r["agents"] >= 0.8, r
+
+
+@pytest.mark.parametrize("seed", [5081369, 64, 22])
+def test_pinned_scenes_of_cars_still_changing_lanes(seed):
+    """Reports on six agents, the expert. Seed 5081369: agent 0 crept through its lane change
+    (lane 1 to 2) at 45 degrees beside agent 5, standing in lane 3, each step bringing its
+    turned box nearer; after 40 steps even its braking took agent 5's barrier below 0, and agent
+    5, which can do nothing standing, had no certified action (a fallback, with every barrier at
+    0.023 or more). Seed 64, step 18: the same kind of fallback, which only the look ahead's
+    rule (stlmarl.shield.backup, step 1) prevents. Seed 22, step 34: agent 3 sped up out of its
+    lane change into lane 3 while agent 5 kept its speed through its own into lane 2, each
+    certified against the other braking; together they took agent 3's barrier to -0.066, which
+    only the joint check (step 3) prevents. A vehicle still changing lanes answers for the
+    others whatever its agent commands: nothing falls back, nothing leaves the safe set."""
+    r = run_guarantee(DENSE, "expert", range(seed, seed + 1))
+    assert (r["collisions"], r["fallbacks_from_safe"], r["left_safe_set"]) == (0, 0, 0), r
 
 
 def test_shield_uses_the_spec_gamma():
@@ -414,3 +453,48 @@ def test_the_look_ahead_is_its_step_by_step_definition():
             env.step({a: int(rng.integers(model.n_actions)) for a in env.agents})  # unshielded
     np.testing.assert_array_equal(np.concatenate(decided), np.concatenate(expected))
     assert late > 0  # some rows break a barrier only steps into the look ahead
+
+
+def test_two_lane_changes_toward_each_other_are_refused_by_the_look_ahead_alone():
+    """The look ahead, end to end. Agent 1 swings from lane 1 into lane 0 (two steps under way,
+    still turned); agent 0 drives level with it in lane 3, both at 8 m/s. Each may move one lane
+    toward the middle, but not both at once: their boxes, turned by the change, end up side by
+    side in lanes 1 and 2 closer than the safe distance, about nine steps later, however both
+    brake. One step shows nothing, so only the look ahead refuses the two lane changes (a look
+    ahead of one step, or none, allows them); the simulator confirms it."""
+
+    def scene():
+        env = traffic_jam.parallel_env(n_agents=2, shield=True)
+        env.reset(seed=0)
+        place(env.env, 0, 130.0, 3, 8.0, target_speed=8.0)
+        place(env.env, 1, 134.0, 1, 8.0, target_speed=8.0)
+        env.env.step({"agent_0": KEEP, "agent_1": LANE_LEFT})  # unshielded: the scene's history
+        env.env.step({"agent_0": KEEP, "agent_1": KEEP})
+        env._update_mask()
+        return env
+
+    env = scene()
+    shield, model, snap = env.shield, env.shield.model, env.snapshot()
+    assert model.maneuvering(model.stack([snap]))[0]  # agent 1's change is under way
+    assert (shield.barrier_values(snap) >= 0).all()
+    assert not env._mask[0, LANE_LEFT]
+    assert not env._mask[1, LANE_RIGHT]
+    assert env._mask[:, KEEP].all()
+    assert not shield.fell_back.any()
+    model.lookahead_steps = 1  # (an instance attribute over the class's)
+    assert shield.mask(snap)[[0, 1], [LANE_LEFT, LANE_RIGHT]].all()  # one step ahead shows nothing
+
+    def least_barrier(first: dict[str, int]) -> list[float]:
+        """The least barrier after each step in the simulator: ``first``, then both brake."""
+        run, least, actions = scene(), [], first
+        for _ in range(20):
+            run.env.step(actions)
+            least.append(float(run.shield.barrier_values(run.snapshot()).min()))
+            actions = {"agent_0": BRAKE, "agent_1": BRAKE}
+        return least
+
+    both = least_barrier({"agent_0": LANE_LEFT, "agent_1": LANE_RIGHT})
+    assert min(both[:2]) >= 0, both  # nothing shows in the first steps
+    assert min(both) < 0, both  # braking from there does not save it
+    assert min(least_barrier({"agent_0": LANE_LEFT, "agent_1": KEEP})) >= 0  # either alone is safe
+    assert min(least_barrier({"agent_0": KEEP, "agent_1": LANE_RIGHT})) >= 0
