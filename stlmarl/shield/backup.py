@@ -163,7 +163,6 @@ def _withdraw_unviable(shield, predicted, h, safe, active, sideways, batched) ->
     if not env.size:
         return
     row = 1 + agent * model.n_actions + action
-    scenes = _rows(predicted, shield, env, row, batched)
     checked = _answering(agent, action, active[env], shield._interacting)
     ok = np.ones(env.size, dtype=bool)
     m = np.flatnonzero(sideways[env, agent, action])  # a lane change answers for everyone already
@@ -173,7 +172,8 @@ def _withdraw_unviable(shield, predicted, h, safe, active, sideways, batched) ->
         ok[m] = ~((h[env[m], row[m]] < _floor(h[env[m], 0]) - TOLERANCE) & extra[..., None]).any(axis=(1, 2))
         checked[m] |= extra
     live = np.flatnonzero(ok)
-    ok[live] = viable(shield, model.select(scenes, (live,)), h[env[live], row[live]], checked[live])
+    scenes = _rows(predicted, shield, env[live], row[live], batched)  # the rows still in, once
+    ok[live] = viable(shield, scenes, h[env[live], row[live]], checked[live])
     safe[env[~ok], agent[~ok], action[~ok]] = False
 
 
