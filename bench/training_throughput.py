@@ -1,4 +1,5 @@
-"""Env steps per second of the whole MAPPO training loop: on Traffic-jam's compiled backend
+"""Env steps per second of the whole MAPPO training loop: the batched sampler against RLlib's
+env runner (``--compare sampler``, :mod:`bench.sampler_speed`), on Traffic-jam's compiled backend
 against its highway-env backend, with the STL reward and the shield against the same PPO
 without them, MAPPO against MAA2C, and the MLP module against the GRU one, side by side in one
 run.
@@ -289,12 +290,18 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
     parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
     parser.add_argument(
-        "--compare", choices=("backends", "overhead", "algorithms", "models", "maddpg", "all"), default="all",
-        help="backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO; "
+        "--compare", choices=("sampler", "backends", "overhead", "algorithms", "models", "maddpg", "all"),
+        default="all",
+        help="sampler: the batched sampler vs RLlib's env runner (bench.sampler_speed); "
+        "backends: ours on the compiled vs the highway backend; overhead: ours vs plain PPO; "
         "algorithms: MAPPO vs MAA2C; models: MLP vs GRU; maddpg: MAPPO vs MADDPG on Simple Coordination II",
     )  # fmt: skip
     args = parser.parse_args()
     common = {"batch": args.batch, "envs_per_runner": args.envs_per_runner}
+    if args.compare in ("sampler", "all"):
+        from bench.sampler_speed import compare_sampler
+
+        compare_sampler(iterations=args.iterations, batch=args.batch, envs_per_runner=args.envs_per_runner)
     print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
     if args.compare in ("backends", "all"):
         start_local_ray(log_to_driver=False)

@@ -43,7 +43,7 @@ import yaml
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.methods import ALGORITHMS, METHODS, REWARDS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
-from stlmarl.rllib.settings import MADDPGSettings
+from stlmarl.rllib.settings import SAMPLERS, MADDPGSettings
 from stlmarl.stl import STLError, load_spec
 
 # Ray, torch, highway-env and MLflow load after the command line is checked (in ``train`` and
@@ -71,6 +71,9 @@ class TrainConfig:
     envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
     shared_policy: bool = True  # one module for all agents (else one per agent)
     model: str = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
+    # batched: all sub-envs of a runner as one batch (stlmarl.rllib.batched_runner); rllib: RLlib's
+    # own env runner. MADDPG and the gru model always sample with rllib (see sampler_used)
+    sampler: str = "batched"
     checkpoint_every: int = 10  # iterations; 0: only at the end
     eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
@@ -91,6 +94,8 @@ class TrainConfig:
             raise ValueError(f"model: maddpg's actor and critic are MLPs, not {self.model!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler: one of {list(SAMPLERS)}, got {self.sampler!r}")
         least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
         for key, smallest in least.items():
             value = getattr(self, key)
@@ -116,6 +121,13 @@ class TrainConfig:
     def env_kwargs(self) -> dict:
         """The scenario env's keywords: ``env_config``, plus ``spec`` when a user's spec is given."""
         return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)
+
+    @property
+    def sampler_used(self) -> str:
+        """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
+        recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
+        recurrent = MODELS[self.model].get("recurrent") or self.ppo.get("model", {}).get("recurrent")
+        return "rllib" if self.algorithm == "maddpg" or recurrent else self.sampler
 
     @property
     def method(self) -> str:
@@ -145,6 +157,13 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--per-agent-policies", action="store_true", help="one module per agent")
     parser.add_argument(
         "--model", choices=sorted(MODELS), default=defaults.model, help="actor and critic: MLPs or GRUs (mlp)"
+    )
+    parser.add_argument(
+        "--sampler",
+        choices=SAMPLERS,
+        default=defaults.sampler,
+        help="batched: every sub-env of a runner in one batch (default); rllib: RLlib's own env runner "
+        "(maddpg and --model gru always sample with rllib)",
     )
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes)
@@ -227,6 +246,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         envs_per_runner=args.envs_per_runner,
         shared_policy=not args.per_agent_policies,
         model=args.model,
+        sampler=args.sampler,
         checkpoint_every=args.checkpoint_every,
         eval_episodes=args.eval_episodes,
         output=args.output,
@@ -333,8 +353,9 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         ppo = dict(config.ppo)
         model = {**MODELS[config.model], **ppo.pop("model", {})}
         settings = PPOSettings(**ppo, model=model)
-        algo_config = mappo_config(**common, settings=settings, algorithm=config.algorithm)
+        algo_config = mappo_config(**common, settings=settings, algorithm=config.algorithm, sampler=config.sampler_used)
         resolved["ppo"] = dataclasses.asdict(settings)
+    resolved["sampler"] = config.sampler_used
     run_name = (
         resume.run_name
         if resume

@@ -22,6 +22,7 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from .a2c import A2CConfig
+from .batched_runner import SAMPLERS, BatchedEnvRunner
 from .maddpg import MADDPGConfig
 from .maddpg_module import MADDPGModule
 from .mappo import MaskedActorCritic
@@ -65,9 +66,14 @@ def mappo_config(
     envs_per_runner: int = 8,
     settings: PPOSettings | None = None,
     algorithm: str = "mappo",
+    sampler: str | None = None,
 ) -> PPOConfig:
     """MAPPO (or ``algorithm="maa2c"``) on the registered env ``env``; the shield is on when
     ``shield_spec`` is given.
+
+    ``sampler``: ``"batched"`` (:class:`~stlmarl.rllib.batched_runner.BatchedEnvRunner`, stateless
+    modules) or ``"rllib"`` (RLlib's own env runner and the shield connector); None: batched for
+    a stateless module, rllib for a recurrent one.
 
     ``shield_correction=True`` is refused (ValueError): the training shield masks actions only;
     an action certified thanks to a CBF-QP correction would run with its nominal control."""
@@ -91,6 +97,8 @@ def mappo_config(
             "vf_clip_param": settings.vf_clip_param,
         }
     module = RLModuleSpec(module_class=MaskedActorCritic, model_config=dict(settings.model))
+    if sampler is None:
+        sampler = "rllib" if settings.model.get("recurrent") else "batched"
     config = _on_platform(
         ALGORITHMS[algorithm](),
         env=env,
@@ -104,6 +112,7 @@ def mappo_config(
         rollout_fragment_length=settings.rollout_fragment_length,
         callbacks=callbacks,
         seed=seed,
+        sampler=sampler,
     )
     return config.training(
         train_batch_size_per_learner=settings.train_batch_size,
@@ -148,6 +157,7 @@ def maddpg_config(
         rollout_fragment_length=settings.rollout_fragment_length,
         callbacks=callbacks,
         seed=seed,
+        sampler="rllib",
     )
     mapping = _share if shared_policy else _own
     return config.training(
@@ -179,10 +189,18 @@ def _on_platform(
     rollout_fragment_length: int | str,
     callbacks: Callable[[], Any] | None,
     seed: int,
+    sampler: str,
 ) -> Any:
     """What every algorithm shares: the env, the policies, the module, the env runners (with the
-    shield connector), fault tolerance, callbacks (None: RLlib's, which leave the env's reward
-    as it is) and the seed."""
+    shield connector; ``sampler`` ``"batched"``: :class:`BatchedEnvRunner`), fault tolerance,
+    callbacks (None: RLlib's, which leave the env's reward as it is) and the seed."""
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {list(SAMPLERS)}, got {sampler!r}")
+    if sampler == "batched" and module.model_config.get("recurrent"):
+        raise ValueError(
+            f"sampler='batched' runs stateless modules only; this module is recurrent "
+            f"({module.model_config['recurrent']!r}): use sampler='rllib'"
+        )
     policies = [SHARED_POLICY] if shared_policy else [str(a) for a in agents]
     return (
         config
@@ -198,6 +216,7 @@ def _on_platform(
             num_envs_per_env_runner=envs_per_runner,
             rollout_fragment_length=rollout_fragment_length,
             env_to_module_connector=(shield_connector(shield_spec) if shield_spec is not None else None),
+            env_runner_cls=BatchedEnvRunner if sampler == "batched" else None,
         )
         .fault_tolerance(
             restart_failed_env_runners=True,

@@ -11,6 +11,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+#: the env runners a training can sample with: ``batched`` (:mod:`stlmarl.rllib.batched_runner`,
+#: the built-in scenarios' default; stateless modules) or ``rllib`` (RLlib's own env runner and the
+#: shield connector: recurrent modules, MADDPG, the reference in tests)
+SAMPLERS = ("batched", "rllib")
+
 #: named model configs of :class:`~stlmarl.rllib.mappo.MaskedActorCritic` (``jobs.train --model``)
 MODELS: dict[str, dict[str, Any]] = {
     "mlp": {},

@@ -62,17 +62,12 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         self._adapters: list[ParallelEnvAdapter] = []
         self._shields: list[Shield] = []
         if env is not None:
-            parsed = load_spec(spec)
-            for sub_env in getattr(env, "envs", [env]):
-                adapter = sub_env.unwrapped
-                if not isinstance(adapter, ParallelEnvAdapter) or not hasattr(adapter.env, "scenario_model"):
-                    raise TypeError(
-                        f"the shield connector needs a ParallelEnvAdapter over an env with snapshot() and "
-                        f"scenario_model(); got {type(adapter).__name__}"
-                    )
-                self._adapters.append(adapter)
-                self._shields.append(Shield(parsed, adapter.env.scenario_model(), gamma=gamma))
-        self._batched = bool(self._shields) and hasattr(self._shields[0].model, "stack")
+            adapters = [sub_env.unwrapped for sub_env in getattr(env, "envs", [env])]
+            for adapter in adapters:
+                if not isinstance(adapter, ParallelEnvAdapter):
+                    raise TypeError(f"the shield connector needs ParallelEnvAdapter envs; got {type(adapter).__name__}")
+            self._adapters = adapters
+            self._shields = build_shields(spec, [adapter.env for adapter in adapters], gamma)
         self._spec, self._gamma = str(spec), gamma
         self._episode_env: dict[int, int] = {}
         self._step_masks: tuple[np.ndarray, np.ndarray] | None = None  # this call's [E, N, A], [E, N]
@@ -105,20 +100,9 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         return super().__call__(episodes=episodes, **kwargs)
 
     def _all_masks(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every sub-env's mask and fallback flags, in one batched shield pass when the
-        scenario model can stack scenes (else one pass per sub-env)."""
+        """Every sub-env's mask and fallback flags (:func:`env_masks`), once per call."""
         if self._step_masks is None:
-            snapshots = [adapter.env.snapshot() for adapter in self._adapters]
-            if self._batched:
-                try:
-                    stacked = self._shields[0].model.stack(snapshots)
-                except ValueError:  # sub-envs of different scenes do not stack: one pass each
-                    stacked = None
-                if stacked is not None:
-                    self._step_masks = self._shields[0].mask_batch(snapshots, stacked)
-                    return self._step_masks
-            masks = [shield.mask(snap) for shield, snap in zip(self._shields, snapshots, strict=True)]
-            self._step_masks = np.stack(masks), np.stack([shield.fell_back for shield in self._shields])
+            self._step_masks = env_masks(self._shields, [adapter.env for adapter in self._adapters])
         return self._step_masks
 
     @override(MultiAgentObservationPreprocessor)
@@ -150,6 +134,42 @@ class ShieldConnector(MultiAgentObservationPreprocessor):
         masks, removed, fallbacks = agent_rows(mask[index], fell_back[index], adapter.possible_agents, live)
         episode.custom_data.setdefault(SHIELD_KEY, ShieldTally()).add(removed, fallbacks)
         return masks
+
+
+def build_shields(spec: str | Path, envs: list[Any], gamma: float | None = None) -> list[Shield]:
+    """One :class:`~stlmarl.shield.Shield` per PettingZoo env of ``envs`` (each must offer
+    ``snapshot()`` and ``scenario_model()``), all from the spec at ``spec``."""
+    parsed = load_spec(spec)
+    shields = []
+    for env in envs:
+        if not hasattr(env, "scenario_model") or not hasattr(env, "snapshot"):
+            raise TypeError(f"the shield needs an env with snapshot() and scenario_model(); got {type(env).__name__}")
+        shields.append(Shield(parsed, env.scenario_model(), gamma=gamma))
+    return shields
+
+
+def env_masks(shields: list[Shield], envs: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The masks ``bool [E, N, A]`` and fallback flags ``bool [E, N]`` of the current scenes of
+    ``envs`` (PettingZoo envs, one shield each): one batched shield pass when the scenario model
+    can stack the scenes (``model.stack``), else one pass per env."""
+    snapshots = [env.snapshot() for env in envs]
+    if hasattr(shields[0].model, "stack"):
+        try:
+            stacked = shields[0].model.stack(snapshots)
+        except ValueError:  # sub-envs of different scenes do not stack: one pass each
+            stacked = None
+        if stacked is not None:
+            return shields[0].mask_batch(snapshots, stacked)
+    masks = [shield.mask(snap) for shield, snap in zip(shields, snapshots, strict=True)]
+    return np.stack(masks), np.stack([shield.fell_back for shield in shields])
+
+
+def shield_settings(factory: Any) -> dict[str, Any] | None:
+    """The spec and ``gamma`` of an ``env_to_module_connector`` built by :func:`shield_connector`
+    (``{"spec": ..., "gamma": ...}``), or None for any other factory."""
+    if isinstance(factory, functools.partial) and factory.func is _make_shield_connector:
+        return dict(factory.keywords)
+    return None
 
 
 def agent_masks(

@@ -55,6 +55,15 @@ def test_bad_flags_name_the_key(capsys):
     assert "env_steps" in capsys.readouterr().err
     with pytest.raises(ValueError, match="scenario"):
         TrainConfig(scenario="carla").validate()
+    with pytest.raises(ValueError, match=r"sampler: one of \['batched', 'rllib'\], got 'fast'"):
+        TrainConfig(sampler="fast").validate()
+
+
+def test_the_sampler_used_is_rllibs_where_the_batched_one_cannot_run():
+    assert parse_args([]).sampler_used == "batched"
+    assert parse_args(["--sampler", "rllib"]).sampler_used == "rllib"
+    assert parse_args(["--model", "gru"]).sampler_used == "rllib"
+    assert parse_args(["--method", "stl_maddpg", "--scenario", "simple_spread2"]).sampler_used == "rllib"
 
 
 def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatch, capsys):
@@ -86,6 +95,7 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
     assert point.step == 256  # step = env steps sampled
     assert run.data.params["env_steps"] == "256"
     assert run.data.params["ppo.train_batch_size"] == "256"
+    assert run.data.params["sampler"] == "batched"  # the built-in scenarios' default
     assert {a.path for a in client.list_artifacts(run_id, "eval")} == {"eval/episode.gif", "eval/robustness.png"}
     assert "learning_curves.png" in {a.path for a in client.list_artifacts(run_id)}
     assert (tmp_path / "runs" / run.info.run_name / "checkpoint_00001").is_dir()  # every K iterations
@@ -160,6 +170,7 @@ def test_a_gru_policy_trains_evaluates_and_is_tagged(ray_session, store, tmp_pat
     assert run.info.status == "FINISHED"
     assert run.data.tags["model"] == "gru"
     assert run.data.params["ppo.model.recurrent"] == "gru"
+    assert run.data.params["sampler"] == "rllib"  # the batched sampler runs stateless modules
     # the evaluation restored the recurrent module from the checkpoint and stepped it
     assert "eval/stl_return" in run.data.metrics
     assert "eval_stochastic/stl_return" in run.data.metrics
