@@ -67,7 +67,7 @@ def end_to_end(scenario: str, *, iterations: int, batch: int, envs_per_runner: i
         for sampler in ("batched", "rllib")
     }
     start_local_ray(num_cpus=2 * max(1, env_runners), log_to_driver=False)
-    steps, _, seconds, _ = timed_rounds(variants, iterations)
+    steps, agent_steps, seconds, _ = timed_rounds(variants, iterations)
     ray.shutdown()
     rates = {name: steps[name] / seconds[name] for name in variants}
     for name in variants:
@@ -78,6 +78,7 @@ def end_to_end(scenario: str, *, iterations: int, batch: int, envs_per_runner: i
         "learner_per_iteration": LEARNER_SECONDS["batched"] / iterations,
         "seconds_per_iteration": seconds["batched"] / iterations,
         "steps_per_iteration": steps["batched"] / iterations,
+        "agent_steps_per_iteration": agent_steps["batched"] / iterations,
     }
 
 
@@ -145,19 +146,20 @@ def _timed_parts(runner) -> dict[str, float]:
     return spent
 
 
-def torch_floor(scenario: str, *, batch: int, settings: PPOSettings | None = None, repeats: int = 3) -> float:
+def torch_floor(scenario: str, *, rows: int, settings: PPOSettings | None = None, repeats: int = 3) -> float:
     """Seconds per iteration of PPO's minibatch updates done in plain torch on
     :class:`~stlmarl.rllib.mappo.MaskedActorCritic`'s networks: ``num_epochs`` passes over
-    ``batch`` env steps' agent rows in minibatches, each the actor and critic forward, the
-    clipped surrogate, value and entropy loss, backward, gradient clipping and an Adam step."""
+    ``rows`` agent rows (an iteration's agent steps) in minibatches of ``minibatch_size`` rows
+    (RLlib's minibatches count rows per module), each the actor and critic forward, the clipped
+    surrogate, value and entropy loss, backward, gradient clipping and an Adam step."""
     from stlmarl.rllib.mappo import DEFAULTS, mlp
 
-    settings = settings or PPOSettings(train_batch_size=batch)
+    settings = settings or PPOSettings()
     env = get_scenario(scenario).make_env()
     agent = env.possible_agents[0]
     n_obs, n_actions = env.observation_space(agent).shape[0], env.action_space(agent).n
     n_state = env.state_space.shape[0] + len(env.possible_agents)
-    rows, minibatch = batch * len(env.possible_agents), settings.minibatch_size * len(env.possible_agents)
+    minibatch = settings.minibatch_size
     hidden = (tuple(DEFAULTS["actor_hidden"]), tuple(DEFAULTS["critic_hidden"]))
     actor = mlp(n_obs, hidden[0], n_actions, DEFAULTS["activation"], 0.01)
     critic = mlp(n_state, hidden[1], 1, DEFAULTS["activation"], 1.0)
@@ -208,8 +210,8 @@ def compare_sampler(*, iterations: int, batch: int, envs_per_runner: int) -> Non
         print(f"    {'learner':34s} {learner:6.3f} s  {learner / per_iteration:6.1%}")
         for name, value in parts.items():  # the sampling parts, per env step on one local runner
             print(f"    {name:34s} {value * 1e6:6.0f} us per env step (sampling alone, one runner)")
-        floor = torch_floor(scenario, batch=batch)
+        floor = torch_floor(scenario, rows=round(run["agent_steps_per_iteration"]))
         print(
-            f"  learner {learner / steps * 1000:.3f} s per 1000 env steps, torch floor {floor / batch * 1000:.3f} s: "
-            f"{learner / steps / (floor / batch):.2f}x (target <= 2x)"
+            f"  learner {learner / steps * 1000:.3f} s per 1000 env steps, torch floor {floor / steps * 1000:.3f} s: "
+            f"{learner / floor:.2f}x (target <= 2x)"
         )

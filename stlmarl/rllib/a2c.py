@@ -37,6 +37,8 @@ from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.torch_utils import explained_variance
 
+from .lean import LeanTorchLearner
+
 #: the least standard deviation advantages are divided by (RLlib's GAE uses the same)
 MIN_STD = 1e-4
 
@@ -71,8 +73,9 @@ class LossMaskedGAE(GeneralAdvantageEstimation):
         return batch
 
 
-class A2CTorchLearner(PPOTorchLearner):
-    """PPO's learner with A2C's loss and :class:`LossMaskedGAE` (see the module docstring)."""
+class A2CTorchLearner(LeanTorchLearner, PPOTorchLearner):
+    """PPO's learner with A2C's loss and :class:`LossMaskedGAE` (see the module docstring), and
+    the lean update (:mod:`.lean`)."""
 
     @override(PPOTorchLearner)
     def build(self) -> None:

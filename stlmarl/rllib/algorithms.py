@@ -23,6 +23,7 @@ from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from .a2c import A2CConfig
 from .batched_runner import SAMPLERS, BatchedEnvRunner
+from .lean import LeanPPOTorchLearner
 from .maddpg import MADDPGConfig
 from .maddpg_module import MADDPGModule
 from .mappo import MaskedActorCritic
@@ -91,6 +92,7 @@ def mappo_config(
         update = {"num_epochs": 1, "minibatch_size": None}
     else:
         update = {
+            "learner_class": LeanPPOTorchLearner,
             "num_epochs": settings.num_epochs,
             "minibatch_size": settings.minibatch_size,
             "clip_param": settings.clip_param,
