@@ -77,7 +77,7 @@ def test_nan_gradients_go_to_rllibs_handling_and_leave_the_weights_finite(learne
     before = {pid: p.detach().clone() for pid, p in params.items()}
     grads = {pid: torch.full_like(p, float("nan")) for pid, p in params.items()}
     learner.apply_gradients(grads)  # RLlib's: NaN gradients set to zero, then the step
-    for pid, p in params.items():
+    for p in params.values():
         assert torch.isfinite(p).all(), "a NaN gradient reached the weights"
     finite = {pid: torch.ones_like(p) for pid, p in params.items()}
     learner.apply_gradients(finite)  # the lean path: a real step
