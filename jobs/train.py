@@ -29,6 +29,7 @@ and an STL return near -400; the greedy evaluation 82-97% arriving, the sampled 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import os
@@ -383,20 +384,29 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
                 path.write_text(yaml.safe_dump(resolved, sort_keys=False))
                 run.log_artifact(path)
             run.log_artifact(spec_file, "spec")  # the spec as trained on, whatever happens to the file later
-        algo = algo_config.build_algo()
+        clock = Stopwatch()
+        with clock("build"):  # the algorithm, its env runner actors, the first weight sync
+            algo = algo_config.build_algo()
         history: list[tuple[int, dict]] = list(resume.history) if resume else []
         try:
             if resume and resume.checkpoint:
                 print(f"resuming from {resume.checkpoint} (logged up to {resume.logged_steps} env steps)", flush=True)
                 restore(algo, resume.checkpoint)
-            checkpoint, steps = _train_loop(algo, config, run, out_dir, history, resume=resume)
+            first_step = resume.checkpoint_steps if resume else 0
+            with clock("loop"):
+                checkpoint, steps = _train_loop(algo, config, run, out_dir, history, resume=resume)
         finally:
-            algo.stop()
-        run.log_artifact(checkpoint, "checkpoint")
-        with tempfile.TemporaryDirectory() as tmp:
-            run.log_artifact(learning_curves(history, Path(tmp) / "learning_curves.png", run_name))
+            with clock("stop"):
+                algo.stop()
+        with clock("artifacts"):  # the checkpoint and the learning curves into the store
+            run.log_artifact(checkpoint, "checkpoint")
+            with tempfile.TemporaryDirectory() as tmp:
+                run.log_artifact(learning_curves(history, Path(tmp) / "learning_curves.png", run_name))
         if config.eval_episodes > 0:
-            evaluate_run_checkpoint(run, checkpoint, config, step=steps)
+            with clock("evaluation"):  # greedy and sampled episodes, the GIF and the robustness plot
+                evaluate_run_checkpoint(run, checkpoint, config, step=steps)
+        run.log_metrics({**clock.metrics(), "time/loop_env_steps": steps - first_step}, step=steps)
+        print(f"time: {clock}", flush=True)
     hint = serve_hint(uri)
     page = run_page(ui_address(uri), run.experiment_id, run.run_id)
     print(f"done: run {run.run_id}; open {page}" + (f" after: {hint}" if hint else ""), flush=True)
@@ -439,6 +449,29 @@ def _train_loop(
             algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
     algo.save_to_path(str(checkpoint.resolve()))
     return checkpoint, steps
+
+
+class Stopwatch:
+    """Wall seconds of a training's phases (``with clock("build"): ...``), logged at its end as
+    ``time/<phase>_s`` beside ``time/loop_env_steps`` (``jobs.reproduce`` estimates from them: the
+    loop's env steps per second and the fixed cost of a training, everything but the loop)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - start
+
+    def metrics(self) -> dict[str, float]:
+        return {f"time/{phase}_s": value for phase, value in self.seconds.items()}
+
+    def __str__(self) -> str:
+        return ", ".join(f"{phase} {value:.1f} s" for phase, value in self.seconds.items())
 
 
 def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float) -> str:

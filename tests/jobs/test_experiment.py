@@ -167,14 +167,64 @@ def test_the_cli_lists_the_trainings_and_rejects_a_bad_file(tmp_path, capsys):
     assert "bad.yaml:4:5: methods[1]: unknown 'mapo'" in capsys.readouterr().err
 
 
-def test_reproduce_runs_the_papers_sweeps(monkeypatch, capsys):
+def test_reproduce_runs_the_papers_sweeps(monkeypatch, capsys, tmp_path):
     from jobs import reproduce
 
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
     ran = []
     monkeypatch.setattr(reproduce, "sweep", lambda experiment: ran.append(experiment.name))
     reproduce.main(["--quick"])
     assert ran == ["traffic_jam_quick"]
-    assert "about 0.2 h of training" in capsys.readouterr().out  # 8 trainings x 20,000 env steps
+    assert "no finished training timed in this store yet" in capsys.readouterr().out  # no constants
     ran.clear()
     reproduce.main([])
     assert ran == ["traffic_jam", "traffic_jam_expansion", "simple_coordination2", "simple_spread2"]
+
+
+def timed_run(client, experiment_id: str, *, scenario: str, method: str, loop_s: float, steps: int, wall_s: float):
+    """A finished run as jobs.train logs it: its phases' seconds, its wall time."""
+    run = client.create_run(experiment_id, start_time=1_000_000, tags={"scenario": scenario, "method": method})
+    client.log_metric(run.info.run_id, "time/loop_s", loop_s, step=steps)
+    client.log_metric(run.info.run_id, "time/loop_env_steps", steps, step=steps)
+    client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + int(wall_s * 1000))
+
+
+def test_the_estimate_comes_from_the_trainings_the_store_timed(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from jobs import reproduce
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    experiment = client.create_experiment("traffic_jam_quick")
+    # stl_guided: 10 s per 1,000 env steps, 30 s besides; the other methods only the scenario's rate
+    for loop_s in (100.0, 100.0, 400.0):  # medians, not means: the slow third run does not count
+        timed_run(
+            client,
+            experiment,
+            scenario="traffic_jam",
+            method="stl_guided",
+            loop_s=loop_s,
+            steps=10_000,
+            wall_s=loop_s + 30,
+        )
+    timed_run(client, experiment, scenario="traffic_jam", method="mappo", loop_s=50.0, steps=10_000, wall_s=70.0)
+    running = client.create_run(experiment, tags={"scenario": "traffic_jam", "method": "mappo"})  # not finished
+    client.log_metric(running.info.run_id, "time/loop_s", 1e6)
+    client.log_metric(running.info.run_id, "time/loop_env_steps", 1)
+    rates = reproduce.logged_rates(uri)
+    assert rates[("traffic_jam", "stl_guided")] == reproduce.Rate(10.0, 30.0, 3)
+    assert rates[("traffic_jam", "mappo")] == reproduce.Rate(5.0, 20.0, 1)
+    assert rates[("traffic_jam", "*")].runs == 4
+    hours, unknown = reproduce.expected_hours(("traffic_jam_quick",), rates)
+    # the quick file: 4 methods x 2 seeds x 20,000 env steps; maa2c and mappo_noshield at the
+    # scenario's medians (loop 10 s per 1,000, fixed 30 s)
+    expected = 2 * (20 * 10 + 30) + 2 * (20 * 5 + 20) + 4 * (20 * 10 + 30)
+    assert hours == pytest.approx(expected / 3600)
+    assert unknown == []
+    hours, unknown = reproduce.expected_hours(("traffic_jam_quick", "simple_spread2"), rates)
+    assert unknown == ["simple_spread2"]
+    assert hours == pytest.approx(expected / 3600)
+    line = reproduce.estimate_line(("traffic_jam_quick", "simple_spread2"), uri)
+    assert f"about {expected / 3600:.1f} h" in line
+    assert "not counting simple_spread2" in line

@@ -89,8 +89,13 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
         "eval/stl_return",
         "eval/arrival_rate",
         "eval_stochastic/stl_return",
+        "time/build_s",  # the phases, for jobs.reproduce's estimate
+        "time/loop_s",
+        "time/evaluation_s",
+        "time/artifacts_s",
     ):
         assert key in run.data.metrics, key
+    assert run.data.metrics["time/loop_env_steps"] == 256
     (point,) = client.get_metric_history(run_id, "train/stl_return")
     assert point.step == 256  # step = env steps sampled
     assert run.data.params["env_steps"] == "256"
