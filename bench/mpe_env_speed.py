@@ -5,8 +5,9 @@ How to run:  .venv/bin/python -m bench.mpe_env_speed [--seconds 2] [--rounds 3]
 Each env is mpe2's ``parallel_env`` (PettingZoo's AEC-to-parallel conversion) with the same N,
 stepped with uniformly random actions, ``state()`` read every step (the critic's input, as the
 RLlib adapter reads it). Ours also compute every STL signal (the coast gaps included) and the
-infos each step, and have twice the landmarks. Rounds alternate between the envs; the best round
-of each counts. Target: ours >= 0.8x stock.
+infos each step, and have twice the landmarks; each on its compiled backend (the default,
+:mod:`envs.mpe.compiled`) and on mpe2's (the reference). Rounds alternate between the envs; the
+best round of each counts. Target: ours >= 0.8x stock on mpe2's backend.
 """
 
 from __future__ import annotations
@@ -40,13 +41,12 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0, help="per env and round")
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    print(f"{'N':>2s} {'env':22s} {'steps/s':>9s} {'/ stock':>8s}")
+    print(f"{'N':>2s} {'env':32s} {'steps/s':>9s} {'/ stock':>8s}")
     for n in (3, 4):
-        envs = {
-            "simple_spread_v4": simple_spread_v4.parallel_env(N=n),
-            "simple_coordination2": simple_coordination2.parallel_env(N=n),
-            "simple_spread2": simple_spread2.parallel_env(N=n),
-        }
+        envs = {"simple_spread_v4": simple_spread_v4.parallel_env(N=n)}
+        for module in (simple_coordination2, simple_spread2):
+            for backend in ("compiled", "mpe2"):
+                envs[f"{module.__name__.rsplit('.', 1)[1]} ({backend})"] = module.parallel_env(N=n, backend=backend)
         for env in envs.values():  # compile (numba) and warm up outside the timing
             steps_per_second(env, 0.2)
         best = dict.fromkeys(envs, 0.0)
@@ -54,7 +54,7 @@ def main() -> None:
             for name, env in envs.items():
                 best[name] = max(best[name], steps_per_second(env, args.seconds))
         for name, rate in best.items():
-            print(f"{n:2d} {name:22s} {rate:9.0f} {rate / best['simple_spread_v4']:7.2f}x", flush=True)
+            print(f"{n:2d} {name:32s} {rate:9.0f} {rate / best['simple_spread_v4']:7.2f}x", flush=True)
 
 
 if __name__ == "__main__":

@@ -30,14 +30,17 @@ Infos per agent: `stl_signals` (`dist_first`, `dist_second`, `visited_first`, `c
 
 ``` python
 simple_coordination2.parallel_env(N=3, local_ratio=0.5, max_cycles=25, c1=1.0, c2=0.1,
-                                  collision_penalty=1.0, render_mode=None, shield=False,
+                                  collision_penalty=1.0, render_mode=None, backend="compiled", shield=False,
                                   spec=None)
 ```
 
 `N`: number of agents (and of landmarks per stage). `local_ratio`: weight of the local
 (collision) reward against the global one. `c1`, `c2`, `collision_penalty`: the baseline
-reward's coefficients (ours; the paper does not print them). `spec`: a user's STL spec file instead of the default
-(its `eps_1`, `eps_2` and `D_safe`, and the shield's formula). `shield`: observations become
+reward's coefficients (ours; the paper does not print them). `spec`: a user's STL spec file
+instead of the default (its `eps_1`, `eps_2` and `D_safe`, and the shield's formula).
+`backend`: `"compiled"` steps the world in one compiled call (`envs.mpe.compiled`, positions
+and velocities as mpe2's to 1e-9), `"mpe2"` through PettingZoo's AEC-to-parallel conversion
+(the reference). `shield`: observations become
 `{"observation", "action_mask"}` of the STL safety shield (`envs.shielded`).
 """
 

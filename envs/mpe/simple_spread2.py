@@ -42,7 +42,7 @@ this agent (its own `nearest_*` row then 3: nobody there), for a spec with `cred
 
 ``` python
 simple_spread2.parallel_env(N=3, local_ratio=0.5, max_cycles=25, c1=1.0, c2=0.1,
-                            collision_penalty=1.0, render_mode=None, shield=False, spec=None)
+                            collision_penalty=1.0, render_mode=None, backend="compiled", shield=False, spec=None)
 ```
 
 As for Simple Coordination II (`envs.mpe.simple_coordination2`).
