@@ -8,11 +8,13 @@ How to run::
     ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
     python -m jobs.train --resume <run id>   # continue a killed run from its last checkpoint
     python -m jobs.train --reap              # mark FAILED the runs whose driver is gone
+    python -m jobs.train --sampler rllib     # RLlib's own env runner instead of the batched one
 
 With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; otherwise it starts
 Ray here with 2 CPUs. It logs to MLflow (:mod:`stlmarl.tracking`: ``$MLFLOW_TRACKING_URI`` or
 ``sqlite:///mlflow.db`` here): experiment = scenario, one run with the resolved config as params,
-``train/...`` metrics per iteration at step = env steps, checkpoints every ``--checkpoint-every``
+``train/...`` metrics per iteration at step = env steps (``time/...``: the iteration's seconds and
+env steps/s, then the training's phases at its end), checkpoints every ``--checkpoint-every``
 iterations and at the end (the last one as an artifact), ``learning_curves.png`` (STL return,
 arrival rate, safety rate, shield interventions vs env steps), then an evaluation (greedy
 ``eval/...``, sampled ``eval_stochastic/...``, a GIF and the robustness of one episode, see

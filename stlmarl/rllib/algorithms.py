@@ -92,7 +92,6 @@ def mappo_config(
         update = {"num_epochs": 1, "minibatch_size": None}
     else:
         update = {
-            "learner_class": LeanPPOTorchLearner,
             "num_epochs": settings.num_epochs,
             "minibatch_size": settings.minibatch_size,
             "clip_param": settings.clip_param,
@@ -116,6 +115,8 @@ def mappo_config(
         seed=seed,
         sampler=sampler,
     )
+    if algorithm == "mappo":  # RLlib's PPO learner with the lean update (MAA2C's has it built in)
+        config = config.learners(learner_class=LeanPPOTorchLearner)
     return config.training(
         train_batch_size_per_learner=settings.train_batch_size,
         lr=settings.lr,
