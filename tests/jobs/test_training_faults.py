@@ -72,12 +72,16 @@ class Output:
         return "".join(self.lines)
 
 
+#: the env runner actors' class: jobs.train's default sampler is the batched one
+RUNNER = "BatchedEnvRunner"
+
+
 def env_runner_pids(driver: int) -> list[int]:
     """The PIDs of the driver's env runner actors (children of its local Ray's raylet)."""
     pids = []
     for process in psutil.Process(driver).children(recursive=True):
         with contextlib.suppress(psutil.Error):
-            if "MultiAgentEnvRunner" in " ".join(process.cmdline()):
+            if RUNNER in " ".join(process.cmdline()):
                 pids.append(process.pid)
     return pids
 
@@ -121,7 +125,7 @@ def test_a_training_rides_out_a_server_outage_and_a_killed_env_runner(tmp_path):
             output = Output(driver)
             output.wait_for_iteration(3)
             sockets = ray_sockets(driver.pid, settle=0)  # the training's own local Ray, on loopback only
-            assert sum("MultiAgentEnvRunner" in name for name, _, _ in sockets) >= 2, sockets
+            assert sum(RUNNER in name for name, _, _ in sockets) >= 2, sockets
             assert_loopback_only(sockets)
         # the server is gone (stopped by its PID): the training goes on
         output.wait_for_iteration(6)
