@@ -2,11 +2,14 @@
 and ``callbacks`` change.
 
 - :mod:`~stlmarl.rllib.env`: PettingZoo parallel env -> RLlib ``MultiAgentEnv`` with global state.
+- :mod:`~stlmarl.rllib.batched_runner`: the batched sampler, an env runner stepping all its sub-envs
+  as one batch (``sampler="batched"``, the default).
 - :mod:`~stlmarl.rllib.shield_connector`: the shield's action mask as an env-to-module connector.
+- :mod:`~stlmarl.rllib.lean`: MAPPO's and MAA2C's learner update with torch's multi-tensor kernels.
 - :mod:`~stlmarl.rllib.mappo`: the masking actor / centralized-critic RLModule (MLP or GRU).
 - :mod:`~stlmarl.rllib.a2c`: MAA2C on PPO's extension points (config, algorithm, learner).
 - :mod:`~stlmarl.rllib.algorithms`: ``PPOConfig`` builders and checkpoint restore.
-- :mod:`~stlmarl.rllib.settings`: hyper-parameters and model names, importable without RLlib.
+- :mod:`~stlmarl.rllib.settings`: hyper-parameters, model and sampler names, importable without RLlib.
 
 The names below load their submodule on first use (PEP 562), so that ``import stlmarl.rllib`` (or
 ``stlmarl.rllib.settings``) costs no Ray or torch import: a job's command line is checked first.
