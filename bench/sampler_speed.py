@@ -123,26 +123,15 @@ def sampling_alone(scenario: str, *, envs_per_runner: int, steps: int = 2000, ro
 
 def _timed_parts(runner) -> dict[str, float]:
     """Wrap the batched runner's parts (on this instance) to add up their seconds."""
+    from bench.training_throughput import add_time
+
     spent = {"env step": 0.0, "shield": 0.0, "STL reward callback": 0.0, "policy forward": 0.0}
-
-    def timed(owner, method: str, key: str) -> None:
-        original = getattr(owner, method)
-
-        def wrapper(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                spent[key] += time.perf_counter() - start
-
-        setattr(owner, method, wrapper)
-
-    timed(runner, "_step_envs", "env step")
-    timed(runner, "_masks", "shield")
-    timed(runner, "_forward", "policy forward")
+    add_time(runner, "_step_envs", spent, "env step")
+    add_time(runner, "_masks", spent, "shield")
+    add_time(runner, "_forward", spent, "policy forward")
     for callbacks in runner._callbacks:
         for hook in ("on_episode_start", "on_episode_step", "on_episode_end"):
-            timed(callbacks, hook, "STL reward callback")
+            add_time(callbacks, hook, spent, "STL reward callback")
     return spent
 
 

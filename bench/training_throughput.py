@@ -109,6 +109,21 @@ def mpe_config(algorithm: str, *, batch: int, envs_per_runner: int):
     return mappo_config(**common, settings=PPOSettings(train_batch_size=batch))
 
 
+def add_time(owner, method: str, spent: dict[str, float], key: str) -> None:
+    """Wrap ``owner.method`` (a class's, or one instance's) so that each call adds its wall
+    seconds to ``spent[key]``."""
+    original = getattr(owner, method)
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent[key] += time.perf_counter() - start
+
+    setattr(owner, method, wrapper)
+
+
 def own_cost_per_env_step(envs_per_runner: int, batch: int, steps: int = 2000) -> dict[str, float]:
     """Seconds per env step spent in the shield connector and in the STL callback, timed around
     those pieces on a local env runner sampling with ours."""
@@ -118,22 +133,9 @@ def own_cost_per_env_step(envs_per_runner: int, batch: int, steps: int = 2000) -
     from stlmarl.rllib.shield_connector import ShieldConnector
 
     spent = {"shield connector": 0.0, "STL reward callback": 0.0}
-
-    def timed(cls, method: str, key: str) -> None:
-        original = getattr(cls, method)
-
-        def wrapper(self, *args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return original(self, *args, **kwargs)
-            finally:
-                spent[key] += time.perf_counter() - start
-
-        setattr(cls, method, wrapper)
-
-    timed(ShieldConnector, "__call__", "shield connector")
+    add_time(ShieldConnector, "__call__", spent, "shield connector")
     for hook in ("on_episode_start", "on_episode_step", "on_episode_end"):
-        timed(STLCallbacks, hook, "STL reward callback")
+        add_time(STLCallbacks, hook, spent, "STL reward callback")
     config = bench_config(ours=True, batch=batch, envs_per_runner=envs_per_runner, env_runners=0, run_seed=1)
     runner = MultiAgentEnvRunner(config=config)
     runner.sample(num_timesteps=200)

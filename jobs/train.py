@@ -126,10 +126,15 @@ class TrainConfig:
         return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)
 
     @property
+    def model_config(self) -> dict:
+        """The MAPPO / MAA2C module's model config: the named ``model``, ``ppo["model"]``'s keys over it."""
+        return {**MODELS[self.model], **self.ppo.get("model", {})}
+
+    @property
     def sampler_used(self) -> str:
         """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
         recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
-        recurrent = MODELS[self.model].get("recurrent") or self.ppo.get("model", {}).get("recurrent")
+        recurrent = self.model_config.get("recurrent")
         return "rllib" if self.algorithm == "maddpg" or recurrent else self.sampler
 
     @property
@@ -353,9 +358,8 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         algo_config = maddpg_config(**common, settings=settings)
         resolved["maddpg"] = dataclasses.asdict(settings)
     else:
-        ppo = dict(config.ppo)
-        model = {**MODELS[config.model], **ppo.pop("model", {})}
-        settings = PPOSettings(**ppo, model=model)
+        ppo = {key: value for key, value in config.ppo.items() if key != "model"}
+        settings = PPOSettings(**ppo, model=config.model_config)
         algo_config = mappo_config(**common, settings=settings, algorithm=config.algorithm, sampler=config.sampler_used)
         resolved["ppo"] = dataclasses.asdict(settings)
     resolved["sampler"] = config.sampler_used

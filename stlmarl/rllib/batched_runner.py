@@ -59,7 +59,7 @@ from ray.rllib.utils.metrics import (
 from stlmarl.metrics import SHIELD_KEY, ShieldTally
 
 from .settings import SAMPLERS
-from .shield_connector import ACTION_MASK, build_shields, env_masks, shield_settings
+from .shield_connector import ACTION_MASK, agent_rows, build_shields, env_masks, shield_settings
 
 logger = logging.getLogger(__name__)
 
@@ -180,21 +180,17 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         the agents in ``done``), the shield's tally of the live agents added to the episode."""
         if masks is None:
             return observations
-        mask, fell_back = masks.get(index, (None, None))
-        rows = self._adapters[index].possible_agents
-        out, removed, fallbacks = {}, {}, {}
-        for agent, obs in observations.items():
-            if agent in done or mask is None:
-                out[agent] = {**obs, ACTION_MASK: np.ones(self._n_actions[agent], dtype=np.float32)}
-                continue
-            row = rows.index(agent)
-            out[agent] = {**obs, ACTION_MASK: mask[row].astype(np.float32)}
-            removed[agent] = int((~mask[row]).sum())
-            fallbacks[agent] = bool(fell_back[row])
-        if removed:
+        live = [agent for agent in observations if agent not in done and index in masks]
+        rows: dict[str, np.ndarray] = {}
+        if live:
+            mask, fell_back = masks[index]
+            rows, removed, fallbacks = agent_rows(mask, fell_back, self._adapters[index].possible_agents, live)
             episode = self._ongoing_episodes[index]
             episode.custom_data.setdefault(SHIELD_KEY, ShieldTally()).add(removed, fallbacks)
-        return out
+        return {
+            agent: {**obs, ACTION_MASK: rows[agent] if agent in rows else np.ones(self._n_actions[agent], np.float32)}
+            for agent, obs in observations.items()
+        }
 
     def _start_episode(self, index: int, observations: dict, infos: dict, masks) -> None:
         observations = self._with_masks(index, observations, set(), masks)

@@ -63,6 +63,9 @@ def test_the_sampler_used_is_rllibs_where_the_batched_one_cannot_run():
     assert parse_args([]).sampler_used == "batched"
     assert parse_args(["--sampler", "rllib"]).sampler_used == "rllib"
     assert parse_args(["--model", "gru"]).sampler_used == "rllib"
+    # the module the run builds decides: ppo["model"] overrides the named model's keys
+    assert TrainConfig(model="gru", ppo={"model": {"recurrent": None}}).sampler_used == "batched"
+    assert TrainConfig(ppo={"model": {"recurrent": "gru", "max_seq_len": 20}}).sampler_used == "rllib"
     assert parse_args(["--method", "stl_maddpg", "--scenario", "simple_spread2"]).sampler_used == "rllib"
 
 
