@@ -201,6 +201,32 @@ def nominal_controls(x, y, heading, speed, target_lane, target_speed, deciding, 
 
 
 @njit(cache=True)
+def advance(
+    action, deciding, moving, crashed, x, y, heading, speed, target_lane, target_speed, override_accel,
+    override_steering, lane_width, params,
+):  # fmt: skip
+    """One agent one env step (``params.frames`` frames): ``AgentVehicle.apply`` of ``action``
+    (for a ``deciding`` agent), then per frame the controllers (or the override, NaN: none) and
+    :func:`frame`. Returns (x, y, heading, speed, the last frame's acceleration (0 off the road),
+    target lane, target speed, the nearest lane (-1 off the road: unchanged))."""
+    speed_set, lane_set = target(action, deciding, target_lane, speed, target_speed, x, y, lane_width, params)
+    free = not deciding or math.isnan(override_accel)
+    hold = speed_set <= 0.0
+    accel = 0.0
+    if not moving:
+        return x, y, heading, speed, 0.0, lane_set, speed_set, -1
+    for _ in range(params.frames):
+        if free:
+            accel, steering = control(
+                y, heading, speed, speed_set, lane_set * lane_width, params.brake_limit, params.accel_limit
+            )
+        else:
+            accel, steering = override_accel, override_steering
+        x, y, heading, speed, accel, _ = frame(x, y, heading, speed, accel, steering, crashed, hold, params)
+    return x, y, heading, speed, accel, lane_set, speed_set, closest_lane(x, y, heading, lane_width, params)
+
+
+@njit(cache=True)
 def predict(
     position, heading, speed, acceleration, lane, target_lane, target_speed, active, crashed, deciding,
     actions, overrides, include_current, lane_width, params,
@@ -213,6 +239,9 @@ def predict(
     scene under the same ``P`` joint actions; ``G = E``: scene ``e`` under its own ``actions[e]``.
     Per vehicle and frame: the controllers, ``Vehicle.clip_actions`` (a crashed vehicle brakes to
     a stop, straight; speed capped), the kinematic bicycle step of ``Vehicle.step``, ``AgentVehicle``'s stop hold.
+    An agent's step depends on its own state and action only, so within a scene each (agent,
+    action) without an override is computed once and copied to the other rows that have it (the
+    shield's candidate rows share most of them: every other agent brakes).
 
     Returns ``[E, R, V]`` arrays (``[E, R, V, 2]`` position), ``R = P`` (+1 with the scene as it
     is in row 0 when ``include_current``): position, heading, speed, acceleration (the last
@@ -228,6 +257,7 @@ def predict(
     out_lane, out_target_lane = np.empty((e, rows, v), np.int64), np.empty((e, rows, v), np.int64)
     out_target_speed = np.empty((e, rows, v))
     out_active, out_crashed = np.empty((e, rows, v), np.bool_), np.empty((e, rows, v), np.bool_)
+    known = np.empty((n, actions.max() + 1 if actions.size else 1), np.int64)  # row that computed (agent, action)
     for env in range(e):
         for row in range(rows):  # everything as it is; the agents' entries are overwritten below
             out_position[env, row] = position[env]
@@ -236,35 +266,36 @@ def predict(
             out_target_lane[env, row], out_target_speed[env, row] = target_lane[env], target_speed[env]
             out_active[env, row], out_crashed[env, row] = active[env], crashed[env]
         group = env if actions.shape[0] > 1 else 0
+        known[:] = -1
         for row in range(first, rows):
             for i in range(n):
-                action, moving = actions[group, row - first, i], active[env, i]
-                x, y = position[env, i, 0], position[env, i, 1]
-                speed_set, lane_set = target(
-                    action, deciding[env, i], target_lane[env, i], speed[env, i], target_speed[env, i], x, y,
+                action = actions[group, row - first, i]
+                free = math.isnan(overrides[group, row - first, i, 0])
+                if free and known[i, action] >= 0:  # an agent's step depends on its own state and action only
+                    same = known[i, action]
+                    out_position[env, row, i] = out_position[env, same, i]
+                    out_heading[env, row, i], out_speed[env, row, i] = (
+                        out_heading[env, same, i],
+                        out_speed[env, same, i],
+                    )
+                    out_accel[env, row, i], out_lane[env, row, i] = out_accel[env, same, i], out_lane[env, same, i]
+                    out_target_lane[env, row, i] = out_target_lane[env, same, i]
+                    out_target_speed[env, row, i] = out_target_speed[env, same, i]
+                    continue
+                if free:
+                    known[i, action] = row
+                x, y, h, vk, accel, lane_set, speed_set, lane_now = advance(
+                    action, deciding[env, i], active[env, i], crashed[env, i],
+                    position[env, i, 0], position[env, i, 1], heading[env, i], speed[env, i], target_lane[env, i],
+                    target_speed[env, i], overrides[group, row - first, i, 0], overrides[group, row - first, i, 1],
                     lane_width, params,
                 )  # fmt: skip
-                override_accel = overrides[group, row - first, i, 0]
-                override_steering = overrides[group, row - first, i, 1]
-                free = not deciding[env, i] or math.isnan(override_accel)
-                h, vk = heading[env, i], speed[env, i]
-                hold = speed_set <= 0.0
-                accel = 0.0
-                if moving:
-                    for _ in range(params.frames):
-                        if free:
-                            accel, steering = control(
-                                y, h, vk, speed_set, lane_set * lane_width, params.brake_limit, params.accel_limit
-                            )
-                        else:
-                            accel, steering = override_accel, override_steering
-                        x, y, h, vk, accel, _ = frame(x, y, h, vk, accel, steering, crashed[env, i], hold, params)
                 out_position[env, row, i, 0], out_position[env, row, i, 1] = x, y
                 out_heading[env, row, i], out_speed[env, row, i] = h, vk
-                out_accel[env, row, i] = accel if moving else 0.0
+                out_accel[env, row, i] = accel
                 out_target_lane[env, row, i], out_target_speed[env, row, i] = lane_set, speed_set
-                if moving:
-                    out_lane[env, row, i] = closest_lane(x, y, h, lane_width, params)
+                if lane_now >= 0:
+                    out_lane[env, row, i] = lane_now
     return (
         out_position, out_heading, out_speed, out_accel, out_lane, out_target_lane, out_target_speed,
         out_active, out_crashed,
@@ -309,7 +340,163 @@ def rollout(
     )  # fmt: skip
 
 
+@njit(cache=True)
+def leaders(
+    position, heading, speed, lane, target_lane, active, length, width, n_agents, brake_limit, offsets,
+):  # fmt: skip
+    """The binding leader of each agent in each lane offset (see ``scene.leaders`` for the rule).
+
+    ``position``: ``[B, V, 2]``, ``heading`` ... ``active``: ``[B, V]``; ``length``, ``width``:
+    ``[V]``; ``offsets``: ``[3]`` lane offsets. Returns the box distance ``[B, 3, N]`` (+inf: no
+    leader) and the leader's speed (0: none); NaN in both where a candidate's distance is NaN (a
+    scene that cannot be judged).
+    """
+    batch, v = speed.shape
+    dist = np.empty((batch, offsets.size, n_agents))
+    lead_speed = np.empty((batch, offsets.size, n_agents))
+    hx, hy = np.empty(v), np.empty(v)
+    for b in range(batch):
+        leaders_into(
+            position, heading, speed, lane, target_lane, active, length, width, n_agents, brake_limit, offsets, b,
+            dist[b], lead_speed[b], hx, hy,
+        )  # fmt: skip
+    return dist, lead_speed
+
+
+@njit(cache=True)
+def leaders_into(
+    position, heading, speed, lane, target_lane, active, length, width, n_agents, brake_limit, offsets, b,
+    dist, lead_speed, hx, hy,
+):  # fmt: skip
+    """:func:`leaders` of scene ``b`` into ``dist`` and ``lead_speed`` ``[3, N]`` (``hx``, ``hy``
+    ``[V]``: scratch)."""
+    v = speed.shape[1]
+    x, y = position[:, :, 0], position[:, :, 1]
+    dist[:] = np.inf
+    lead_speed[:] = 0.0
+    for j in range(v):  # half extents of the heading-rotated boxes
+        cos, sin = abs(math.cos(heading[b, j])), abs(math.sin(heading[b, j]))
+        hx[j] = length[j] / 2 * cos + width[j] / 2 * sin
+        hy[j] = length[j] / 2 * sin + width[j] / 2 * cos
+    for i in range(n_agents):
+        rear_edge = x[b, i] - hx[i]
+        ego_low, ego_high = min(lane[b, i], target_lane[b, i]), max(lane[b, i], target_lane[b, i])
+        for k in range(offsets.size):
+            best, pick, unknown = np.inf, -1, False
+            for j in range(v):
+                if j == i or not active[b, j] or x[b, j] + hx[j] - rear_edge <= 0:
+                    continue
+                if offsets[k] != 0 and j >= n_agents:  # a broken-down vehicle never moves over
+                    continue
+                low, high = min(lane[b, j], target_lane[b, j]), max(lane[b, j], target_lane[b, j])
+                if low > ego_high + offsets[k] or high < ego_low + offsets[k]:
+                    continue
+                dx = max(abs(x[b, j] - x[b, i]) - hx[j] - hx[i], 0.0)
+                dy = max(abs(y[b, j] - y[b, i]) - hy[j] - hy[i], 0.0)
+                box = math.hypot(dx, dy)
+                margin = box - max(speed[b, i] ** 2 - speed[b, j] ** 2, 0.0) / (2 * brake_limit)
+                if math.isnan(margin):
+                    unknown = True
+                elif margin < best:
+                    best, pick = margin, j
+            if unknown:
+                dist[k, i], lead_speed[k, i] = np.nan, np.nan
+            elif pick >= 0:
+                dx = max(abs(x[b, pick] - x[b, i]) - hx[pick] - hx[i], 0.0)
+                dy = max(abs(y[b, pick] - y[b, i]) - hy[pick] - hy[i], 0.0)
+                dist[k, i], lead_speed[k, i] = math.hypot(dx, dy), speed[b, pick]
+
+
 # ---------------------------------------------------------------------- the whole scene (engine)
+
+
+@njit(cache=True)
+def blocked_gap(x, lane, target_lane, length, is_agent, n_agents):
+    """The room of each agent to the nearest broken-down vehicle ahead in its target lane (see
+    ``scene.blocked_gap``). ``x``, ``lane``, ``target_lane``: ``[B, V]``; ``length``,
+    ``is_agent``: ``[V]``. Returns ``[B, N]`` [m] (+inf: none; NaN where a candidate's gap is
+    NaN, as numpy's ``min`` gives)."""
+    out = np.empty((x.shape[0], n_agents))
+    for b in range(x.shape[0]):
+        blocked_gap_into(x[b], lane[b], target_lane[b], length, is_agent, out[b])
+    return out
+
+
+@njit(cache=True)
+def blocked_gap_into(x, lane, target_lane, length, is_agent, out):
+    """:func:`blocked_gap` of one scene (``x``, ``lane``, ``target_lane`` ``[V]``) into ``out`` ``[N]``."""
+    for i in range(out.size):
+        front, best = x[i] + length[i] / 2, np.inf
+        for o in range(x.size):
+            if is_agent[o] or target_lane[i] != lane[o] or not x[o] > x[i]:
+                continue
+            gap = x[o] - length[o] / 2 - front
+            if math.isnan(gap):
+                best = np.nan
+                break
+            best = min(best, max(gap, 0.0))
+        out[i] = best
+
+
+@njit(cache=True)
+def braking_lookahead(
+    position, heading, speed, acceleration, lane, target_lane, target_speed, active, crashed, deciding,
+    actions, max_steps, lane_width, params, length, width, is_agent, brake_limit, offsets, settled_offset,
+    settled_heading,
+):  # fmt: skip
+    """The shield's look ahead: each scene rolled on under the joint action ``actions`` ``[N]``
+    (:func:`predict` step after step) until no agent's vehicle is still changing lanes (that step
+    included) or ``max_steps``; after every step the signals its barriers read.
+
+    Scenes as in :func:`predict` (``[M, V]``). Returns the signals ``[M, T, 2 + 2 * O, N]``
+    (``T = max_steps``; per step: the agents' speeds, then per lane offset of ``offsets`` ``[O]``
+    the binding leader's box distance and speed (:func:`leaders`), then the room to a
+    broken-down car (:func:`blocked_gap`)), step ``t + 1`` in row ``t``,
+    and the steps taken per scene ``[M]`` (rows past them are not written). "Changing lanes" is
+    ``TrafficJamModel.maneuvering_agents``: moving, and off its target lane's centre line by
+    more than ``settled_offset`` [m] or turned by more than ``settled_heading`` [rad]."""
+    m_rows, v = speed.shape
+    n, n_offsets = actions.shape[0], offsets.size
+    signals = np.empty((m_rows, max_steps, 2 + 2 * n_offsets, n))
+    steps = np.zeros(m_rows, np.int64)
+    # one scene's state, stepped in place ([1, V]: the layout leaders_into reads)
+    p, h, s = np.empty((1, v, 2)), np.empty((1, v)), np.empty((1, v))
+    ln, tl, act = np.empty((1, v), np.int64), np.empty((1, v), np.int64), np.empty((1, v), np.bool_)
+    ts = np.empty(v)
+    dist, lead_speed = np.empty((n_offsets, n)), np.empty((n_offsets, n))
+    hx, hy = np.empty(v), np.empty(v)
+    for m in range(m_rows):
+        p[0], h[0], s[0], ln[0], tl[0], ts[:], act[0] = (
+            position[m],
+            heading[m],
+            speed[m],
+            lane[m],
+            target_lane[m],
+            target_speed[m],
+            active[m],
+        )
+        for t in range(max_steps):
+            changing = False
+            for i in range(n):
+                x, y, h[0, i], s[0, i], _, tl[0, i], ts[i], lane_now = advance(
+                    actions[i], deciding[m, i], act[0, i], crashed[m, i], p[0, i, 0], p[0, i, 1], h[0, i], s[0, i],
+                    tl[0, i], ts[i], np.nan, np.nan, lane_width, params,
+                )  # fmt: skip
+                p[0, i, 0], p[0, i, 1] = x, y
+                if lane_now >= 0:
+                    ln[0, i] = lane_now
+                if act[0, i] and s[0, i] > 0.0:
+                    changing |= abs(y - tl[0, i] * lane_width) > settled_offset or abs(h[0, i]) > settled_heading
+            leaders_into(p, h, s, ln, tl, act, length, width, n, brake_limit, offsets, 0, dist, lead_speed, hx, hy)
+            signals[m, t, 0] = s[0, :n]
+            for k in range(n_offsets):
+                signals[m, t, 1 + 2 * k] = dist[k]
+                signals[m, t, 2 + 2 * k] = lead_speed[k]
+            blocked_gap_into(p[0, :, 0], ln[0], tl[0], length, is_agent, signals[m, t, 1 + 2 * n_offsets])
+            steps[m] = t + 1
+            if not changing:
+                break
+    return signals, steps
 
 
 @njit(cache=True)

@@ -129,6 +129,37 @@ class TrafficJamModel:
         )
         return snap.replace(**dict(zip(_KERNEL_FIELDS, path, strict=True)), wait=snap.wait[:, None])
 
+    #: the signals :meth:`lookahead` gives, in its order (the shield compiles its barriers to them)
+    lookahead_signals = (
+        "speed",
+        *(f"{kind}_{lane}" for lane in scene.LANE_OFFSETS for kind in ("dist", "speed")),
+        "dist_blocked",
+    )
+
+    def lookahead(self, snap: scene.Snapshot, action: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each scene of a stacked snapshot ``[M, V]`` rolled on, every agent taking ``action``
+        at every step, until no agent's vehicle is changing lanes (:meth:`maneuvering`; that step
+        included) or ``steps``: the signals of :attr:`lookahead_signals` after every step
+        ``[M, steps, S, N]`` (step ``t + 1`` in row ``t``) and the steps taken ``[M]``. One
+        compiled call (:func:`.kernels.braking_lookahead`): what :meth:`rollout`,
+        :meth:`signals` and :meth:`maneuvering` give, step by step, without the scenes."""
+        if snap.speed.ndim != 2:
+            raise ValueError("lookahead takes a stacked snapshot [M, V]")
+        return kernels.braking_lookahead(
+            *self._kernel_scenes(snap, one_scene=False),
+            np.full(self.n_agents, action, dtype=np.int64),
+            int(steps),
+            float(snap.lane_width),
+            self.params,
+            np.ascontiguousarray(snap.length, dtype=np.float64),
+            np.ascontiguousarray(snap.width, dtype=np.float64),
+            np.ascontiguousarray(snap.is_agent, dtype=np.bool_),
+            float(snap.brake_limit),
+            scene.LANE_OFFSET_ARRAY,
+            self.SETTLED_OFFSET,
+            self.SETTLED_HEADING,
+        )
+
     def _kernel_scenes(self, snap: scene.Snapshot, *, one_scene: bool) -> tuple[np.ndarray, ...]:
         """The moving state and the deciding agents as :func:`.kernels.predict` takes them:
         contiguous, with a leading scene axis (added for ``one_scene``)."""

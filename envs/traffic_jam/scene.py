@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import scene_kernels
+from . import kernels, scene_kernels
 
 INF = np.inf
 LANE_OFFSETS = {"front": 0, "left_front": -1, "right_front": 1}  # lane 0 is the leftmost
-_OFFSETS = np.array(list(LANE_OFFSETS.values()), dtype=np.int64)
+LANE_OFFSET_ARRAY = np.array(list(LANE_OFFSETS.values()), dtype=np.int64)
 _LEADER_SIGNALS = {f"{kind}_{lane}" for kind in ("dist", "speed") for lane in LANE_OFFSETS}
 #: the signals :func:`stl_signals` provides (those of envs/specs/traffic_jam.yaml)
 SIGNALS = ("speed", *sorted(_LEADER_SIGNALS), "dist_blocked", "dist_dest", "dist_road", "wait")
@@ -110,11 +110,11 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
     the ego's own span and binds its front conjunct at once.
 
     A candidate whose distance is NaN (a scene that cannot be judged) makes both results NaN.
-    The loops are compiled (:func:`.scene_kernels.leaders`).
+    The loops are compiled (:func:`.kernels.leaders`).
     """
     lead = snap.speed.shape[:-1]
     flat = functools.partial(_flat, snap.speed.shape)
-    dist, speed = scene_kernels.leaders(
+    dist, speed = kernels.leaders(
         flat(snap.position, last=(2,)),
         flat(snap.heading),
         flat(snap.speed),
@@ -125,7 +125,7 @@ def leaders(snap: Snapshot) -> tuple[np.ndarray, np.ndarray]:
         np.ascontiguousarray(snap.width, dtype=np.float64),
         snap.n_agents,
         float(snap.brake_limit),
-        _OFFSETS,
+        LANE_OFFSET_ARRAY,
     )
     out_shape = (*lead, len(LANE_OFFSETS), snap.n_agents)
     return dist.reshape(out_shape), speed.reshape(out_shape)
@@ -161,7 +161,7 @@ def blocked_gap(snap: Snapshot) -> np.ndarray:
     out. A car that has committed to leaving the lane (its target is another lane) has none
     there; its current lane's car still binds the front conjunct of phi_i1 while it turns out."""
     flat = functools.partial(_flat, snap.speed.shape)
-    gap = scene_kernels.blocked_gap(
+    gap = kernels.blocked_gap(
         flat(snap.position[..., 0]),
         flat(snap.lane, np.int64),
         flat(snap.target_lane, np.int64),

@@ -1,6 +1,9 @@
-"""Traffic-jam's scene features, compiled with numba: the leaders of the safe-distance rule,
-observations, the global state and the episode bookkeeping, from numpy arrays of one or many
-scenes. They call no compiled function of another file (see :mod:`.kernels` on numba's cache).
+"""Traffic-jam's scene features, compiled with numba: observations, the global state and the
+episode bookkeeping, from numpy arrays of one or many scenes. They call no compiled function of
+another file (see :mod:`.kernels` on numba's cache); the signals of the safety barriers (the
+leaders of the safe-distance rule, the room to a broken-down car) are in :mod:`.kernels`, since
+the shield's look ahead (:func:`.kernels.braking_lookahead`) computes them after every step it
+predicts.
 All arrays are C-contiguous; the callers in :mod:`.scene` and :mod:`.core` reshape.
 """
 
@@ -10,81 +13,6 @@ import math
 
 import numpy as np
 from numba import njit
-
-
-@njit(cache=True)
-def leaders(
-    position, heading, speed, lane, target_lane, active, length, width, n_agents, brake_limit, offsets,
-):  # fmt: skip
-    """The binding leader of each agent in each lane offset (see ``scene.leaders`` for the rule).
-
-    ``position``: ``[B, V, 2]``, ``heading`` ... ``active``: ``[B, V]``; ``length``, ``width``:
-    ``[V]``; ``offsets``: ``[3]`` lane offsets. Returns the box distance ``[B, 3, N]`` (+inf: no
-    leader) and the leader's speed (0: none); NaN in both where a candidate's distance is NaN (a
-    scene that cannot be judged).
-    """
-    batch, v = speed.shape
-    x, y = position[:, :, 0], position[:, :, 1]
-    dist = np.full((batch, offsets.size, n_agents), np.inf)
-    lead_speed = np.zeros((batch, offsets.size, n_agents))
-    hx, hy = np.empty(v), np.empty(v)
-    for b in range(batch):
-        for j in range(v):  # half extents of the heading-rotated boxes
-            cos, sin = abs(math.cos(heading[b, j])), abs(math.sin(heading[b, j]))
-            hx[j] = length[j] / 2 * cos + width[j] / 2 * sin
-            hy[j] = length[j] / 2 * sin + width[j] / 2 * cos
-        for i in range(n_agents):
-            rear_edge = x[b, i] - hx[i]
-            ego_low, ego_high = min(lane[b, i], target_lane[b, i]), max(lane[b, i], target_lane[b, i])
-            for k in range(offsets.size):
-                best, pick, unknown = np.inf, -1, False
-                for j in range(v):
-                    if j == i or not active[b, j] or x[b, j] + hx[j] - rear_edge <= 0:
-                        continue
-                    if offsets[k] != 0 and j >= n_agents:  # a broken-down vehicle never moves over
-                        continue
-                    low, high = min(lane[b, j], target_lane[b, j]), max(lane[b, j], target_lane[b, j])
-                    if low > ego_high + offsets[k] or high < ego_low + offsets[k]:
-                        continue
-                    dx = max(abs(x[b, j] - x[b, i]) - hx[j] - hx[i], 0.0)
-                    dy = max(abs(y[b, j] - y[b, i]) - hy[j] - hy[i], 0.0)
-                    box = math.hypot(dx, dy)
-                    margin = box - max(speed[b, i] ** 2 - speed[b, j] ** 2, 0.0) / (2 * brake_limit)
-                    if math.isnan(margin):
-                        unknown = True
-                    elif margin < best:
-                        best, pick = margin, j
-                if unknown:
-                    dist[b, k, i], lead_speed[b, k, i] = np.nan, np.nan
-                elif pick >= 0:
-                    dx = max(abs(x[b, pick] - x[b, i]) - hx[pick] - hx[i], 0.0)
-                    dy = max(abs(y[b, pick] - y[b, i]) - hy[pick] - hy[i], 0.0)
-                    dist[b, k, i], lead_speed[b, k, i] = math.hypot(dx, dy), speed[b, pick]
-    return dist, lead_speed
-
-
-@njit(cache=True)
-def blocked_gap(x, lane, target_lane, length, is_agent, n_agents):
-    """The room of each agent to the nearest broken-down vehicle ahead in its target lane (see
-    ``scene.blocked_gap``). ``x``, ``lane``, ``target_lane``: ``[B, V]``; ``length``,
-    ``is_agent``: ``[V]``. Returns ``[B, N]`` [m] (+inf: none; NaN where a candidate's gap is
-    NaN, as numpy's ``min`` gives)."""
-    batch, v = x.shape
-    out = np.full((batch, n_agents), np.inf)
-    for b in range(batch):
-        for i in range(n_agents):
-            front, best = x[b, i] + length[i] / 2, np.inf
-            for o in range(v):
-                if is_agent[o] or target_lane[b, i] != lane[b, o] or not x[b, o] > x[b, i]:
-                    continue
-                gap = x[b, o] - length[o] / 2 - front
-                if math.isnan(gap):
-                    best = np.nan
-                    break
-                best = min(best, max(gap, 0.0))
-            out[b, i] = best
-    return out
-
 
 # ---------------------------------------------------------------------- observations and state
 # (``scene.observations`` and ``scene.global_state`` document the layouts)

@@ -40,7 +40,8 @@ state whose barriers are all >= 0 no agent falls back, and the next state's are 
 Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe`` ``[E, N, A]``
 (edited in place), ``active`` ``[E, N]``. Models without ``maneuvering``,
 ``maneuvering_agents``, ``select`` and ``rollout`` skip this: their one-step prediction shows
-everything. A model's optional ``slack``
+everything. A model that also offers ``lookahead`` and ``lookahead_signals`` (the signals
+after every step of the look ahead, in one compiled call) has it run at compiled speed. A model's optional ``slack``
 (an upper bound on how much braking can still lower a barrier) lets scenes whose barriers all
 stay above it skip the look ahead.
 """
@@ -117,8 +118,12 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
     ``[M, N, K]``), everyone braking keeps the ``checked`` ``[M, N]`` agents' barriers >= 0 (no
     worse where negative) until no maneuver is under way, or ``model.lookahead_steps`` steps.
     Step by step: a row fails at the first step that breaks a barrier, and passes at the first
-    step with no maneuver left (or at the last); the steps come :data:`CHUNK_STEPS` at a time
-    (``model.rollout``)."""
+    step with no maneuver left (or at the last). With the model's compiled look ahead
+    (``model.lookahead``, and ``shield.lookahead_program``: the barriers compiled to its
+    signals) each row is rolled exactly as far as it needs, in one call, and
+    :func:`.kernels.lookahead_ok` judges the steps; otherwise the steps come
+    :data:`CHUNK_STEPS` at a time (``model.rollout``, :meth:`~.shield.Shield.barrier_values`).
+    Both give the same verdicts (``tests/envs/test_traffic_jam_shield.py``)."""
     model = shield.model
     ok = np.ones(len(h_start), dtype=bool)
     busy = np.asarray(model.maneuvering(scenes))
@@ -129,6 +134,12 @@ def viable(shield, scenes: Any, h_start: np.ndarray, checked: np.ndarray) -> np.
     if not live.size:
         return ok
     scenes, h_prev = model.select(scenes, (live,)), h_start[live]
+    program = shield.lookahead_program
+    if program is not None:  # the model's compiled look ahead, the barriers in the same loops
+        signals, steps = model.lookahead(scenes, model.worst_action, model.lookahead_steps)
+        h_prev, checked = np.ascontiguousarray(h_prev), np.ascontiguousarray(checked[live])
+        ok[live] = kernels.lookahead_ok(*program.arguments, signals, steps, h_prev, checked, TOLERANCE)
+        return ok
     done = 0
     while live.size and done < model.lookahead_steps:
         steps = min(CHUNK_STEPS, int(model.lookahead_steps) - done)

@@ -9,12 +9,12 @@ delayed ``always``) cannot be enforced one step at a time and is rejected, namin
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from stlmarl.stl import Formula, Spec, STLError, Trace, semantics
+from stlmarl.stl import Formula, Spec, STLError, Trace
 from stlmarl.stl import syntax as s
 
 
@@ -31,13 +31,6 @@ class Barrier:
         if not isinstance(signals, Trace):
             signals = {k: np.asarray(signals[k])[..., None] for k in self.formula.signals}
         return self.formula.robustness(signals, 0)
-
-
-def barrier_function(barriers: tuple[Barrier, ...]) -> Callable[[Mapping[str, np.ndarray]], list[np.ndarray]]:
-    """All of ``barriers`` at once from per-agent signals ``[..., N]`` -> one ``[..., N]`` array
-    each; NaN stays NaN (the shield decides what it means), shared sub-expressions are computed
-    once. The fast path of :meth:`Barrier.value` for the shield's every step."""
-    return semantics.compile_predicate_values([b.formula.node for b in barriers])
 
 
 def _conjuncts(node: s.Node) -> list[s.Node]:

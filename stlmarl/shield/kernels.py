@@ -8,6 +8,10 @@ Shapes: ``E`` envs, ``N`` agents, ``A`` actions, ``K`` barriers. ``h`` is ``[E, 
 row 0 the barriers now, row ``1 + i*A + a`` the barriers after agent ``i`` takes action ``a``
 (the others their worst admissible actions). Barrier values are never NaN (the shield maps NaN
 to ``-inf`` before).
+
+The barriers themselves are computed here too: :func:`run_program` interprets the postfix
+program that :mod:`.program` compiles from the spec's safety formulas, and :func:`lookahead_ok`
+runs it along a scenario's compiled look ahead.
 """
 
 from __future__ import annotations
@@ -117,3 +121,94 @@ def finish(safe, active, safety):
                 allowed = 1
             removed[env] += a - allowed
     return mask, fell_back, removed
+
+
+# ----------------------------------------------------------------- the barriers' postfix program
+
+
+@njit(cache=True, error_model="numpy")
+def run_program(code, constants, nan_slots, signals, out, stack):
+    """Every agent's barriers from ``signals`` ``[S, N]`` into ``out`` ``[N, K]`` (see
+    :mod:`.program`: opcodes there; NaN becomes ``-inf``, for the whole agent where a
+    ``nan_slots`` signal is NaN); ``stack``: scratch of the program's depth."""
+    for agent in range(signals.shape[1]):
+        top = 0
+        for line in range(code.shape[0]):
+            op, arg = code[line, 0], code[line, 1]
+            if op == 0:
+                stack[top] = constants[arg]
+                top += 1
+            elif op == 1:
+                stack[top] = signals[arg, agent]
+                top += 1
+            elif op == 2:
+                stack[top - 1] = -stack[top - 1]
+            elif op == 8:
+                stack[top - 1] = stack[top - 1] * stack[top - 1]
+            elif op == 9:
+                stack[top - 1] = abs(stack[top - 1])
+            elif op == 10:
+                stack[top - 1] = np.sqrt(stack[top - 1])
+            elif op == 13:
+                top -= 1
+                value = stack[top]
+                out[agent, arg] = -np.inf if np.isnan(value) else value
+            else:
+                top -= 1
+                a, b = stack[top - 1], stack[top]
+                if op == 3:
+                    value = a + b
+                elif op == 4:
+                    value = a - b
+                elif op == 5:
+                    value = a * b
+                elif op == 6:
+                    value = a / b
+                elif op == 7:
+                    value = a**b
+                elif np.isnan(a) or np.isnan(b):  # min, max: NaN wins, as np.minimum's
+                    value = np.nan
+                elif op == 11:  # the second on ties (0.0 and -0.0), as np.minimum
+                    value = a if a < b else b
+                else:
+                    value = a if a > b else b
+                stack[top - 1] = value
+        for slot in range(nan_slots.size):
+            if nan_slots[slot] and np.isnan(signals[slot, agent]):
+                out[agent, :] = -np.inf
+
+
+@njit(cache=True)
+def program_values(code, constants, nan_slots, n_barriers, depth, signals):
+    """``[B, N, K]`` barriers of ``signals`` ``[B, S, N]`` (:func:`run_program` per row)."""
+    out = np.empty((signals.shape[0], signals.shape[2], n_barriers))
+    stack = np.empty(depth)
+    for b in range(signals.shape[0]):
+        run_program(code, constants, nan_slots, signals[b], out[b], stack)
+    return out
+
+
+@njit(cache=True)
+def lookahead_ok(code, constants, nan_slots, n_barriers, depth, signals, steps, h_start, checked, tolerance):
+    """``[M]`` bool: along each row's look ahead, no ``checked`` ``[M, N]`` agent's barrier
+    falls below 0 (below its last value, where that is negative) at any of its first
+    ``steps[m]`` steps. ``signals`` ``[M, T, S, N]``: the signals after step ``t + 1`` in row
+    ``t``; ``h_start`` ``[M, N, K]`` the barriers before the first step."""
+    m_rows, _, _, n = signals.shape
+    ok = np.ones(m_rows, dtype=np.bool_)
+    h_prev, h, stack = np.empty((n, n_barriers)), np.empty((n, n_barriers)), np.empty(depth)
+    for m in range(m_rows):
+        h_prev[:] = h_start[m]
+        for t in range(steps[m]):
+            run_program(code, constants, nan_slots, signals[m, t], h, stack)
+            for i in range(n):
+                if not checked[m, i]:
+                    continue
+                for k in range(n_barriers):
+                    floor = 0.0 if h_prev[i, k] >= 0 else h_prev[i, k]
+                    if h[i, k] < floor - tolerance:
+                        ok[m] = False
+            if not ok[m]:
+                break
+            h_prev[:] = h
+    return ok

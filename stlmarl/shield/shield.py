@@ -34,7 +34,8 @@ import numpy as np
 from stlmarl.stl import Spec, STLError
 
 from . import backup, kernels
-from .barriers import Barrier, barrier_function, extract_barriers
+from .barriers import Barrier, extract_barriers
+from .program import BarrierProgram, compile_program
 from .qp import CbfQp
 
 TOLERANCE = 1e-9
@@ -80,7 +81,10 @@ class ScenarioModel(Protocol):
 
     # Optional, for Shield.mask_batch: ``stack(states)`` -> one state with a leading env axis that
     # ``active_agents``, ``predict`` and ``signals`` accept (``[E, ...]`` results); ValueError if
-    # the states cannot share a batch.
+    # the states cannot share a batch. For the look ahead past one step (:mod:`.backup`):
+    # ``maneuvering``, ``maneuvering_agents``, ``select``, ``rollout``, and optionally
+    # ``lookahead_signals`` + ``lookahead(states, action, steps)`` -> (signals [M, T, S, N],
+    # steps taken [M]): the same look ahead in one compiled call.
 
 
 @dataclass
@@ -132,8 +136,14 @@ class Shield:
         self.model = model
         self.barriers: tuple[Barrier, ...] = extract_barriers(spec)
         self._signal_names = sorted(frozenset().union(*(b.formula.signals for b in self.barriers)))
-        self._barrier_fn = barrier_function(self.barriers)
-        self._nan_inputs = sorted(frozenset().union(*(b.formula.nan_check for b in self.barriers)))
+        #: the barriers compiled against the signals the model's compiled look ahead computes
+        #: (``model.lookahead_signals``; :func:`.backup.viable`), or None: the look ahead goes
+        #: through ``model.rollout`` and :meth:`barrier_values`
+        self._program = compile_program(self.barriers, self._signal_names)
+        self.lookahead_program: BarrierProgram | None = None
+        lookahead_signals = getattr(model, "lookahead_signals", None)
+        if lookahead_signals is not None and set(self._signal_names) <= set(lookahead_signals):
+            self.lookahead_program = compile_program(self.barriers, lookahead_signals)
         gamma = spec.shield.get("gamma", 0.5) if gamma is None else gamma
         if not 0 < gamma <= 1:
             raise STLError(f"shield gamma must be in (0, 1], got {gamma!r}")
@@ -159,25 +169,21 @@ class Shield:
     def barrier_values(self, state: Any) -> np.ndarray:
         """``[..., N, K]``: every barrier for every agent; ``-inf`` where it is NaN (a NaN signal,
         or arithmetic such as ``inf - inf``): a state the shield cannot judge counts as the least
-        safe."""
+        safe. The barriers' compiled program (:mod:`.program`) computes them, in one call for
+        every state of a batch."""
         signals = self.model.signals(state, self._signal_names)
-        try:
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                values = self._barrier_fn(signals)
-        except KeyError as exc:
+        missing = sorted(set(self._signal_names) - set(signals))
+        if missing:
             raise STLError(
-                f"the scenario model gives no signal {exc.args[0]!r} for the shield's barriers; "
+                f"the scenario model gives no signal {missing[0]!r} for the shield's barriers; "
                 f"it gives: {', '.join(sorted(signals))}"
-            ) from None
-        if len({np.shape(v) for v in values}) > 1:
-            values = np.broadcast_arrays(*values)
-        h = np.stack(values, axis=-1).astype(np.float64, copy=False)
-        unknown = np.isnan(h)
-        for name in self._nan_inputs:  # a NaN under ``**`` can vanish from the value: check it
-            unknown |= np.isnan(np.asarray(signals[name], dtype=np.float64))[..., None]
-        if unknown.any():
-            h[unknown] = -np.inf
-        return h
+            )
+        columns = [np.asarray(signals[name], dtype=np.float64) for name in self._signal_names]
+        if len({c.shape for c in columns}) > 1:
+            columns = np.broadcast_arrays(*columns)
+        stacked = np.stack(columns, axis=-2)  # [..., S, N]
+        h = kernels.program_values(*self._program.arguments, stacked.reshape(-1, *stacked.shape[-2:]))
+        return h.reshape(*stacked.shape[:-2], *h.shape[-2:])
 
     def required(self, h_now: np.ndarray) -> np.ndarray:
         """The lower bound on the next barrier values: the CBF condition ``(1 - gamma) h`` where

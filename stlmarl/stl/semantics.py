@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass, field
@@ -253,34 +253,6 @@ def _predicate_fn(node: s.Predicate) -> FormulaFn:
         return value
 
     return predicate
-
-
-def compile_predicate_values(
-    predicates: Sequence[s.Predicate],
-) -> Callable[[Mapping[str, np.ndarray]], list[np.ndarray]]:
-    """One function computing every predicate's robustness (``lhs - rhs`` or ``rhs - lhs``)
-    elementwise from plain signal arrays of any shape: no time axis, no trace validation, and
-    NaN is *not* checked (it stays NaN). For callers that evaluate predicates many times a
-    second on their own data and decide themselves what NaN means (the shield's barriers).
-    Sub-expressions the predicates share (``speed ** 2``) are computed once per call."""
-    if not predicates:
-        return lambda signals: []
-    conjunction = predicates[0]
-    for predicate in predicates[1:]:
-        conjunction = s.And(conjunction, predicate)
-    with _sharing(conjunction):
-        sides = [
-            (compile_expr(p.lhs), compile_expr(p.rhs))
-            if p.op in (">=", ">")
-            else (compile_expr(p.rhs), compile_expr(p.lhs))
-            for p in predicates
-        ]
-
-    def values(signals: Mapping[str, np.ndarray]) -> list[np.ndarray]:
-        trace = Trace(signals, ())
-        return [np.subtract(high(trace), low(trace)) for high, low in sides]
-
-    return values
 
 
 @contextmanager

@@ -15,6 +15,7 @@ from envs.traffic_jam.config import BRAKE, KEEP, LANE_LEFT, LANE_RIGHT
 from envs.traffic_jam.expert import expert_policy
 from envs.traffic_jam.model import TrafficJamModel
 from stlmarl.shield import Shield, backup
+from stlmarl.shield import kernels as shield_kernels
 from stlmarl.stl import load_spec
 
 from .test_traffic_jam import place
@@ -498,3 +499,44 @@ def test_two_lane_changes_toward_each_other_are_refused_by_the_look_ahead_alone(
     assert min(both) < 0, both  # braking from there does not save it
     assert min(least_barrier({"agent_0": LANE_LEFT, "agent_1": KEEP})) >= 0  # either alone is safe
     assert min(least_barrier({"agent_0": KEEP, "agent_1": LANE_RIGHT})) >= 0
+
+
+@pytest.mark.parametrize("factory", [traffic_jam.parallel_env, traffic_jam.expansion_parallel_env])
+def test_the_compiled_look_ahead_gives_the_masks_of_the_step_by_step_one(factory, monkeypatch):
+    """The look ahead in one compiled call per check (``model.lookahead``: the rollout, the
+    signals and the barriers' program in the same loops) against the look ahead through
+    ``model.rollout`` and ``Shield.barrier_values`` a few steps at a time: the same masks and
+    fallbacks, batched over 4 envs, on scenes of random shielded play (lane changes under way
+    in most of them), with rows that the look ahead refuses."""
+    envs = [factory(shield=True) for _ in range(4)]
+    shield = envs[0].shield
+    program = shield.lookahead_program
+    assert program is not None
+    assert set(program.slots) == set(shield.model.lookahead_signals)
+    verdicts = []
+    compiled = shield_kernels.lookahead_ok
+
+    def counted(*args):
+        verdicts.append(compiled(*args))
+        return verdicts[-1]
+
+    monkeypatch.setattr(shield_kernels, "lookahead_ok", counted)
+    rng = np.random.default_rng(11)
+    observations = [env.reset(seed=30 + i)[0] for i, env in enumerate(envs)]
+    for _ in range(40):
+        if not all(env.agents for env in envs):
+            break
+        snapshots = [env.env.snapshot() for env in envs]
+        shield.lookahead_program = None
+        expected, expected_fallbacks = shield.mask_batch(snapshots)
+        shield.lookahead_program = program
+        masks, fallbacks = shield.mask_batch(snapshots)
+        np.testing.assert_array_equal(masks, expected)
+        np.testing.assert_array_equal(fallbacks, expected_fallbacks)
+        for i, env in enumerate(envs):
+            observations[i], *_ = env.step(
+                {a: int(rng.choice(np.flatnonzero(observations[i][a]["action_mask"]))) for a in env.agents}
+            )
+    refused = int(sum((~v).sum() for v in verdicts))
+    assert refused > 0
+    assert sum(v.size for v in verdicts) > refused  # it refused some rows, not all

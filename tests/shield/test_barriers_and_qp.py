@@ -4,15 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from envs.specs import spec_path
 from stlmarl.shield import CbfQp, extract_barriers
-from stlmarl.shield.barriers import barrier_function
-from stlmarl.stl import Formula, STLError, load_spec, semantics
-from stlmarl.stl import syntax as s
-from tests.stl.strategies import arith_expr_min_max, traces
+from stlmarl.stl import STLError, load_spec
 
 
 def spec_with(*safety: str, constants=None):
@@ -93,37 +88,3 @@ def test_qp_infeasible_or_nan_gives_none_never_an_exception():
     assert qp.failures == 3
     # and it still solves a good problem afterwards
     assert qp.solve(np.zeros(2), np.array([-0.5]), np.array([[1.0, 0.0]]), np.array([0.0])) is not None
-
-
-# ----------------------------------------------------------------------------- the compiled fast path
-
-_PREDICATES = st.lists(
-    st.builds(s.Predicate, arith_expr_min_max, st.sampled_from([">=", ">", "<=", "<"]), arith_expr_min_max),
-    min_size=1,
-    max_size=4,
-)
-
-
-@settings(max_examples=150, deadline=None)
-@given(predicates=_PREDICATES, trace=traces(batch=(2, 3), min_len=1, max_len=1))
-def test_compiled_predicate_values_equal_the_formulas_robustness(predicates, trace):
-    """``compile_predicate_values`` (the shield's every-step path, shared sub-expressions computed
-    once) gives each predicate's robustness as ``Formula.robustness`` does, elementwise."""
-    signals = {name: values[..., 0] for name, values in trace.items()}
-    fast = semantics.compile_predicate_values(predicates)(signals)
-    assert len(fast) == len(predicates)
-    for predicate, value in zip(predicates, fast, strict=True):
-        formula = Formula(predicate)
-        needed = {name: trace[name] for name in formula.signals}
-        expected = formula.robustness(needed, 0) if needed else formula.robustness({"x": trace["x"]}, 0)
-        np.testing.assert_allclose(np.broadcast_to(value, expected.shape), expected, rtol=1e-12, atol=1e-12)
-
-
-def test_barrier_function_equals_each_barriers_value():
-    barriers = extract_barriers(load_spec(spec_path("traffic_jam")))
-    rng = np.random.default_rng(0)
-    names = sorted(set().union(*(b.formula.signals for b in barriers)))
-    signals = {name: rng.uniform(0.0, 30.0, size=(4, 3)) for name in names}
-    fast = barrier_function(barriers)(signals)
-    for barrier, value in zip(barriers, fast, strict=True):
-        np.testing.assert_allclose(value, barrier.value(signals), rtol=0, atol=1e-12)
