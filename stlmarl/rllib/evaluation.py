@@ -25,7 +25,7 @@ from stlmarl.stl import Spec
 
 from .algorithms import SHARED_POLICY
 from .env import ParallelEnvAdapter
-from .shield_connector import ACTION_MASK, agent_masks
+from .shield_connector import ACTION_MASK, agent_rows, env_masks
 
 EVAL_SEED_BASE = 2**31
 
@@ -65,7 +65,9 @@ class ModulePolicy:
     """A MultiRLModule as a :data:`Policy`: each agent's module picked by name; greedy (the most
     likely allowed action) or, with an ``rng``, sampled from the masked distribution as the env
     runners sample while training. A recurrent module's state is carried per agent from step to
-    step, from its initial state after :meth:`reset` (call it at every episode start)."""
+    step, from its initial state after :meth:`reset` (call it at every episode start). The
+    observations' keys are agent names, or ``(episode, agent name)`` pairs for the agents of
+    several episodes at once (one forward pass per module for all of them)."""
 
     def __init__(self, modules: MultiRLModule, *, rng: np.random.Generator | None = None):
         self.modules = modules
@@ -90,8 +92,9 @@ class ModulePolicy:
         out = {}
         shared = SHARED_POLICY in self.modules
         by_module: dict[str, list[str]] = {}
-        for agent in observations:
-            by_module.setdefault(SHARED_POLICY if shared else agent, []).append(agent)
+        for agent in observations:  # an agent name, or (episode, agent name) for several episodes
+            name = agent[1] if isinstance(agent, tuple) else agent
+            by_module.setdefault(SHARED_POLICY if shared else name, []).append(agent)
         with torch.no_grad():
             for module_id, agents in by_module.items():
                 module = self.modules[module_id]
@@ -158,40 +161,66 @@ def evaluate(
 ) -> Evaluation:
     """``episodes`` episodes of ``policy``; ``record_episode`` (an index) is rendered to ``frames``.
     Modules act greedily (the most likely allowed action), or with ``stochastic`` draw from their
-    distributions (seeded by ``seed_base``), through :class:`ModulePolicy`. A policy with a
-    ``reset()`` method is reset at every episode start."""
+    distributions (one generator seeded by ``seed_base``), through :class:`ModulePolicy`: then
+    every episode runs at once, one forward pass per module and one batched shield pass per step
+    over all episodes still going (:func:`.shield_connector.env_masks`). Any other policy may keep
+    state from one episode to the next (a shared generator), so its episodes run one after the
+    other, in order; one with a ``reset()`` method is reset at every episode start."""
+    result = Evaluation()
     if isinstance(policy, MultiRLModule):
         policy = ModulePolicy(policy, rng=np.random.default_rng(seed_base) if stochastic else None)
-    result = Evaluation()
-    envs: dict[bool, tuple[ParallelEnvAdapter, Shield | None]] = {}  # one plain, one rendering
-    for k in range(episodes):
-        recording = record_episode == k
-        if recording not in envs:
-            env = ParallelEnvAdapter(make_env(render_mode="rgb_array") if recording else make_env())
-            envs[recording] = env, Shield(shield_spec, env.env.scenario_model()) if shield_spec is not None else None
-        env, shield = envs[recording]
-        observations, infos = env.reset(seed=seed_base + k)
-        if hasattr(policy, "reset"):
-            policy.reset()
-        score = EpisodeScore(spec, env.possible_agents, record_robustness=recording)
-        score.start(infos)
-        while env.agents:
-            live = {a: observations[a] for a in env.agents}
-            if shield is not None:
-                masks, removed, fallbacks = agent_masks(shield, env, list(live))
-                live = {a: {**o, ACTION_MASK: masks[a]} for a, o in live.items()}
-                score.record_shield(removed, fallbacks)
-            if recording:
+        batches = [list(range(episodes))]
+    else:
+        batches = [[k] for k in range(episodes)]
+    for batch in batches:
+        for summary in _episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result):
+            result.episodes.append(summary)
+    return result
+
+
+def _episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result) -> list[dict[str, float]]:  # noqa: PLR0917
+    """Episodes ``batch`` (indices) stepped together; their summaries, in order. ``policy`` sees
+    every live agent of every episode in one dict, keyed by agent name for one episode, by
+    ``(episode, agent)`` for several (as :class:`ModulePolicy` takes them)."""
+    envs = [ParallelEnvAdapter(make_env(render_mode="rgb_array") if k == record_episode else make_env()) for k in batch]
+    shields = [Shield(shield_spec, env.env.scenario_model()) for env in envs] if shield_spec is not None else None
+    scores, observations = [], []
+    for k, env in zip(batch, envs, strict=True):
+        obs, infos = env.reset(seed=seed_base + k)
+        observations.append(obs)
+        scores.append(EpisodeScore(spec, env.possible_agents, record_robustness=k == record_episode))
+        scores[-1].start(infos)
+    if hasattr(policy, "reset"):
+        policy.reset()
+
+    def key(index: int, agent: str):
+        return agent if len(batch) == 1 else (index, agent)
+
+    while live := [i for i, env in enumerate(envs) if env.agents]:
+        if shields is not None:
+            mask, fell_back = env_masks([shields[i] for i in live], [envs[i].env for i in live])
+        joint = {}
+        for row, i in enumerate(live):
+            env, agents = envs[i], list(envs[i].agents)
+            obs = {a: observations[i][a] for a in agents}
+            if shields is not None:
+                masks, removed, fallbacks = agent_rows(mask[row], fell_back[row], env.possible_agents, agents)
+                obs = {a: {**o, ACTION_MASK: masks[a]} for a, o in obs.items()}
+                scores[i].record_shield(removed, fallbacks)
+            if batch[i] == record_episode:
                 result.frames.append(env.render())
-            observations, _, terminations, truncations, infos = env.step(policy(live))
-            score.step(infos, [a for a in infos if terminations.get(a) or truncations.get(a)])
-        if recording:
+            joint.update({key(i, a): o for a, o in obs.items()})
+        actions = policy(joint)
+        for i in live:
+            env = envs[i]
+            observations[i], _, terminations, truncations, infos = env.step({a: actions[key(i, a)] for a in env.agents})
+            scores[i].step(infos, [a for a in infos if terminations.get(a) or truncations.get(a)])
+    for k, env, score in zip(batch, envs, scores, strict=True):
+        if k == record_episode:
             result.frames.append(env.render())
             result.robustness, result.agents = score.robustness_history, list(env.possible_agents)
-        result.episodes.append(score.summary())
-    for env, _ in envs.values():
         env.close()
-    return result
+    return [score.summary() for score in scores]
 
 
 def episode_returns(

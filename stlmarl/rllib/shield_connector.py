@@ -172,15 +172,6 @@ def shield_settings(factory: Any) -> dict[str, Any] | None:
     return None
 
 
-def agent_masks(
-    shield: Shield, adapter: ParallelEnvAdapter, agents: list[str]
-) -> tuple[dict[str, np.ndarray], dict[str, int], dict[str, bool]]:
-    """The shield's masks (float32, 1 = allowed) for ``agents`` in ``adapter``'s current scene,
-    with the number of actions removed and the fallback flag of each."""
-    mask = shield.mask(adapter.env.snapshot())
-    return agent_rows(mask, shield.fell_back, adapter.possible_agents, agents)
-
-
 def agent_rows(
     mask: np.ndarray, fell_back: np.ndarray, possible_agents: list[str], agents: list[str]
 ) -> tuple[dict[str, np.ndarray], dict[str, int], dict[str, bool]]:
