@@ -1,9 +1,9 @@
 """The batched sampler against RLlib's env runner, side by side in one process
 (``python -m bench.training_throughput --compare sampler``).
 
-For Traffic-jam and Simple Coordination II (MAPPO, STL reward + shield, the MLP module,
-``jobs.train``'s defaults: 2 env runners x 8 envs, 1024 env steps per iteration, 5 epochs of
-minibatches of 256):
+For Traffic-jam, Traffic-jam Expansion (6 agents) and Simple Coordination II (MAPPO, STL
+reward + shield, the MLP module, ``jobs.train``'s defaults: 2 env runners x 8 envs, 1024 env
+steps per iteration, 5 epochs of minibatches of 256):
 
 1. end to end: both trainings built in one Ray (4 logical CPUs: each has 2 env runners; the
    iterations alternate, so one training samples at a time on the 2 cores), one warm-up
@@ -33,7 +33,7 @@ from jobs.train import TrainConfig
 from stlmarl.local_ray import start_local_ray
 from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
 
-SCENARIOS = ("traffic_jam", "simple_coordination2")
+SCENARIOS = ("traffic_jam", "traffic_jam_expansion", "simple_coordination2")
 
 
 def sampler_config(scenario_name: str, sampler: str, *, env_runners: int, envs_per_runner: int, batch: int):
