@@ -304,7 +304,8 @@ def main() -> None:
         from bench.sampler_speed import compare_sampler
 
         compare_sampler(iterations=args.iterations, batch=args.batch, envs_per_runner=args.envs_per_runner)
-    print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
+    if args.compare != "sampler":  # the heading of the comparisons below (the sampler's prints its own)
+        print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
     if args.compare in ("backends", "all"):
         start_local_ray(log_to_driver=False)
         variants = {
