@@ -381,8 +381,9 @@ def leaders_into(
     for i in range(n_agents):
         rear_edge = x[b, i] - hx[i]
         ego_low, ego_high = min(lane[b, i], target_lane[b, i]), max(lane[b, i], target_lane[b, i])
+        ego_speed_2 = speed[b, i] ** 2
         for k in range(offsets.size):
-            best, pick, unknown = np.inf, -1, False
+            best, best_box, pick, unknown = np.inf, np.inf, -1, False
             for j in range(v):
                 if j == i or not active[b, j] or x[b, j] + hx[j] - rear_edge <= 0:
                     continue
@@ -394,17 +395,15 @@ def leaders_into(
                 dx = max(abs(x[b, j] - x[b, i]) - hx[j] - hx[i], 0.0)
                 dy = max(abs(y[b, j] - y[b, i]) - hy[j] - hy[i], 0.0)
                 box = math.hypot(dx, dy)
-                margin = box - max(speed[b, i] ** 2 - speed[b, j] ** 2, 0.0) / (2 * brake_limit)
+                margin = box - max(ego_speed_2 - speed[b, j] ** 2, 0.0) / (2 * brake_limit)
                 if math.isnan(margin):
                     unknown = True
                 elif margin < best:
-                    best, pick = margin, j
+                    best, best_box, pick = margin, box, j
             if unknown:
                 dist[k, i], lead_speed[k, i] = np.nan, np.nan
             elif pick >= 0:
-                dx = max(abs(x[b, pick] - x[b, i]) - hx[pick] - hx[i], 0.0)
-                dy = max(abs(y[b, pick] - y[b, i]) - hy[pick] - hy[i], 0.0)
-                dist[k, i], lead_speed[k, i] = math.hypot(dx, dy), speed[b, pick]
+                dist[k, i], lead_speed[k, i] = best_box, speed[b, pick]
 
 
 # ---------------------------------------------------------------------- the whole scene (engine)
@@ -452,41 +451,47 @@ def braking_lookahead(
     (``T = max_steps``; per step: the agents' speeds, then per lane offset of ``offsets`` ``[O]``
     the binding leader's box distance and speed (:func:`leaders`), then the room to a
     broken-down car (:func:`blocked_gap`)), step ``t + 1`` in row ``t``,
-    and the steps taken per scene ``[M]`` (rows past them are not written). "Changing lanes" is
+    and the steps taken per scene ``[M]`` (rows past them are not written). Each distinct
+    (agent, start) is stepped once for all the rows that share it (:func:`_distinct_starts`):
+    the values are those of stepping every row on its own. "Changing lanes" is
     ``TrafficJamModel.maneuvering_agents``: moving, and off its target lane's centre line by
     more than ``settled_offset`` [m] or turned by more than ``settled_heading`` [rad]."""
     m_rows, v = speed.shape
     n, n_offsets = actions.shape[0], offsets.size
     signals = np.empty((m_rows, max_steps, 2 + 2 * n_offsets, n))
     steps = np.zeros(m_rows, np.int64)
-    # one scene's state, stepped in place ([1, V]: the layout leaders_into reads)
+    # Each agent's path depends on its own start and the action only (see predict), and most rows
+    # share most agents' starts (the shield's candidate rows: everyone else brakes), so each
+    # distinct (agent, start) is stepped once, as far as a row needs it, and rows read it.
+    source, origin = _distinct_starts(
+        position, heading, speed, lane, target_lane, target_speed, active, crashed, deciding, n
+    )
+    paths = np.empty((origin.shape[0], max_steps, 6))  # x, y, heading, speed, target speed, changing
+    path_lanes = np.empty((origin.shape[0], max_steps, 2), np.int64)  # lane, target lane
+    ready = np.zeros(origin.shape[0], np.int64)  # steps computed per path
+    # one scene's state at a step ([1, V]: the layout leaders_into reads)
     p, h, s = np.empty((1, v, 2)), np.empty((1, v)), np.empty((1, v))
     ln, tl, act = np.empty((1, v), np.int64), np.empty((1, v), np.int64), np.empty((1, v), np.bool_)
-    ts = np.empty(v)
     dist, lead_speed = np.empty((n_offsets, n)), np.empty((n_offsets, n))
     hx, hy = np.empty(v), np.empty(v)
     for m in range(m_rows):
-        p[0], h[0], s[0], ln[0], tl[0], ts[:], act[0] = (
-            position[m],
-            heading[m],
-            speed[m],
-            lane[m],
-            target_lane[m],
-            target_speed[m],
-            active[m],
-        )
+        p[0], h[0], s[0], ln[0], tl[0], act[0] = position[m], heading[m], speed[m], lane[m], target_lane[m], active[m]
         for t in range(max_steps):
             changing = False
             for i in range(n):
-                x, y, h[0, i], s[0, i], _, tl[0, i], ts[i], lane_now = advance(
-                    actions[i], deciding[m, i], act[0, i], crashed[m, i], p[0, i, 0], p[0, i, 1], h[0, i], s[0, i],
-                    tl[0, i], ts[i], np.nan, np.nan, lane_width, params,
-                )  # fmt: skip
-                p[0, i, 0], p[0, i, 1] = x, y
-                if lane_now >= 0:
-                    ln[0, i] = lane_now
-                if act[0, i] and s[0, i] > 0.0:
-                    changing |= abs(y - tl[0, i] * lane_width) > settled_offset or abs(h[0, i]) > settled_heading
+                u = source[m, i]
+                while ready[u] <= t:  # this path's next step
+                    _extend(u, origin, ready, paths, path_lanes, actions, position, heading, speed, lane, target_lane,
+                            target_speed, active, crashed, deciding, lane_width, params, settled_offset,
+                            settled_heading)  # fmt: skip
+                p[0, i, 0], p[0, i, 1], h[0, i], s[0, i] = (
+                    paths[u, t, 0],
+                    paths[u, t, 1],
+                    paths[u, t, 2],
+                    paths[u, t, 3],
+                )
+                ln[0, i], tl[0, i] = path_lanes[u, t, 0], path_lanes[u, t, 1]
+                changing |= paths[u, t, 5] > 0.0
             leaders_into(p, h, s, ln, tl, act, length, width, n, brake_limit, offsets, 0, dist, lead_speed, hx, hy)
             signals[m, t, 0] = s[0, :n]
             for k in range(n_offsets):
@@ -497,6 +502,79 @@ def braking_lookahead(
             if not changing:
                 break
     return signals, steps
+
+
+@njit(cache=True)
+def _distinct_starts(position, heading, speed, lane, target_lane, target_speed, active, crashed, deciding, n):
+    """For :func:`braking_lookahead`: ``source`` ``[M, N]``, each (row, agent)'s path among the
+    distinct (agent, start state) pairs, and ``origin`` ``[U, 2]``, each path's (row, agent) of
+    first occurrence. Starts are equal when every field is (exactly; NaN never is); candidates
+    are found through the agent's x sorted, so a call costs O(M log M) per agent."""
+    m_rows = speed.shape[0]
+    source = np.empty((m_rows, n), np.int64)
+    origin = np.empty((m_rows * n, 2), np.int64)
+    count = 0
+    for i in range(n):
+        order = np.argsort(position[:, i, 0], kind="mergesort")
+        run_start, run_x = count, np.nan
+        for m in order:
+            x = position[m, i, 0]
+            if x != run_x:  # a new value of x (or NaN): no earlier path can match
+                run_start, run_x = count, x
+            found = -1
+            for u in range(run_start, count):
+                r = origin[u, 0]
+                if (
+                    position[r, i, 1] == position[m, i, 1] and heading[r, i] == heading[m, i]
+                    and speed[r, i] == speed[m, i] and lane[r, i] == lane[m, i]
+                    and target_lane[r, i] == target_lane[m, i] and target_speed[r, i] == target_speed[m, i]
+                    and active[r, i] == active[m, i] and crashed[r, i] == crashed[m, i]
+                    and deciding[r, i] == deciding[m, i]
+                ):  # fmt: skip
+                    found = u
+                    break
+            if found < 0:
+                origin[count, 0], origin[count, 1] = m, i
+                found = count
+                count += 1
+            source[m, i] = found
+    return source, origin[:count]
+
+
+@njit(cache=True)
+def _extend(
+    u, origin, ready, paths, path_lanes, actions, position, heading, speed, lane, target_lane, target_speed, active,
+    crashed, deciding, lane_width, params, settled_offset, settled_heading,
+):  # fmt: skip
+    """One more step of path ``u`` of :func:`braking_lookahead` (:func:`advance` from its last
+    step, or from its row's start), and whether its vehicle is still changing lanes then."""
+    m, i = origin[u, 0], origin[u, 1]
+    t = ready[u]
+    if t == 0:
+        x, y, h, s = position[m, i, 0], position[m, i, 1], heading[m, i], speed[m, i]
+        lane_now, lane_set, speed_set = lane[m, i], target_lane[m, i], target_speed[m, i]
+    else:
+        x, y, h, s, speed_set = (
+            paths[u, t - 1, 0],
+            paths[u, t - 1, 1],
+            paths[u, t - 1, 2],
+            paths[u, t - 1, 3],
+            paths[u, t - 1, 4],
+        )
+        lane_now, lane_set = path_lanes[u, t - 1, 0], path_lanes[u, t - 1, 1]
+    x, y, h, s, _, lane_set, speed_set, closest = advance(
+        actions[i], deciding[m, i], active[m, i], crashed[m, i], x, y, h, s, lane_set, speed_set, np.nan, np.nan,
+        lane_width, params,
+    )  # fmt: skip
+    if closest >= 0:
+        lane_now = closest
+    changing = (
+        active[m, i] and s > 0.0 and (abs(y - lane_set * lane_width) > settled_offset or abs(h) > settled_heading)
+    )
+    paths[u, t, 0], paths[u, t, 1], paths[u, t, 2], paths[u, t, 3], paths[u, t, 4] = x, y, h, s, speed_set
+    paths[u, t, 5] = 1.0 if changing else 0.0
+    path_lanes[u, t, 0], path_lanes[u, t, 1] = lane_now, lane_set
+    ready[u] = t + 1
 
 
 @njit(cache=True)

@@ -128,63 +128,73 @@ def finish(safe, active, safety):
 
 @njit(cache=True, error_model="numpy")
 def run_program(code, constants, nan_slots, signals, out, stack):
-    """Every agent's barriers from ``signals`` ``[S, N]`` into ``out`` ``[N, K]`` (see
-    :mod:`.program`: opcodes there; NaN becomes ``-inf``, for the whole agent where a
-    ``nan_slots`` signal is NaN); ``stack``: scratch of the program's depth."""
-    for agent in range(signals.shape[1]):
-        top = 0
-        for line in range(code.shape[0]):
-            op, arg = code[line, 0], code[line, 1]
-            if op == 0:
-                stack[top] = constants[arg]
-                top += 1
-            elif op == 1:
-                stack[top] = signals[arg, agent]
-                top += 1
-            elif op == 2:
-                stack[top - 1] = -stack[top - 1]
-            elif op == 8:
-                stack[top - 1] = stack[top - 1] * stack[top - 1]
-            elif op == 9:
-                stack[top - 1] = abs(stack[top - 1])
-            elif op == 10:
-                stack[top - 1] = np.sqrt(stack[top - 1])
-            elif op == 13:
-                top -= 1
-                value = stack[top]
-                out[agent, arg] = -np.inf if np.isnan(value) else value
-            else:
-                top -= 1
-                a, b = stack[top - 1], stack[top]
-                if op == 3:
-                    value = a + b
-                elif op == 4:
-                    value = a - b
-                elif op == 5:
-                    value = a * b
-                elif op == 6:
-                    value = a / b
-                elif op == 7:
-                    value = a**b
-                elif np.isnan(a) or np.isnan(b):  # min, max: NaN wins, as np.minimum's
-                    value = np.nan
-                elif op == 11:  # the second on ties (0.0 and -0.0), as np.minimum
-                    value = a if a < b else b
-                else:
-                    value = a if a > b else b
-                stack[top - 1] = value
-        for slot in range(nan_slots.size):
-            if nan_slots[slot] and np.isnan(signals[slot, agent]):
-                out[agent, :] = -np.inf
+    """Every barrier of ``B`` states at once: ``signals`` ``[B, S, N]`` into ``out`` ``[B, N, K]``
+    (see :mod:`.program`: opcodes there; NaN becomes ``-inf``, for the whole agent where a
+    ``nan_slots`` signal is NaN); ``stack``: scratch ``[depth, B, N]`` (or larger). Each opcode
+    is dispatched once for all ``B * N`` values (a vectorized interpreter)."""
+    rows, n = signals.shape[0], signals.shape[2]
+    top = 0
+    for line in range(code.shape[0]):
+        op, arg = code[line, 0], code[line, 1]
+        if op <= 1:  # push a constant or a signal
+            for b in range(rows):
+                for i in range(n):
+                    stack[top, b, i] = constants[arg] if op == 0 else signals[b, arg, i]
+            top += 1
+        elif op == 13:  # store a barrier
+            top -= 1
+            for b in range(rows):
+                for i in range(n):
+                    value = stack[top, b, i]
+                    out[b, i, arg] = -np.inf if np.isnan(value) else value
+        elif op in (2, 8, 9, 10):  # unary, in place
+            for b in range(rows):
+                for i in range(n):
+                    a = stack[top - 1, b, i]
+                    if op == 2:
+                        a = -a
+                    elif op == 8:
+                        a = a * a
+                    elif op == 9:
+                        a = abs(a)
+                    else:
+                        a = np.sqrt(a)
+                    stack[top - 1, b, i] = a
+        else:  # binary: the top two into one
+            top -= 1
+            for b in range(rows):
+                for i in range(n):
+                    a, c = stack[top - 1, b, i], stack[top, b, i]
+                    if op == 3:
+                        value = a + c
+                    elif op == 4:
+                        value = a - c
+                    elif op == 5:
+                        value = a * c
+                    elif op == 6:
+                        value = a / c
+                    elif op == 7:
+                        value = a**c
+                    elif np.isnan(a) or np.isnan(c):  # min, max: NaN wins, as np.minimum's
+                        value = np.nan
+                    elif op == 11:  # the second on ties (0.0 and -0.0), as np.minimum
+                        value = a if a < c else c
+                    else:
+                        value = a if a > c else c
+                    stack[top - 1, b, i] = value
+    for slot in range(nan_slots.size):
+        if nan_slots[slot]:
+            for b in range(rows):
+                for i in range(n):
+                    if np.isnan(signals[b, slot, i]):
+                        out[b, i, :] = -np.inf
 
 
 @njit(cache=True)
 def program_values(code, constants, nan_slots, n_barriers, depth, signals):
-    """``[B, N, K]`` barriers of ``signals`` ``[B, S, N]`` (:func:`run_program` per row)."""
+    """``[B, N, K]`` barriers of ``signals`` ``[B, S, N]`` (:func:`run_program`)."""
     out = np.empty((signals.shape[0], signals.shape[2], n_barriers))
-    stack = np.empty(depth)
-    for b in range(signals.shape[0]):
-        run_program(code, constants, nan_slots, signals[b], out[b], stack)
+    run_program(code, constants, nan_slots, signals, out, np.empty((depth, signals.shape[0], signals.shape[2])))
     return out
 
 
@@ -194,21 +204,22 @@ def lookahead_ok(code, constants, nan_slots, n_barriers, depth, signals, steps, 
     falls below 0 (below its last value, where that is negative) at any of its first
     ``steps[m]`` steps. ``signals`` ``[M, T, S, N]``: the signals after step ``t + 1`` in row
     ``t``; ``h_start`` ``[M, N, K]`` the barriers before the first step."""
-    m_rows, _, _, n = signals.shape
+    m_rows, t_max, _, n = signals.shape
     ok = np.ones(m_rows, dtype=np.bool_)
-    h_prev, h, stack = np.empty((n, n_barriers)), np.empty((n, n_barriers)), np.empty(depth)
+    h = np.empty((t_max, n, n_barriers))
+    stack = np.empty((depth, t_max, n))
     for m in range(m_rows):
-        h_prev[:] = h_start[m]
-        for t in range(steps[m]):
-            run_program(code, constants, nan_slots, signals[m, t], h, stack)
+        taken = steps[m]
+        run_program(code, constants, nan_slots, signals[m, :taken], h[:taken], stack)
+        for t in range(taken):
             for i in range(n):
                 if not checked[m, i]:
                     continue
                 for k in range(n_barriers):
-                    floor = 0.0 if h_prev[i, k] >= 0 else h_prev[i, k]
-                    if h[i, k] < floor - tolerance:
+                    before = h_start[m, i, k] if t == 0 else h[t - 1, i, k]
+                    floor = 0.0 if before >= 0 else before
+                    if h[t, i, k] < floor - tolerance:
                         ok[m] = False
             if not ok[m]:
                 break
-            h_prev[:] = h
     return ok
