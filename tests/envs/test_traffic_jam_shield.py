@@ -540,3 +540,50 @@ def test_the_compiled_look_ahead_gives_the_masks_of_the_step_by_step_one(factory
     refused = int(sum((~v).sum() for v in verdicts))
     assert refused > 0
     assert sum(v.size for v in verdicts) > refused  # it refused some rows, not all
+
+
+@pytest.mark.parametrize("field", ["heading", "speed", "target_speed", "target_lane", "y", "crashed"])
+def test_rows_that_differ_in_one_agent_field_do_not_share_its_look_ahead(field):
+    """``TrafficJamModel.lookahead`` steps each distinct (agent, start) once for all rows that
+    share it: rows whose deciding agent differs only in ``field`` (x the same) must each get their own
+    path, the signals and steps of each half of the batch looked ahead alone."""
+    env = traffic_jam.parallel_env()
+    model = env.scenario_model()
+    env.reset(seed=3)
+    for _ in range(6):
+        env.step(dict.fromkeys(env.agents, LANE_LEFT))  # lane changes under way: the look ahead rolls
+    rows = model.select(model.stack([env.snapshot()]), (np.zeros(4, int),))
+    (agent,) = np.flatnonzero(model.active_agents(rows)[0])[:1]  # on the road, not crashed
+    changed = {
+        name: getattr(rows, name).copy()
+        for name in ("position", "heading", "speed", "target_speed", "target_lane", "crashed")
+    }
+    if field == "y":
+        changed["position"][:, agent, 1] += 2.0
+    elif field == "target_lane":
+        changed["target_lane"][:, agent] = (changed["target_lane"][:, agent] + 1) % model.lanes_count
+    elif field == "crashed":
+        changed["crashed"][:, agent] = ~changed["crashed"][:, agent]
+    else:
+        changed[field][:, agent] += {"heading": 0.05, "speed": 1.0, "target_speed": 2.0}[field]
+    other = rows.replace(**changed)
+    both = (
+        model.stack_rows([rows, other])
+        if hasattr(model, "stack_rows")
+        else rows.replace(
+            **{
+                name: np.concatenate([getattr(rows, name), getattr(other, name)])
+                for name in model.STACKED
+                if name != "wait"
+            },
+            wait=np.concatenate([rows.wait, other.wait]),
+        )
+    )
+    # keeping lane and speed (not braking, which sets every target speed to 0): every field counts
+    signals, steps = model.lookahead(both, KEEP, model.lookahead_steps)
+    for half, scenes in enumerate((rows, other)):
+        alone_signals, alone_steps = model.lookahead(scenes, KEEP, model.lookahead_steps)
+        np.testing.assert_array_equal(steps[4 * half : 4 * half + 4], alone_steps)
+        for m, taken in enumerate(alone_steps):
+            np.testing.assert_array_equal(signals[4 * half + m, :taken], alone_signals[m, :taken])
+    assert steps[0] != steps[4] or not np.array_equal(signals[0, : steps[0]], signals[4, : steps[4]])  # it counts
