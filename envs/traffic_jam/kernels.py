@@ -454,8 +454,7 @@ def braking_lookahead(
     and the steps taken per scene ``[M]`` (rows past them are not written). Each distinct
     (agent, start) is stepped once for all the rows that share it (:func:`_distinct_starts`):
     the values are those of stepping every row on its own. "Changing lanes" is
-    ``TrafficJamModel.maneuvering_agents``: moving, and off its target lane's centre line by
-    more than ``settled_offset`` [m] or turned by more than ``settled_heading`` [rad]."""
+    :func:`changing_lanes`."""
     m_rows, v = speed.shape
     n, n_offsets = actions.shape[0], offsets.size
     signals = np.empty((m_rows, max_steps, 2 + 2 * n_offsets, n))
@@ -502,6 +501,28 @@ def braking_lookahead(
             if not changing:
                 break
     return signals, steps
+
+
+@njit(cache=True)
+def changing_lanes(active, speed, y, heading, target_lane, lane_width, settled_offset, settled_heading):
+    """Whether a vehicle is still changing lanes: on the road, moving, and off its target lane's
+    centre line by more than ``settled_offset`` [m] or turned by more than ``settled_heading``
+    [rad] (``TrafficJamModel.maneuvering_agents``)."""
+    off_line = abs(y - target_lane * lane_width) > settled_offset
+    return active and speed > 0.0 and (off_line or abs(heading) > settled_heading)
+
+
+@njit(cache=True)
+def changing_lanes_all(active, speed, y, heading, target_lane, lane_width, settled_offset, settled_heading):
+    """:func:`changing_lanes` of every vehicle of ``[B, N]`` arrays -> ``bool [B, N]``."""
+    out = np.empty(speed.shape, np.bool_)
+    for b in range(speed.shape[0]):
+        for i in range(speed.shape[1]):
+            out[b, i] = changing_lanes(
+                active[b, i], speed[b, i], y[b, i], heading[b, i], target_lane[b, i], lane_width, settled_offset,
+                settled_heading,
+            )  # fmt: skip
+    return out
 
 
 @njit(cache=True)
@@ -568,9 +589,7 @@ def _extend(
     )  # fmt: skip
     if closest >= 0:
         lane_now = closest
-    changing = (
-        active[m, i] and s > 0.0 and (abs(y - lane_set * lane_width) > settled_offset or abs(h) > settled_heading)
-    )
+    changing = changing_lanes(active[m, i], s, y, h, lane_set, lane_width, settled_offset, settled_heading)
     paths[u, t, 0], paths[u, t, 1], paths[u, t, 2], paths[u, t, 3], paths[u, t, 4] = x, y, h, s, speed_set
     paths[u, t, 5] = 1.0 if changing else 0.0
     path_lanes[u, t, 0], path_lanes[u, t, 1] = lane_now, lane_set

@@ -229,11 +229,22 @@ class TrafficJamModel:
         :meth:`maneuvering`). Whatever such an agent commands, its vehicle goes on sideways (up to
         45 degrees at a crawl), toward the cars of the next lane."""
         n = self.n_agents
-        y = snap.position[..., :n, 1]
-        off_line = np.abs(y - snap.target_lane[..., :n] * snap.lane_width) > self.SETTLED_OFFSET
-        turned = np.abs(snap.heading[..., :n]) > self.SETTLED_HEADING
-        moving = snap.active[..., :n] & (snap.speed[..., :n] > 0.0)
-        return moving & (off_line | turned)
+        lead = snap.speed.shape[:-1]
+
+        def agents(values: np.ndarray, dtype=np.float64) -> np.ndarray:
+            return np.ascontiguousarray(np.broadcast_to(values[..., :n], (*lead, n)), dtype=dtype).reshape(-1, n)
+
+        changing = kernels.changing_lanes_all(
+            agents(snap.active, np.bool_),
+            agents(snap.speed),
+            agents(snap.position[..., 1]),
+            agents(snap.heading),
+            agents(snap.target_lane, np.int64),
+            float(snap.lane_width),
+            self.SETTLED_OFFSET,
+            self.SETTLED_HEADING,
+        )  # the rule the compiled look ahead applies (kernels.changing_lanes)
+        return changing.reshape(*lead, n)
 
     def slack(self, snap: scene.Snapshot) -> np.ndarray:
         """``[...]`` per scene: an upper bound [m] on how much braking can still shrink a box

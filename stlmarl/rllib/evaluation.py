@@ -173,15 +173,15 @@ def evaluate(
     else:
         batches = [[k] for k in range(episodes)]
     for batch in batches:
-        for summary in _episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result):
-            result.episodes.append(summary)
+        _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result)
     return result
 
 
-def _episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result) -> list[dict[str, float]]:  # noqa: PLR0917
-    """Episodes ``batch`` (indices) stepped together; their summaries, in order. ``policy`` sees
-    every live agent of every episode in one dict, keyed by agent name for one episode, by
-    ``(episode, agent)`` for several (as :class:`ModulePolicy` takes them)."""
+def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result) -> None:  # noqa: PLR0917
+    """Episodes ``batch`` (indices) stepped together, into ``result`` (their summaries in order,
+    the recorded one's frames and robustness). ``policy`` sees every live agent of every episode
+    in one dict, keyed by agent name for one episode, by ``(episode, agent)`` for several (as
+    :class:`ModulePolicy` takes them)."""
     envs = [ParallelEnvAdapter(make_env(render_mode="rgb_array") if k == record_episode else make_env()) for k in batch]
     shields = [Shield(shield_spec, env.env.scenario_model()) for env in envs] if shield_spec is not None else None
     scores, observations = [], []
@@ -220,7 +220,7 @@ def _episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_epis
             result.frames.append(env.render())
             result.robustness, result.agents = score.robustness_history, list(env.possible_agents)
         env.close()
-    return [score.summary() for score in scores]
+    result.episodes.extend(score.summary() for score in scores)
 
 
 def episode_returns(

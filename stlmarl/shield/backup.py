@@ -41,9 +41,9 @@ Shapes as in :mod:`.kernels`: ``h`` ``[E, 1 + N*A, N, K]`` (row 0 now), ``safe``
 (edited in place), ``active`` ``[E, N]``. Models without ``maneuvering``,
 ``maneuvering_agents``, ``select`` and ``rollout`` skip this: their one-step prediction shows
 everything. A model that also offers ``lookahead`` and ``lookahead_signals`` (the signals
-after every step of the look ahead, in one compiled call) has it run at compiled speed. A model's optional ``slack``
-(an upper bound on how much braking can still lower a barrier) lets scenes whose barriers all
-stay above it skip the look ahead.
+after every step of the look ahead, in one compiled call) has it run at compiled speed. A
+model's optional ``slack`` (an upper bound on how much braking can still lower a barrier) lets
+scenes whose barriers all stay above it skip the look ahead.
 """
 
 from __future__ import annotations

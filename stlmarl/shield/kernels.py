@@ -125,37 +125,42 @@ def finish(safe, active, safety):
 
 # ----------------------------------------------------------------- the barriers' postfix program
 
+#: the program's opcodes (:mod:`.program` writes them); the operand column holds a constant's
+#: index, a signal's slot or a barrier's index. Defined here, beside their interpreter: numba
+#: freezes globals into its cached machine code, and its cache follows this file only.
+CONST, SIGNAL, NEG, ADD, SUB, MUL, DIV, POW, SQUARE, ABS, SQRT, MIN, MAX, STORE = range(14)
+
 
 @njit(cache=True, error_model="numpy")
 def run_program(code, constants, nan_slots, signals, out, stack):
     """Every barrier of ``B`` states at once: ``signals`` ``[B, S, N]`` into ``out`` ``[B, N, K]``
-    (see :mod:`.program`: opcodes there; NaN becomes ``-inf``, for the whole agent where a
+    (the opcodes above, written by :mod:`.program`; NaN becomes ``-inf``, for the whole agent where a
     ``nan_slots`` signal is NaN); ``stack``: scratch ``[depth, B, N]`` (or larger). Each opcode
     is dispatched once for all ``B * N`` values (a vectorized interpreter)."""
     rows, n = signals.shape[0], signals.shape[2]
     top = 0
     for line in range(code.shape[0]):
         op, arg = code[line, 0], code[line, 1]
-        if op <= 1:  # push a constant or a signal
+        if op in (CONST, SIGNAL):
             for b in range(rows):
                 for i in range(n):
-                    stack[top, b, i] = constants[arg] if op == 0 else signals[b, arg, i]
+                    stack[top, b, i] = constants[arg] if op == CONST else signals[b, arg, i]
             top += 1
-        elif op == 13:  # store a barrier
+        elif op == STORE:
             top -= 1
             for b in range(rows):
                 for i in range(n):
                     value = stack[top, b, i]
                     out[b, i, arg] = -np.inf if np.isnan(value) else value
-        elif op in (2, 8, 9, 10):  # unary, in place
+        elif op in (NEG, SQUARE, ABS, SQRT):  # in place
             for b in range(rows):
                 for i in range(n):
                     a = stack[top - 1, b, i]
-                    if op == 2:
+                    if op == NEG:
                         a = -a
-                    elif op == 8:
+                    elif op == SQUARE:
                         a = a * a
-                    elif op == 9:
+                    elif op == ABS:
                         a = abs(a)
                     else:
                         a = np.sqrt(a)
@@ -165,19 +170,19 @@ def run_program(code, constants, nan_slots, signals, out, stack):
             for b in range(rows):
                 for i in range(n):
                     a, c = stack[top - 1, b, i], stack[top, b, i]
-                    if op == 3:
+                    if op == ADD:
                         value = a + c
-                    elif op == 4:
+                    elif op == SUB:
                         value = a - c
-                    elif op == 5:
+                    elif op == MUL:
                         value = a * c
-                    elif op == 6:
+                    elif op == DIV:
                         value = a / c
-                    elif op == 7:
+                    elif op == POW:
                         value = a**c
                     elif np.isnan(a) or np.isnan(c):  # min, max: NaN wins, as np.minimum's
                         value = np.nan
-                    elif op == 11:  # the second on ties (0.0 and -0.0), as np.minimum
+                    elif op == MIN:  # the second on ties (0.0 and -0.0), as np.minimum
                         value = a if a < c else c
                     else:
                         value = a if a > c else c

@@ -24,9 +24,8 @@ import numpy as np
 from stlmarl.stl import syntax as s
 
 from .barriers import Barrier
+from .kernels import ABS, ADD, CONST, DIV, MAX, MIN, MUL, NEG, POW, SIGNAL, SQRT, SQUARE, STORE, SUB
 
-# opcodes; the operand column holds a constant's index, a signal's slot or a barrier's index
-CONST, SIGNAL, NEG, ADD, SUB, MUL, DIV, POW, SQUARE, ABS, SQRT, MIN, MAX, STORE = range(14)
 _BINARY = {"+": ADD, "-": SUB, "*": MUL, "/": DIV, "**": POW}
 _UNARY = {"abs": ABS, "sqrt": SQRT}
 

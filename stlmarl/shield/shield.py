@@ -136,10 +136,10 @@ class Shield:
         self.model = model
         self.barriers: tuple[Barrier, ...] = extract_barriers(spec)
         self._signal_names = sorted(frozenset().union(*(b.formula.signals for b in self.barriers)))
-        #: the barriers compiled against the signals the model's compiled look ahead computes
-        #: (``model.lookahead_signals``; :func:`.backup.viable`), or None: the look ahead goes
-        #: through ``model.rollout`` and :meth:`barrier_values`
-        self._program = compile_program(self.barriers, self._signal_names)
+        self._program = compile_program(self.barriers, self._signal_names)  # for barrier_values
+        #: the same barriers compiled against the signals the model's compiled look ahead computes,
+        #: in its order (``model.lookahead_signals``; :func:`.backup.viable`), or None: the look
+        #: ahead goes through ``model.rollout`` and :meth:`barrier_values`
         self.lookahead_program: BarrierProgram | None = None
         lookahead_signals = getattr(model, "lookahead_signals", None)
         if lookahead_signals is not None and set(self._signal_names) <= set(lookahead_signals):
