@@ -9,7 +9,11 @@ callbacks, metrics, checkpoints and fault tolerance, and replaces the loop of ``
 
 1. one forward pass per module over the rows of every sub-env's acting agents
    (``forward_exploration`` or ``forward_inference``, then the module's action distribution, as
-   RLlib's ``GetActions`` does: actions, ``action_logp``, ``action_dist_inputs``);
+   RLlib's ``GetActions`` does: actions, ``action_logp``, ``action_dist_inputs``); for a module
+   that offers ``numpy_actor()`` (the MLP :class:`~stlmarl.rllib.mappo.MaskedActorCritic`) with
+   RLlib's categorical distribution, the same in numpy (:mod:`.numpy_policy`: about 5x less
+   time at these sizes), exploration drawing from the runner's own generator (its stream
+   ``(run seed, runner index)``) and greedy rows on a near-tie of logits decided in torch;
 2. every sub-env steps (the :class:`~stlmarl.rllib.env.ParallelEnvAdapter` itself, no vector-env
    copies); a sub-env whose episode ended is reset at once (RLlib's vector env spends the next
    step on it);
@@ -38,6 +42,7 @@ from collections import Counter, defaultdict
 import numpy as np
 import torch
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.distribution.torch.torch_distribution import TorchCategorical
 from ray.rllib.env.env_runner import ENV_STEP_FAILURE, NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
@@ -58,6 +63,8 @@ from ray.rllib.utils.metrics import (
 
 from stlmarl.metrics import SHIELD_KEY, ShieldTally
 
+from .env import OBSERVATION
+from .numpy_policy import NumpyActor, greedy_actions, sample_actions
 from .settings import SAMPLERS
 from .shield_connector import ACTION_MASK, agent_rows, build_shields, env_masks, shield_settings
 
@@ -73,7 +80,13 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
     def __init__(self, config, **kwargs):
         self._shields: list = []
         self._pending: list[dict[str, dict[str, np.ndarray]]] = []  # per sub-env: obs to act on
+        self._numpy_actors: dict[str, NumpyActor] = {}
         super().__init__(config=config, **kwargs)
+        # exploration's draws on the numpy path: a stream of its own per (run seed, runner)
+        seed = (
+            None if self.config.seed is None else [self.config.seed, self.worker_index or 0, self.config.in_evaluation]
+        )
+        self._rng = np.random.default_rng(seed)
         for module_id, module in (self.module or {}).items():
             if module.is_stateful():
                 raise ValueError(
@@ -108,6 +121,7 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
     ) -> list[MultiAgentEpisode]:
         done_episodes: list[MultiAgentEpisode] = []
         counts = _Counts()
+        self._numpy_actors = _numpy_actors(self.module)
         if force_reset or num_episodes is not None or self._needs_initial_reset:
             self._reset_all()
         if num_episodes is not None:
@@ -227,6 +241,24 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
     def _forward(self, module_id: str, members: list[tuple[int, str]], explore: bool):
         """One forward pass of module ``module_id`` over ``members`` (sub-env, agent) rows:
         actions, their log-probabilities and the distribution inputs (numpy, row order)."""
+        actor = self._numpy_actors.get(module_id)
+        if actor is None:
+            return self._torch_forward(module_id, members, explore)
+        pending = [self._pending[index][agent] for index, agent in members]
+        mask = np.stack([obs[ACTION_MASK] for obs in pending]) if ACTION_MASK in pending[0] else None
+        logits = actor.logits(np.stack([obs[OBSERVATION] for obs in pending]), mask)
+        if explore:
+            taken, logp = sample_actions(logits, self._rng)
+            return taken, logp, logits
+        taken, logp, close = greedy_actions(logits)
+        if close.any():  # a near-tie: torch's rounding decides, as RLlib's runner would
+            rows = np.flatnonzero(close)
+            taken[rows] = self._torch_forward(module_id, [members[r] for r in rows], explore)[0]
+        return taken, logp, logits
+
+    def _torch_forward(self, module_id: str, members: list[tuple[int, str]], explore: bool):
+        """:meth:`_forward` through the module's own ``forward_exploration`` /
+        ``forward_inference`` and its action distribution."""
         module = self.module[module_id]
         first = self._pending[members[0][0]][members[0][1]]
         obs = {
@@ -323,6 +355,22 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         if counts.vector_steps:
             metrics.log_value(ENV_STEP_TIMER, counts.env_seconds / counts.vector_steps)
             metrics.log_value(RLMODULE_INFERENCE_TIMER, counts.inference_seconds / counts.vector_steps)
+
+
+def _numpy_actors(modules) -> dict[str, NumpyActor]:
+    """The modules whose inference can run in numpy: those offering ``numpy_actor()`` (not
+    None) with RLlib's categorical distribution for both exploration and inference."""
+    out = {}
+    for module_id, module in (modules or {}).items():
+        make = getattr(module, "numpy_actor", None)
+        categorical = all(
+            cls() is TorchCategorical
+            for cls in (module.get_exploration_action_dist_cls, module.get_inference_action_dist_cls)
+        )
+        actor = make() if make is not None and categorical else None
+        if actor is not None:
+            out[module_id] = actor
+    return out
 
 
 class _Counts:

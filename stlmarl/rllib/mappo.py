@@ -47,6 +47,7 @@ from ray.rllib.utils.torch_utils import FLOAT_MIN
 from torch import nn
 
 from .env import OBSERVATION, STATE
+from .numpy_policy import NumpyActor
 from .shield_connector import ACTION_MASK
 
 DEFAULTS: dict[str, Any] = {
@@ -169,6 +170,11 @@ class MaskedActorCritic(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
     def get_non_inference_attributes(self) -> list[str]:
         # a recurrent critic's state is advanced while sampling (see the module doc)
         return [] if self.recurrent else ["critic"]
+
+    def numpy_actor(self) -> NumpyActor | None:
+        """The MLP actor in numpy on views of its weights, for the batched sampler's inference
+        (:mod:`.numpy_policy`); None for a recurrent module."""
+        return None if self.recurrent else NumpyActor(self.actor)
 
     def _actor(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The masked logits and, recurrent, the actor's state after the last step (else None)."""
