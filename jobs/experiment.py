@@ -14,6 +14,7 @@ The file (``experiments/*.yaml``; every key but ``scenario``, ``methods`` and ``
     env_steps: 300000            # the budget of every training; default: the scenario's
     eval_episodes: 20            # greedy (and as many sampled) held-out episodes after each training
     train: {envs_per_runner: 8}  # overrides of jobs.train.TrainConfig (not those set above)
+                                 # (env_runners / envs_per_runner: instead of CELL_LAYOUT)
     ppo: {lr: 0.0003}            # overrides of stlmarl.rllib.PPOSettings (mappo, maa2c cells)
     maddpg: {tau: 0.02}          # overrides of stlmarl.rllib.settings.MADDPGSettings (maddpg cells)
 
@@ -66,6 +67,17 @@ class ExperimentError(ValueError):
         self.where, self.key = where, key
 
 
+#: how a sweep lays out each training unless the file's ``train:`` sets ``env_runners`` or
+#: ``envs_per_runner``: one process that samples its envs itself and learns, on one CPU, with as
+#: many envs as ``jobs.train``'s default (2 env runners x 8 envs = 16: the same envs, batch and
+#: rollout fragments), the trainings side by side, as many as the node has CPUs. When a sweep has
+#: more trainings than CPUs that is the faster layout: no env-runner actors to start (5-10 s a
+#: training), no weights to sync, no core idle while the learner updates
+#: (``jobs.reproduce --quick``: 164 s against 246 s with 2 remote runners per training, run
+#: back to back on 2 cores).
+CELL_LAYOUT = {"env_runners": 0, "envs_per_runner": TrainConfig.env_runners * TrainConfig.envs_per_runner}
+
+
 @dataclass(frozen=True)
 class Experiment:
     """A scenario's methods x seeds at one budget (the parsed file; :func:`load_experiment`)."""
@@ -82,9 +94,12 @@ class Experiment:
     maddpg: dict = dataclasses.field(default_factory=dict)  # MADDPGSettings fields, for maddpg cells
 
     def cells(self) -> list[TrainConfig]:
-        """One training per (method, seed), methods outermost."""
+        """One training per (method, seed), methods outermost; laid out as :data:`CELL_LAYOUT`
+        unless ``train`` sets the layout."""
+        layout = {} if self.train.keys() & CELL_LAYOUT.keys() else CELL_LAYOUT
         return [
             TrainConfig(
+                **layout,
                 **self.train,
                 scenario=self.scenario,
                 algorithm=method.algorithm,
@@ -293,6 +308,9 @@ def main(argv: list[str] | None = None) -> None:
     for config in cells:
         print(f"  {config.method:<26} seed {config.seed}  {config.env_steps:>9,} env steps")
     print(f"{len(cells)} trainings, {sum(c.env_steps for c in cells):,} env steps in all")
+    first = cells[0]
+    where = "samples its envs itself" if first.env_runners == 0 else f"has {first.env_runners} env runners"
+    print(f"each training {where} ({first.env_runners * first.envs_per_runner or first.envs_per_runner} envs)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 How to run::
 
-    python -m jobs.reproduce --quick   # Traffic-jam's four methods, two seeds, 20,000 env steps (~8 min)
+    python -m jobs.reproduce --quick   # Traffic-jam's four methods, two seeds, 20,000 env steps (~3-5 min)
     python -m jobs.reproduce           # the paper's four tables, three seeds each
 
 It prints how long the trainings will take from the trainings this store has timed
@@ -24,7 +24,8 @@ import numpy as np
 
 from envs.scenarios import get_scenario
 from jobs.experiment import load_experiment
-from jobs.sweep import sweep
+from jobs.sweep import cells_at_once, sweep
+from stlmarl.local_ray import LOCAL_CPUS
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 QUICK = ("traffic_jam_quick",)
@@ -79,21 +80,26 @@ def logged_rates(uri: str | None = None) -> dict[tuple[str, str], Rate]:
     }
 
 
-def expected_hours(names: tuple[str, ...], rates: dict[tuple[str, str], Rate]) -> tuple[float, list[str]]:
-    """The wall time of the experiments' trainings one at a time (as on 2 cores), from ``rates``
-    (per method, else the scenario's), and the scenarios no finished training has timed yet
-    (left out of the hours)."""
+def expected_hours(
+    names: tuple[str, ...], rates: dict[tuple[str, str], Rate], cpus: int = LOCAL_CPUS
+) -> tuple[float, list[str]]:
+    """The wall time of the experiments' trainings on ``cpus`` CPUs (the local Ray's by
+    default), from ``rates`` (per method, else the scenario's): each experiment's trainings
+    side by side as their layout allows (:func:`jobs.sweep.cells_at_once`; the rates of
+    trainings timed side by side already count the sharing), the experiments one after the
+    other. Also returns the scenarios no finished training has timed yet (left out of the hours)."""
     total, unknown = 0.0, []
     for name in names:
-        experiment = load_experiment(EXPERIMENTS / f"{name}.yaml")
-        for cell in experiment.cells():
+        cells, seconds = load_experiment(EXPERIMENTS / f"{name}.yaml").cells(), 0.0
+        for cell in cells:
             rate = rates.get((cell.scenario, cell.method)) or rates.get((cell.scenario, "*"))
             if rate is None:
                 if cell.scenario not in unknown:
                     unknown.append(cell.scenario)
                 continue
             steps = cell.env_steps or get_scenario(cell.scenario).env_steps
-            total += steps / 1000 * rate.loop_seconds_per_1000 + rate.fixed_seconds
+            seconds += steps / 1000 * rate.loop_seconds_per_1000 + rate.fixed_seconds
+        total += seconds / min(len(cells), *(cells_at_once(cell, cpus) for cell in cells))
     return total / 3600, unknown
 
 

@@ -8,9 +8,11 @@ How to run::
 
 Each (method, seed) of the experiment (:mod:`jobs.experiment`) is a *cell*: one
 :func:`jobs.train.train` run in a Ray task inside its own placement group (:func:`cell_bundles`:
-1 CPU per env runner; the learner shares them, as in ``jobs.train`` alone). Ray's scheduler starts a
-cell once its bundles fit: on 2 cores one training at a time, on a cluster as many as fit, each
-on one node (``STRICT_PACK``). No scheduler of ours: all cells are submitted at once.
+1 CPU per env runner, the learner sharing them as in ``jobs.train`` alone; 1 CPU for a cell that
+samples itself, the layout of :data:`jobs.experiment.CELL_LAYOUT`). Ray's scheduler starts a cell
+once its bundles fit: on 2 cores two such cells at a time (:func:`cells_at_once`), on a cluster as
+many as fit, each on one node (``STRICT_PACK``). No scheduler of ours: all cells are submitted at
+once.
 
 MLflow (the scenario's experiment, tagged ``mlflow.experimentKind=custom_model_development``): a
 parent run named after the sweep (tag ``sweep``), and a child run per cell
@@ -99,6 +101,13 @@ def cell_bundles(config: TrainConfig) -> list[dict[str, float]]:
     if config.env_runners == 0:
         return [{"CPU": 1}]
     return [{"memory": LEARNER_MEMORY}] + [{"CPU": 1}] * config.env_runners
+
+
+def cells_at_once(config: TrainConfig, cpus: int) -> int:
+    """How many trainings laid out as ``config`` (:func:`cell_bundles`) run side by side on
+    ``cpus`` CPUs (at least one)."""
+    need = sum(bundle.get("CPU", 0) for bundle in cell_bundles(config))
+    return max(1, int(cpus // need)) if need else 1
 
 
 def run_cell(config: TrainConfig, tags: dict[str, str], resume_run: str | None) -> str:

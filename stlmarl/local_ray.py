@@ -20,9 +20,11 @@ from unittest import mock
 
 LOOPBACK = "127.0.0.1"
 CLUSTER_MODE_VARIABLE = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+#: the CPUs of the local Ray that jobs start when they join no cluster (the platform's 2 cores)
+LOCAL_CPUS = 2
 
 
-def start_local_ray(num_cpus: int = 2, **options) -> None:
+def start_local_ray(num_cpus: int = LOCAL_CPUS, **options) -> None:
     """Start a new local Ray (``address="local"``: never a head another process started) on
     ``num_cpus`` CPUs, without the dashboard, bound to 127.0.0.1; ``options`` go to ``ray.init``
     (e.g. ``log_to_driver=False``)."""

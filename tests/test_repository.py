@@ -13,6 +13,8 @@ import pytest
 import yaml
 from mlflow import MlflowClient
 
+from jobs.experiment import load_experiment
+
 ROOT = Path(__file__).resolve().parent.parent
 LAYERS = ["stlmarl", "envs", "callbacks", "jobs"]  # each may import only those before it
 RLLIB_HOMES = ("stlmarl/rllib", "callbacks")
@@ -91,7 +93,7 @@ def test_ruff_lint_and_format_are_clean():
 
 
 @pytest.mark.slow
-@pytest.mark.quickstart  # 3 minutes on a fast day, 15 on a slow one: .ci/run leaves it out (see there)
+@pytest.mark.quickstart  # 8-15 minutes on 2 cores: .ci/run leaves it out (see there)
 def test_the_quick_start_main_job_reproduces_the_quick_table(tmp_path):
     """The README's first command, after its install steps, in a fresh directory: the quick
     sweep's eight trainings under one parent run, its report, the dashboard addresses."""
@@ -110,8 +112,11 @@ def test_the_quick_start_main_job_reproduces_the_quick_table(tmp_path):
     assert len(children) == 8
     assert {r.data.tags["method"] for r in children} == {"stl_guided", "mappo", "maa2c", "mappo_noshield"}
     assert all(r.info.status == "FINISHED" and "eval/safety_rate" in r.data.metrics for r in children)
+    # the STL-guided method has learned at the quick budget: most of its agents arrive, each seed
+    assert all(r.data.metrics["eval/arrival_rate"] >= 0.5 for r in children if r.data.tags["method"] == "stl_guided")
     table = (tmp_path / "reports" / "traffic_jam_quick" / "table.md").read_text()
-    assert table.count("| 20,000 | 0, 1 |") == 4, table  # a row per method, both seeds
+    budget = load_experiment(ROOT / "experiments" / "traffic_jam_quick.yaml").env_steps
+    assert table.count(f"| {budget:,} | 0, 1 |") == 4, table  # a row per method, both seeds
     assert "dashboard: http://127.0.0.1:5000/#/experiments/" in result.stdout
     assert "compare:   http://127.0.0.1:5000/#/compare-runs?" in result.stdout
     print(table)  # the table of this run, for the record (pytest -s)

@@ -63,6 +63,25 @@ def test_cells_carry_every_setting(tmp_path):
     assert last.env_kwargs["spec"] == last.spec
 
 
+def test_cells_run_in_one_process_with_jobs_trains_envs_unless_the_file_sets_the_layout(tmp_path):
+    from jobs.sweep import cells_at_once
+    from jobs.train import TrainConfig
+
+    path = tmp_path / "exp.yaml"
+    path.write_text(GOOD)
+    cell = load_experiment(path).cells()[0]
+    default = TrainConfig()
+    assert (cell.env_runners, cell.envs_per_runner) == (0, default.env_runners * default.envs_per_runner)
+    assert cells_at_once(cell, 2) == 2
+    assert cells_at_once(cell, 1) == 1
+    for layout, expected in (("{env_runners: 1}", (1, default.envs_per_runner)), ("{envs_per_runner: 4}", (2, 4))):
+        path.write_text(GOOD + f"train: {layout}\n")
+        cell = load_experiment(path).cells()[0]
+        assert (cell.env_runners, cell.envs_per_runner) == expected
+    assert cells_at_once(cell, 2) == 1  # two remote runners: one CPU each
+    assert cells_at_once(cell, 7) == 3
+
+
 def test_maddpg_cells_take_the_maddpg_settings_and_ppo_cells_the_ppo_ones(tmp_path):
     path = tmp_path / "exp.yaml"
     path.write_text(
@@ -157,7 +176,9 @@ def test_a_malformed_formula_in_the_spec_is_located_in_both_files(tmp_path):
 def test_the_cli_lists_the_trainings_and_rejects_a_bad_file(tmp_path, capsys):
     main([str(ROOT / "experiments" / "traffic_jam_quick.yaml")])
     out = capsys.readouterr().out
-    assert "8 trainings, 160,000 env steps in all" in out
+    budget = load_experiment(ROOT / "experiments" / "traffic_jam_quick.yaml").env_steps
+    assert f"8 trainings, {8 * budget:,} env steps in all" in out
+    assert "each training samples its envs itself (16 envs)" in out
     assert "mappo_noshield             seed 1" in out
     bad = tmp_path / "bad.yaml"
     bad.write_text(BAD["unknown method"][0])
@@ -217,10 +238,13 @@ def test_the_estimate_comes_from_the_trainings_the_store_timed(tmp_path):
     assert rates[("traffic_jam", "mappo")] == reproduce.Rate(5.0, 20.0, 1)
     assert rates[("traffic_jam", "*")].runs == 4
     hours, unknown = reproduce.expected_hours(("traffic_jam_quick",), rates)
-    # the quick file: 4 methods x 2 seeds x 20,000 env steps; maa2c and mappo_noshield at the
-    # scenario's medians (loop 10 s per 1,000, fixed 30 s)
-    expected = 2 * (20 * 10 + 30) + 2 * (20 * 5 + 20) + 4 * (20 * 10 + 30)
+    # the quick file: 4 methods x 2 seeds x its budget, two trainings at a time on the local
+    # Ray's 2 CPUs; maa2c and mappo_noshield at the scenario's medians (loop 10 s per 1,000,
+    # fixed 30 s)
+    k = load_experiment(ROOT / "experiments" / "traffic_jam_quick.yaml").env_steps / 1000
+    expected = (2 * (k * 10 + 30) + 2 * (k * 5 + 20) + 4 * (k * 10 + 30)) / 2
     assert hours == pytest.approx(expected / 3600)
+    assert reproduce.expected_hours(("traffic_jam_quick",), rates, cpus=1)[0] == pytest.approx(2 * expected / 3600)
     assert unknown == []
     hours, unknown = reproduce.expected_hours(("traffic_jam_quick", "simple_spread2"), rates)
     assert unknown == ["simple_spread2"]
