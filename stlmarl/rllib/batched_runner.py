@@ -13,7 +13,7 @@ callbacks, metrics, checkpoints and fault tolerance, and replaces the loop of ``
    that offers ``numpy_actor()`` (the MLP :class:`~stlmarl.rllib.mappo.MaskedActorCritic`) with
    RLlib's categorical distribution, the same in numpy (:mod:`.numpy_policy`: about 5x less
    time at these sizes), exploration drawing from the runner's own generator (its stream
-   ``(run seed, runner index)``) and greedy rows on a near-tie of logits decided in torch;
+   ``(run seed, runner index, evaluation)``) and greedy rows on a near-tie of logits decided in torch;
 2. every sub-env steps (the :class:`~stlmarl.rllib.env.ParallelEnvAdapter` itself, no vector-env
    copies); a sub-env whose episode ended is reset at once (RLlib's vector env spends the next
    step on it);
@@ -82,7 +82,7 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         self._pending: list[dict[str, dict[str, np.ndarray]]] = []  # per sub-env: obs to act on
         self._numpy_actors: dict[str, NumpyActor] = {}
         super().__init__(config=config, **kwargs)
-        # exploration's draws on the numpy path: a stream of its own per (run seed, runner)
+        # exploration's draws on the numpy path: a stream of its own per (run seed, runner, evaluation)
         seed = (
             None if self.config.seed is None else [self.config.seed, self.worker_index or 0, self.config.in_evaluation]
         )
