@@ -103,6 +103,19 @@ def cell_bundles(config: TrainConfig) -> list[dict[str, float]]:
     return [{"memory": LEARNER_MEMORY}] + [{"CPU": 1}] * config.env_runners
 
 
+#: the string hash seed of every cell's processes: RLlib orders some of a batch's rows by
+#: iterating sets of agent ids, so without a fixed seed two runs of one cell differ from the first
+#: update on (measured: the same training twice, one hash seed: the same entropy to the last bit;
+#: two seeds: 1.9619 against 1.9533 after the first iteration)
+HASH_SEED = "0"
+
+
+def cell_env(uri: str) -> dict[str, str]:
+    """The environment variables of a cell's Ray task (and the env runners it starts): the
+    tracking store, and :data:`HASH_SEED` (read when the worker's interpreter starts)."""
+    return {"MLFLOW_TRACKING_URI": uri, "PYTHONHASHSEED": HASH_SEED}
+
+
 def cells_at_once(config: TrainConfig, cpus: int) -> int:
     """How many trainings laid out as ``config`` (:func:`cell_bundles`) run side by side on
     ``cpus`` CPUs (at least one)."""
@@ -152,8 +165,7 @@ def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path
         strategy = PlacementGroupSchedulingStrategy(
             group, placement_group_bundle_index=0, placement_group_capture_child_tasks=True
         )
-        env = {"MLFLOW_TRACKING_URI": uri}
-        options = {"scheduling_strategy": strategy, "runtime_env": {"env_vars": env}, "max_retries": 0}
+        options = {"scheduling_strategy": strategy, "runtime_env": {"env_vars": cell_env(uri)}, "max_retries": 0}
         resume_run = existing[cid][0] if cid in existing else None
         pending[remote.options(**options).remote(config, tags, resume_run)] = cid
     try:
