@@ -103,10 +103,11 @@ def cell_bundles(config: TrainConfig) -> list[dict[str, float]]:
     return [{"memory": LEARNER_MEMORY}] + [{"CPU": 1}] * config.env_runners
 
 
-#: the string hash seed of every cell's processes: RLlib orders some of a batch's rows by
-#: iterating sets of agent ids, so without a fixed seed two runs of one cell differ from the first
-#: update on (measured: the same training twice, one hash seed: the same entropy to the last bit;
-#: two seeds: 1.9619 against 1.9533 after the first iteration)
+#: the string hash seed of every cell's processes: something on a training's path depends on the
+#: iteration order of string sets (not located; RLlib's episodes keep agent ids in sets), so
+#: without a fixed seed two runs of one cell differ from the first update on (measured: the same
+#: training twice with one hash seed: the same entropy to the last bit; with two: 1.9619 against
+#: 1.9533 after the first iteration)
 HASH_SEED = "0"
 
 
