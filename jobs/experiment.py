@@ -73,8 +73,8 @@ class ExperimentError(ValueError):
 #: rollout fragments), the trainings side by side, as many as the node has CPUs. When a sweep has
 #: more trainings than CPUs that is the faster layout: no env-runner actors to start (5-10 s a
 #: training), no weights to sync, no core idle while the learner updates
-#: (``jobs.reproduce --quick``: 164 s against 246 s with 2 remote runners per training, run
-#: back to back on 2 cores).
+#: (the quick reproduction's sweep at 20,000 env steps: 164 s against 246 s with 2 remote
+#: runners per training, run back to back on 2 cores).
 CELL_LAYOUT = {"env_runners": 0, "envs_per_runner": TrainConfig.env_runners * TrainConfig.envs_per_runner}
 
 
