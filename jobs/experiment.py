@@ -75,7 +75,7 @@ class ExperimentError(ValueError):
 #: training), no weights to sync, no core idle while the learner updates
 #: (the quick reproduction's sweep at 20,000 env steps: 164 s against 246 s with 2 remote
 #: runners per training, run back to back on 2 cores).
-CELL_LAYOUT = {"env_runners": 0, "envs_per_runner": TrainConfig.env_runners * TrainConfig.envs_per_runner}
+CELL_LAYOUT = {"env_runners": 0, "envs_per_runner": TrainConfig().envs}
 
 
 @dataclass(frozen=True)
@@ -310,7 +310,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(cells)} trainings, {sum(c.env_steps for c in cells):,} env steps in all")
     first = cells[0]
     where = "samples its envs itself" if first.env_runners == 0 else f"has {first.env_runners} env runners"
-    print(f"each training {where} ({first.env_runners * first.envs_per_runner or first.envs_per_runner} envs)")
+    print(f"each training {where} ({first.envs} envs)")
 
 
 if __name__ == "__main__":

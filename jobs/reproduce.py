@@ -2,7 +2,7 @@
 
 How to run::
 
-    python -m jobs.reproduce --quick   # Traffic-jam's four methods, two seeds, 20,000 env steps (~3-5 min)
+    python -m jobs.reproduce --quick   # Traffic-jam's four methods, two seeds, 170,000 env steps (14-16 min)
     python -m jobs.reproduce           # the paper's four tables, three seeds each
 
 It prints how long the trainings will take from the trainings this store has timed

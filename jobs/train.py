@@ -121,6 +121,12 @@ class TrainConfig:
         return Path(self.spec) if self.spec else get_scenario(self.scenario).spec_path
 
     @property
+    def envs(self) -> int:
+        """The sub-envs this run samples: ``envs_per_runner`` on each env runner, or on the
+        driver when it has none."""
+        return max(self.env_runners, 1) * self.envs_per_runner
+
+    @property
     def env_kwargs(self) -> dict:
         """The scenario env's keywords: ``env_config``, plus ``spec`` when a user's spec is given."""
         return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)

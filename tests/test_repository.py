@@ -93,7 +93,7 @@ def test_ruff_lint_and_format_are_clean():
 
 
 @pytest.mark.slow
-@pytest.mark.quickstart  # 8-15 minutes on 2 cores: .ci/run leaves it out (see there)
+@pytest.mark.quickstart  # 14-16 minutes on 2 cores: .ci/run leaves it out (see there)
 def test_the_quick_start_main_job_reproduces_the_quick_table(tmp_path):
     """The README's first command, after its install steps, in a fresh directory: the quick
     sweep's eight trainings under one parent run, its report, the dashboard addresses."""

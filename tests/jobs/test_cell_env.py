@@ -1,5 +1,6 @@
 """A sweep cell's environment: its Ray task starts with the tracking store and a fixed string
-hash seed, so that two runs of one cell are the same training (RLlib orders rows by sets)."""
+hash seed, so that two runs of one cell are the same training (something on a training's path
+iterates sets of strings)."""
 
 from __future__ import annotations
 
