@@ -361,8 +361,7 @@ class TrafficJamEnv(AbstractEnv):
         }
 
     def _snapshot_of_arrays(self, engine: CompiledScene) -> scene.Snapshot:
-        n = self.n_agents
-        is_agent = np.arange(engine.speed.size) < n
+        is_agent = engine.is_agent
         return scene.Snapshot(
             position=engine.position.copy(),
             speed=engine.speed.copy(),

@@ -55,6 +55,7 @@ class CompiledScene:
         self.has_impact = np.zeros(len(everything), dtype=bool)
         self.length = np.array([o.LENGTH for o in everything], dtype=np.float64)
         self.width = np.array([o.WIDTH for o in everything], dtype=np.float64)
+        self.is_agent = np.arange(len(everything)) < self.n_agents
         self._no_overrides = np.full((self.n_agents, 2), np.nan)
 
     def step(self, actions, overrides: dict[int, tuple[float, float]], deciding: np.ndarray) -> None:

@@ -45,6 +45,7 @@ class TrafficJamModel:
         self.interacting_actions[[LANE_LEFT, LANE_RIGHT]] = True
         self.reference_action = KEEP
         self.params = kernels.params(config)
+        self._last_stacked: list[list] | None = None  # the fixed fields of the last stack's snapshots
 
     def signals(self, snap: scene.Snapshot, names=None) -> dict[str, np.ndarray]:
         return scene.stl_signals(snap, names)
@@ -198,9 +199,18 @@ class TrafficJamModel:
     def stack(self, snaps: list[scene.Snapshot]) -> scene.Snapshot:
         """The snapshots of several envs of one configuration as one, with a leading env axis on
         the fields of :data:`STACKED` (``[E, V]``...): :meth:`predict` then predicts every env
-        at once (``[E, rows, V]``). Raises ValueError if the envs' fixed scenes differ."""
+        at once (``[E, rows, V]``). Raises ValueError if the envs' fixed scenes differ.
+
+        The fixed fields are compared once for a set of objects: a call whose snapshots hold the
+        very objects of the last call that stacked (their fixed arrays, which the envs never write
+        in place; the compiled backend's stay the same objects for an episode) skips the
+        comparison."""
         first = snaps[0]
         fixed = [f.name for f in dataclasses.fields(first) if f.name not in self.STACKED and f.name != "step"]
+        held = [[getattr(s, name) for name in fixed] for s in snaps]
+        last = self._last_stacked
+        if last is not None and len(last) == len(held) and all(map(_same_objects, last, held)):
+            return self._stacked(snaps)
         shapes, values = _fixed_part(first, fixed)
         for other in snaps[1:]:  # one comparison per snapshot; field by field only to name a mismatch
             other_shapes, other_values = _fixed_part(other, fixed)
@@ -209,7 +219,11 @@ class TrafficJamModel:
                     a, b = getattr(first, name), getattr(other, name)
                     if np.shape(a) != np.shape(b) or not np.array_equal(a, b):
                         raise ValueError(f"cannot stack snapshots whose {name!r} differ")
-        return first.replace(**{name: np.stack([getattr(s, name) for s in snaps]) for name in self.STACKED})
+        self._last_stacked = held  # strong references: their ids cannot be reused while held
+        return self._stacked(snaps)
+
+    def _stacked(self, snaps: list[scene.Snapshot]) -> scene.Snapshot:
+        return snaps[0].replace(**{name: np.stack([getattr(s, name) for s in snaps]) for name in self.STACKED})
 
     #: the most env steps the shield's backup check looks ahead (everyone braking): enough for
     #: any vehicle to brake to a standstill from max_speed (4 s at 20 m/s and 5 m/s^2) or settle
@@ -272,6 +286,11 @@ class TrafficJamModel:
 _KERNEL_FIELDS = (
     "position", "heading", "speed", "acceleration", "lane", "target_lane", "target_speed", "active", "crashed",
 )  # fmt: skip
+
+
+def _same_objects(these: list, those: list) -> bool:
+    """Whether two lists hold the same objects (identity), in order."""
+    return all(a is b for a, b in zip(these, those, strict=True))
 
 
 def _fixed_part(snap: scene.Snapshot, names: list[str]) -> tuple[list[tuple[int, ...]], np.ndarray]:

@@ -208,83 +208,95 @@ def _spared_by_braking(shield, predicted, h, env, agent, active, batched) -> np.
 
 
 class _CutIns(NamedTuple):
-    """One env's rows of step 3: certified action ``r`` is agent ``agents[r]`` taking
-    ``actions[r]`` (a lane change, or an action that leaves its vehicle changing lanes); row
-    ``q < P`` of ``joint`` ``[2P, N]`` is the action of ``owner[q]`` with the others at their
-    fastest (and, past the first ``len(agents)`` rows, a lane change with one other agent's lane
-    change too), row ``P + q`` the same with the owner's reference instead (keep lane and speed
-    for a lane change, braking for the rest)."""
+    """The rows step 3 checks, for every env of the pass at once. Certified action ``c`` is
+    agent ``agent[c]`` of env ``env[c]`` taking ``action[c]`` (a lane change, or an action that
+    leaves its vehicle changing lanes), in ``np.nonzero`` order. Row ``q`` is the action
+    ``owner[q]`` with the others at their fastest allowed (and, past each env's first rows, a lane
+    change with one other agent's lane change too), predicted in scene ``scene[q]`` (env
+    ``envs[scene[q]]``; ``envs``: the pass's envs with an owner) as its row ``row[q]`` of
+    ``joint`` ``[M, W, N]``; the same with the owner's reference action instead (keep lane and
+    speed for a lane change, braking for the rest) is row ``row[q] + size[scene[q]]``. Each
+    scene's rows are padded to ``W`` with its first."""
 
-    agents: np.ndarray
-    actions: np.ndarray
+    env: np.ndarray
+    envs: np.ndarray
+    agent: np.ndarray
+    action: np.ndarray
     owner: np.ndarray
+    scene: np.ndarray
+    row: np.ndarray
+    size: np.ndarray
     joint: np.ndarray
 
 
 def _cut_in_rows(model, speeds: np.ndarray, safe: np.ndarray, active: np.ndarray, interacting, owners) -> _CutIns:  # noqa: PLR0917
-    """The joint actions step 3 checks in one env (``speeds`` ``[1 + N*A, V]`` predicted,
-    ``safe`` and ``owners`` ``[N, A]`` (the certified actions checked), ``active`` ``[N]``)."""
+    """The joint actions step 3 checks (``speeds`` ``[E, 1 + N*A, V]`` predicted, ``safe`` and
+    ``owners`` ``[E, N, A]`` (the certified actions checked), ``active`` ``[E, N]``), every env in
+    one set of array operations: per env, as one env alone would give them."""
     n, n_actions = model.n_agents, model.n_actions
-    own = speeds[1:].reshape(n, n_actions, -1)[np.arange(n), :, np.arange(n)]  # [N, A]: own speed after
-    own = np.round(own, 9)  # near-ties (actions capped at the same speed) go to the first action
-    calm = safe & ~interacting[None, :]
-    fastest = np.where(calm.any(axis=1), np.argmax(np.where(calm, own, -np.inf), axis=1), model.worst_action)
-    fastest = np.where(active, fastest, model.worst_action)
-    agents, actions = np.nonzero(owners)
-    changes = np.flatnonzero(interacting[actions])  # the owners' rows that are lane changes
-    # each lane change again with each other agent's lane change at the same time
-    first, second = np.nonzero(agents[changes][:, None] != agents[changes][None, :])
-    first = changes[first]
-    owner = np.concatenate([np.arange(len(agents)), first])
-    partner = np.concatenate([np.full(len(agents), -1), changes[second]])
-    p = len(owner)
-    joint = np.repeat(fastest[None, :], 2 * p, axis=0)
-    paired = partner >= 0
-    joint[np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
-    joint[p + np.flatnonzero(paired), agents[partner[paired]]] = actions[partner[paired]]
-    joint[np.arange(p), agents[owner]] = actions[owner]
-    reference = np.where(interacting[actions], int(model.reference_action), int(model.worst_action))
-    joint[p + np.arange(p), agents[owner]] = reference[owner]
-    return _CutIns(agents, actions, owner, joint)
+    agents_axis = np.arange(n)
+    own = speeds[:, 1:].reshape(len(speeds), n, n_actions, -1)[:, agents_axis, :, agents_axis]  # [N, E, A]
+    own = np.round(own.transpose(1, 0, 2), 9)  # near-ties (actions capped at the same speed) go to the first action
+    calm = safe & ~interacting
+    fastest = np.where(calm.any(axis=2), np.argmax(np.where(calm, own, -np.inf), axis=2), model.worst_action)
+    fastest = np.where(active, fastest, model.worst_action)  # [E, N]
+    env, agent, action = np.nonzero(owners)
+    changes = np.flatnonzero(interacting[action])  # the owners' rows that are lane changes
+    # each lane change again with each other agent's lane change in the same env at the same time
+    first, second = np.nonzero(
+        (env[changes][:, None] == env[changes][None, :]) & (agent[changes][:, None] != agent[changes][None, :])
+    )
+    owner = np.concatenate([np.arange(env.size), changes[first]])
+    partner = np.concatenate([np.full(env.size, -1), changes[second]])
+    order = np.argsort(env[owner], kind="stable")  # per env: its owners' rows, then its pairs
+    owner, partner = owner[order], partner[order]
+    row_env = env[owner]
+    envs, scene, size = np.unique(row_env, return_inverse=True, return_counts=True)
+    scene = scene.ravel()
+    starts = np.cumsum(size) - size
+    row = np.arange(owner.size) - starts[scene]
+    change = fastest[row_env]  # [Q, N]
+    paired = np.flatnonzero(partner >= 0)
+    change[paired, agent[partner[paired]]] = action[partner[paired]]
+    reference = change.copy()
+    rows = np.arange(owner.size)
+    change[rows, agent[owner]] = action[owner]
+    fallback = np.where(interacting[action], int(model.reference_action), int(model.worst_action))
+    reference[rows, agent[owner]] = fallback[owner]
+    width = 2 * int(size.max())
+    joint = np.repeat(change[starts][:, None, :], width, axis=1)  # [M, W, N]: padded with each scene's first
+    joint[scene, row] = change
+    joint[scene, row + size[scene]] = reference
+    return _CutIns(env, envs, agent, action, owner, scene, row, size, joint)
 
 
 def _check_cut_ins(shield, current, predicted, h, safe, active, sideways, batched) -> None:  # noqa: PLR0917
     """Step 3: each certified interacting action again, and each action but braking that leaves
     its agent's vehicle changing lanes, the others at their fastest allowed: every active agent must keep
     its barriers >= 0 (or no worse than now, or than with the owner's reference action instead)
-    after the step, and viably. Every env of the pass in one prediction and one look ahead (each
-    env's rows padded to the longest with its first)."""
+    after the step, and viably. Every env of the pass in one prediction and one look ahead."""
     model = shield.model
     interacting = shield._interacting
     braking = np.arange(model.n_actions) == model.worst_action  # the backup: no worse than itself
     owners = safe & (interacting | (sideways & ~braking)) & active[:, :, None]
-    envs = np.flatnonzero(owners.any(axis=(1, 2)))
-    if not envs.size:
+    if not owners.any():
         return
     speeds = np.asarray(predicted.speed if batched else predicted.speed[None])  # [E, 1 + N*A, V]
-    plans = [_cut_in_rows(model, speeds[e], safe[e], active[e], interacting, owners[e]) for e in envs]
-    width = max(len(plan.joint) for plan in plans)
-    joints = np.stack([np.concatenate([c.joint, np.repeat(c.joint[:1], width - len(c.joint), axis=0)]) for c in plans])
-    scenes = model.select(current, (envs,)) if batched else model.stack([current])
-    after = model.predict(scenes, joints)  # [M, W, V]: plan m's rows in scene m
+    plan = _cut_in_rows(model, speeds, safe, active, interacting, owners)
+    scenes = model.select(current if batched else model.stack([current]), (plan.envs,))
+    after = model.predict(scenes, plan.joint)  # [M, W, V]: scene m's rows
     h_after = shield.barrier_values(after)  # [M, W, N, K]
-    sizes = np.array([len(c.owner) for c in plans])
-    scene = np.repeat(np.arange(len(plans)), sizes)
-    row = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)  # q within its plan
-    h_change, h_reference = h_after[scene, row], h_after[scene, row + sizes[scene]]
-    env = envs[scene]
+    h_change = h_after[plan.scene, plan.row]
+    h_reference = h_after[plan.scene, plan.row + plan.size[plan.scene]]
+    env = plan.envs[plan.scene]
     floor = np.minimum(_floor(h[env, 0]), h_reference)
     checked = active[env]
     ok = ~((h_change < floor - TOLERANCE) & checked[..., None]).any(axis=(1, 2))
-    # an action whose row failed after one step is out: its other rows need no look ahead
-    firsts = np.cumsum([0] + [len(plan.agents) for plan in plans])[:-1]
-    action_of = np.concatenate([first + plan.owner for first, plan in zip(firsts, plans, strict=True)])
-    ok &= ~np.isin(action_of, action_of[~ok])
+    ok &= ~np.isin(plan.owner, plan.owner[~ok])  # an action whose row failed after one step is out
     live = np.flatnonzero(ok)
-    ok[live] = viable(shield, model.select(after, (scene[live], row[live])), h_change[live], checked[live])
-    for m, (e, plan) in enumerate(zip(envs, plans, strict=True)):
-        bad = np.unique(plan.owner[~ok[scene == m]])
-        safe[e, plan.agents[bad], plan.actions[bad]] = False
+    ok[live] = viable(shield, model.select(after, (plan.scene[live], plan.row[live])), h_change[live], checked[live])
+    bad = np.unique(plan.owner[~ok])
+    safe[plan.env[bad], plan.agent[bad], plan.action[bad]] = False
 
 
 def withdraw_unviable_corrections(shield, state: Any, joint: np.ndarray, corrected: np.ndarray, safe, active) -> None:  # noqa: PLR0917

@@ -110,13 +110,6 @@ class ShieldStats:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def _merged(stats: list[ShieldStats]) -> ShieldStats:
-    total = ShieldStats()
-    for st in stats:
-        total.add(st)
-    return total
-
-
 class Shield:
     """The shield of one scenario: barriers from ``spec.safety``, predictions from ``model``."""
 
@@ -203,7 +196,7 @@ class Shield:
         h = self.barrier_values(predicted)
         required, margins, safe, safety, min_barrier = kernels.check(h[None], active[None], *self._check_args)
         backup.certify(self, state, predicted, h[None], safe, active[None], batched=False)
-        (stats,) = self._stats(min_barrier)
+        stats = self._stats(min_barrier)
         self.corrections = np.full((n, n_actions, len(model.control_low)), np.nan)
         if self.correction:
             before = safe[0].copy()
@@ -211,7 +204,7 @@ class Shield:
             corrected = safe[0] & ~before
             backup.withdraw_unviable_corrections(self, state, joint, corrected, safe[0], active)
             stats.corrected -= int(np.count_nonzero(corrected & ~safe[0]))
-        (mask,), (self.fell_back,) = self._finish(safe, active[None], safety, [stats])
+        (mask,), (self.fell_back,) = self._finish(safe, active[None], safety, stats)
         self.margins, self.safety = margins[0], safety[0]
         return mask
 
@@ -241,18 +234,19 @@ class Shield:
         return self._interacting, int(self.model.reference_action), self.gamma, self.cut_in_margin, TOLERANCE
 
     @staticmethod
-    def _stats(min_barrier: np.ndarray) -> list[ShieldStats]:
-        return [ShieldStats(steps=1, min_barrier=float(m)) for m in min_barrier]
+    def _stats(min_barrier: np.ndarray) -> ShieldStats:
+        """The counts of a pass over ``len(min_barrier)`` envs (one step each)."""
+        return ShieldStats(steps=len(min_barrier), min_barrier=float(min_barrier.min(initial=np.inf)))
 
-    def _finish(self, safe: np.ndarray, active: np.ndarray, safety: np.ndarray, stats: list[ShieldStats]):
+    def _finish(self, safe: np.ndarray, active: np.ndarray, safety: np.ndarray, stats: ShieldStats):
         """Masks ``[E, N, A]`` and fallback flags ``[E, N]`` from the safe actions (a fallback
-        where none is, :func:`.kernels.finish`); ``stats`` counted and added to the totals."""
+        where none is, :func:`.kernels.finish`); the pass's removed actions and fallbacks counted
+        in ``stats``, which becomes :attr:`last` and is added to :attr:`total`."""
         mask, fell_back, removed = kernels.finish(safe, np.ascontiguousarray(active), safety)
-        for st, fallbacks, count in zip(stats, fell_back.sum(axis=1).tolist(), removed.tolist(), strict=True):
-            st.fallbacks += fallbacks
-            st.removed = count
-            self.total.add(st)
-        self.last = stats[0] if len(stats) == 1 else _merged(stats)
+        stats.fallbacks += int(np.count_nonzero(fell_back))
+        stats.removed = int(removed.sum())
+        self.total.add(stats)
+        self.last = stats
         return mask, fell_back
 
     def _correct(self, state, joint, active, required, margins, safe, stats) -> None:  # noqa: PLR0917
