@@ -29,7 +29,7 @@ import torch
 
 from callbacks.stl import stl_callbacks
 from envs.scenarios import get_scenario
-from jobs.train import TrainConfig
+from jobs.run_config import TrainConfig
 from stlmarl.local_ray import start_local_ray
 from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
 
@@ -58,7 +58,7 @@ def sampler_config(scenario_name: str, sampler: str, *, env_runners: int, envs_p
 def end_to_end(scenario: str, *, iterations: int, batch: int, envs_per_runner: int, env_runners: int) -> dict:
     """Env steps/s of each sampler's whole training loop, and the batched one's learner seconds
     per iteration."""
-    from bench.training_throughput import LEARNER_SECONDS, timed_rounds
+    from bench.timing import LEARNER_SECONDS, timed_rounds
 
     variants = {
         sampler: sampler_config(
@@ -123,7 +123,7 @@ def sampling_alone(scenario: str, *, envs_per_runner: int, steps: int = 2000, ro
 
 def _timed_parts(runner) -> dict[str, float]:
     """Wrap the batched runner's parts (on this instance) to add up their seconds."""
-    from bench.training_throughput import add_time
+    from bench.timing import add_time
 
     spent = {"env step": 0.0, "shield": 0.0, "STL reward callback": 0.0, "policy forward": 0.0}
     add_time(runner, "_step_envs", spent, "env step")

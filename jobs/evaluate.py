@@ -25,9 +25,8 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import yaml
-
 from envs.scenarios import SCENARIOS, get_scenario
+from jobs.run_config import CONFIG_ARTIFACT, read_config
 from stlmarl.stl import load_spec
 
 # torch, RLlib and MLflow load where they are used, after the command line is checked
@@ -204,15 +203,15 @@ def main(argv: list[str] | None = None) -> None:
     except MlflowException as exc:
         parser.error(f"--run-id {args.run_id}: {str(exc).splitlines()[0]}")
     with tempfile.TemporaryDirectory() as tmp:
-        config = yaml.safe_load(Path(client.download_artifacts(args.run_id, "config.yaml", tmp)).read_text())
+        config = read_config(client.download_artifacts(args.run_id, CONFIG_ARTIFACT, tmp))
         checkpoint = client.download_artifacts(args.run_id, "checkpoint", tmp)
         step = int(max((m.step for m in client.get_metric_history(args.run_id, "train/stl_return")), default=0))
-        env_config = dict(config.get("env_config") or {})
-        if config.get("spec"):  # a user's spec: the copy logged with the run (the file may be gone)
+        env_config = dict(config.env_config)
+        if config.spec:  # a user's spec: the copy logged with the run (the file may be gone)
             spec_dir = Path(client.download_artifacts(args.run_id, "spec", tmp))
-            env_config["spec"] = str(spec_dir / Path(config["spec"]).name)
+            env_config["spec"] = str(spec_dir / Path(config.spec).name)
         evaluations = run_evaluations(
-            checkpoint, config["scenario"], shield=bool(config["shield"]), episodes=args.episodes, env_config=env_config
+            checkpoint, config.scenario, shield=config.shield, episodes=args.episodes, env_config=env_config
         )
         tracked = TrackedRun(client, run.info.run_id)
         metrics = {}

@@ -13,13 +13,13 @@ The file (``experiments/*.yaml``; every key but ``scenario``, ``methods`` and ``
     seeds: [0, 1, 2]
     env_steps: 300000            # the budget of every training; default: the scenario's
     eval_episodes: 20            # greedy (and as many sampled) held-out episodes after each training
-    train: {envs_per_runner: 8}  # overrides of jobs.train.TrainConfig (not those set above)
+    train: {envs_per_runner: 8}  # overrides of jobs.run_config.TrainConfig (not those set above)
                                  # (env_runners / envs_per_runner: instead of CELL_LAYOUT)
     ppo: {lr: 0.0003}            # overrides of stlmarl.rllib.PPOSettings (mappo, maa2c cells)
     maddpg: {tau: 0.02}          # overrides of stlmarl.rllib.settings.MADDPGSettings (maddpg cells)
 
 A bad file fails with :class:`ExperimentError`: the file, line and column of the offending key and
-what is allowed there. One training is one :class:`jobs.train.TrainConfig` (:meth:`Experiment.cells`):
+what is allowed there. One training is one :class:`jobs.run_config.TrainConfig` (:meth:`Experiment.cells`):
 every method with every seed, methods outermost.
 """
 
@@ -36,7 +36,7 @@ from typing import Any
 import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
-from jobs.train import TrainConfig
+from jobs.run_config import TrainConfig
 from stlmarl.methods import Method, resolve_method
 from stlmarl.rllib import PPOSettings
 from stlmarl.rllib.settings import MADDPGSettings

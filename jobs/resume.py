@@ -1,24 +1,18 @@
-"""Continuing a ``jobs.train`` run that did not finish, and marking FAILED the ones whose driver is gone.
-
-- :func:`resumable`: an unfinished run's config (its ``config.yaml`` artifact) and where it
-  stopped (its last checkpoint under ``<output>/<run name>/``, its last logged step), for
-  ``python -m jobs.train --resume <run id>`` and a sweep run again.
-- :func:`reap_orphans`: ``python -m jobs.train --reap`` (:mod:`stlmarl.tracking.reap`).
-"""
+"""Continuing a ``jobs.train`` run that did not finish: :func:`resumable` gives its config (its
+``config.yaml`` artifact, :func:`jobs.run_config.read_config`) and where it stopped (its last
+checkpoint under ``<output>/<run name>/``, its last logged step), for ``python -m jobs.train
+--resume <run id>`` and a sweep run again. Runs whose driver is gone are marked FAILED first
+(``python -m jobs.reap``, every sweep's start)."""
 
 from __future__ import annotations
 
-import dataclasses
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-from mlflow import MlflowClient
-
-from jobs.train import TrainConfig
+from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, read_config
 from stlmarl.plots import CURVES, PROGRESS
-from stlmarl.tracking import prepare_store, reap
+from stlmarl.tracking import prepare_store
 
 
 @dataclass
@@ -47,9 +41,7 @@ def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
     if run.info.status == "FINISHED":
         raise ValueError(f"run {run_id} is FINISHED: nothing to resume")
     with tempfile.TemporaryDirectory() as tmp:
-        data = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml", tmp)).read_text())
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    config = TrainConfig(**{k: v for k, v in data.items() if k in names})
+        config = read_config(client.download_artifacts(run_id, CONFIG_ARTIFACT, tmp))
     out_dir = Path(config.output) / run.info.run_name
     checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
     checkpoint = checkpoints[-1] if checkpoints else None
@@ -68,12 +60,3 @@ def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
         history=sorted(points.items()),
     )
     return config, resume
-
-
-def reap_orphans(client: MlflowClient, experiment: str | None) -> None:
-    """``--reap``: mark FAILED the runs whose driver is gone, and say how to continue each."""
-    orphans = reap(client, [experiment] if experiment else None)
-    for orphan in orphans:
-        print(f"marked FAILED: {orphan}")
-        print(f"  continue it: python -m jobs.train --resume {orphan.run_id}")
-    print(f"{len(orphans)} run(s) marked FAILED", flush=True)

@@ -19,7 +19,8 @@ parent run named after the sweep (tag ``sweep``), and a child run per cell
 (``mlflow.parentRunId``; tags ``sweep``, ``cell``, ``method``, ``algorithm``, ``reward``,
 ``shield``, ``seed``, ``ray_node``); at the end the sweep prints the addresses of its runs and of
 their compare view in MLflow's UI (:mod:`stlmarl.tracking.dashboard`). A cell's identity ``cell``
-is a hash of its resolved config (seed included). Run again after a crash, a Ctrl-C or a SIGKILL:
+is a hash of what defines it as an experiment (:func:`cell_id`; adding a field to ``TrainConfig``
+or moving the checkpoints changes no cell's). Run again after a crash, a Ctrl-C or a SIGKILL:
 a cell whose child run is FINISHED is skipped, an unfinished one continues from its last
 checkpoint in the same run (:func:`jobs.resume.resumable`), a missing one starts; no cell is
 trained twice. At its start the sweep marks FAILED the runs of its experiment whose driver is gone
@@ -34,7 +35,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import json
 import time
 from pathlib import Path
 
@@ -44,7 +44,8 @@ from tqdm import tqdm
 from jobs.experiment import Experiment, load_or_exit
 from jobs.report import write_report
 from jobs.resume import resumable
-from jobs.train import TrainConfig, init_ray, train
+from jobs.run_config import TrainConfig, dumps_identity
+from jobs.train import init_ray, train
 from stlmarl.tracking import (
     EXPERIMENT_TAGS,
     compare_page,
@@ -63,9 +64,10 @@ LEARNER_MEMORY = 512 * 2**20  # bytes reserved for a cell's learner process
 
 
 def cell_id(config: TrainConfig) -> str:
-    """A cell's identity: a hash of its resolved config (the seed included), 16 hex digits."""
-    text = json.dumps(dataclasses.asdict(config), sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    """A cell's identity: a hash of what defines it as an experiment
+    (:meth:`~jobs.run_config.TrainConfig.identity`: scenario, method, seed, budget, settings,
+    the spec's content; not where it logs), 16 hex digits."""
+    return hashlib.sha256(dumps_identity(config).encode()).hexdigest()[:16]
 
 
 def parent_run(client: MlflowClient, experiment: str, sweep: str) -> str:

@@ -7,7 +7,6 @@ How to run::
     python -m jobs.train --scenario simple_spread2 --method mappo --eval-episodes 50   # an MPE task
     ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
     python -m jobs.train --resume <run id>   # continue a killed run from its last checkpoint
-    python -m jobs.train --reap              # mark FAILED the runs whose driver is gone
     python -m jobs.train --sampler rllib     # RLlib's own env runner instead of the batched one
 
 With ``RAY_ADDRESS`` set (as under ``ray job submit``) it joins that cluster; otherwise it starts
@@ -37,13 +36,13 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
+from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, write_config
 from stlmarl.methods import ALGORITHMS, METHODS, REWARDS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
 from stlmarl.rllib.settings import SAMPLERS, MADDPGSettings
@@ -52,102 +51,9 @@ from stlmarl.stl import STLError, load_spec
 # Ray, torch, highway-env and MLflow load after the command line is checked (in ``train`` and
 # ``main``): a bad flag answers in about a second, not after 7 s of imports
 
-#: MADDPG settings that must be positive (a bad value is named by its key)
-MADDPG_POSITIVE = ("actor_lr", "critic_lr", "tau", "train_batch_size", "buffer_capacity", "env_steps_per_update")
-
 if TYPE_CHECKING:
     from jobs.resume import Resume
     from stlmarl.tracking import TrackedRun
-
-
-@dataclass
-class TrainConfig:
-    """One training run. Env steps count joint steps (all agents of one step are one)."""
-
-    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
-    algorithm: str = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
-    reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
-    shield: bool = True  # mask the actions the STL safety shield does not certify
-    seed: int = 0
-    env_steps: int | None = None  # stop once this many env steps were sampled; None: the scenario's budget
-    env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
-    envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
-    shared_policy: bool = True  # one module for all agents (else one per agent)
-    model: str = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
-    # batched: all sub-envs of a runner as one batch (stlmarl.rllib.batched_runner); rllib: RLlib's
-    # own env runner. MADDPG and the gru model always sample with rllib (see sampler_used)
-    sampler: str = "batched"
-    checkpoint_every: int = 10  # iterations; 0: only at the end
-    eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
-    output: str = "runs"  # checkpoints go to <output>/<run name>/
-    experiment: str = ""  # MLflow experiment; default: the scenario name
-    spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
-    env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
-    ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields (mappo, maa2c)
-    maddpg: dict = field(default_factory=dict)  # stlmarl.rllib.settings.MADDPGSettings fields (maddpg)
-
-    def validate(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
-        if self.model not in MODELS:
-            raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
-        if self.algorithm == "maddpg" and self.model != "mlp":
-            raise ValueError(f"model: maddpg's actor and critic are MLPs, not {self.model!r}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
-        if self.sampler not in SAMPLERS:
-            raise ValueError(f"sampler: one of {list(SAMPLERS)}, got {self.sampler!r}")
-        least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
-        for key, smallest in least.items():
-            value = getattr(self, key)
-            if value is None and key == "env_steps":
-                continue
-            if value < smallest:
-                raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
-        positive = {"ppo": ("train_batch_size", "minibatch_size", "num_epochs", "lr"), "maddpg": MADDPG_POSITIVE}
-        for group, keys in positive.items():
-            for key in keys:
-                value = getattr(self, group).get(key)
-                if isinstance(value, int | float) and value <= 0:
-                    raise ValueError(f"{group}.{key}: must be positive, got {value}")
-        if self.spec and not Path(self.spec).is_file():
-            raise ValueError(f"spec: no file {self.spec!r}")
-
-    @property
-    def spec_file(self) -> Path:
-        """The STL spec this run trains, shields and scores with."""
-        return Path(self.spec) if self.spec else get_scenario(self.scenario).spec_path
-
-    @property
-    def envs(self) -> int:
-        """The sub-envs this run samples: ``envs_per_runner`` on each env runner, or on the
-        driver when it has none."""
-        return max(self.env_runners, 1) * self.envs_per_runner
-
-    @property
-    def env_kwargs(self) -> dict:
-        """The scenario env's keywords: ``env_config``, plus ``spec`` when a user's spec is given."""
-        return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)
-
-    @property
-    def model_config(self) -> dict:
-        """The MAPPO / MAA2C module's model config: the named ``model``, ``ppo["model"]``'s keys over it."""
-        return {**MODELS[self.model], **self.ppo.get("model", {})}
-
-    @property
-    def sampler_used(self) -> str:
-        """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
-        recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
-        recurrent = self.model_config.get("recurrent")
-        return "rllib" if self.algorithm == "maddpg" or recurrent else self.sampler
-
-    @property
-    def method(self) -> str:
-        """The paper's name of this cell (``stl_guided``, ``mappo``, ...), else the cell's name
-        (:mod:`stlmarl.methods`)."""
-        return Method(self.algorithm, self.reward, self.shield).name
 
 
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
@@ -202,12 +108,6 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         metavar="RUN_ID",
         help="continue an unfinished run (crashed, killed) from its last checkpoint, in the same MLflow run, "
         "with its own config (run from the directory it was started in)",
-    )
-    parser.add_argument(
-        "--reap",
-        action="store_true",
-        help="mark FAILED the RUNNING runs whose driver is gone (killed, its node lost; of --experiment, "
-        "else of every experiment), list them with how to resume them, and exit (stlmarl.tracking.reap)",
     )
     parser.add_argument(
         "--train-batch-size",
@@ -392,9 +292,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         run.outbox.directory = out_dir  # should the store be away at the end: its file beside the checkpoints
         if resume is None:
             with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / "config.yaml"
-                path.write_text(yaml.safe_dump(resolved, sort_keys=False))
-                run.log_artifact(path)
+                run.log_artifact(write_config(resolved, Path(tmp) / CONFIG_ARTIFACT))
             run.log_artifact(spec_file, "spec")  # the spec as trained on, whatever happens to the file later
         clock = Stopwatch()
         with clock("build"):  # the algorithm, its env runner actors, the first weight sync
@@ -504,26 +402,19 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
 
 
 def main(argv: list[str] | None = None) -> None:
-    door = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)  # --resume, --reap first
+    door = argparse.ArgumentParser(prog="python -m jobs.train", add_help=False)  # --resume first
     door.add_argument("--resume", metavar="RUN_ID")
-    door.add_argument("--reap", action="store_true")
-    door.add_argument("--experiment")
     known, rest = door.parse_known_args(argv)
-    if known.reap and (known.resume is not None or rest):
-        door.error(f"--reap takes only --experiment; drop {' '.join(rest or ['--resume'])}")
-    if known.resume is not None and (rest or known.experiment):
-        door.error(f"--resume continues the run with its own config; drop {' '.join(rest or ['--experiment'])}")
-    training = not known.reap and known.resume is None
-    config = parse_args(argv) if training else None  # exits 2 on a bad flag
+    if known.resume is not None and rest:
+        door.error(f"--resume continues the run with its own config; drop {' '.join(rest)}")
+    config = parse_args(argv) if known.resume is None else None  # exits 2 on a bad flag
     from mlflow.exceptions import MlflowException
 
-    from jobs.resume import reap_orphans, resumable  # they build on TrainConfig
+    from jobs.resume import resumable
     from stlmarl.tracking import StoreUnavailableError, open_store
 
     try:
-        if known.reap:
-            reap_orphans(open_store(), known.experiment)
-        elif training:
+        if config is not None:
             train(config)
         else:
             try:

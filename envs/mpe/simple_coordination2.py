@@ -56,8 +56,8 @@ from .core import (
     TwoStageScenario,
     current_goals,
     others_relative,
-    parallel_wrapper_fn,
 )
+from .parallel import parallel_wrapper_fn
 
 
 class Scenario(TwoStageScenario):

@@ -59,8 +59,8 @@ from .core import (
     TwoStageEnv,
     TwoStageScenario,
     current_goals,
-    parallel_wrapper_fn,
 )
+from .parallel import parallel_wrapper_fn
 
 #: world units: ``nearest_second`` while no stage-2 landmark is open, and an agent's own signals
 #: with it removed (more than the arena's diagonal, 2.83; distances beyond are capped at it)

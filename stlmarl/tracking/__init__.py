@@ -11,7 +11,7 @@
 - What regenerates a run (git commit, dirty tree, package versions) as tags: :mod:`.provenance`.
 - The UI's pages of a sweep (its runs, their compare view): :mod:`.dashboard`.
 - Runs whose driver died without a word (SIGKILL, a lost node) found by their driver tags and
-  marked FAILED: :mod:`.reap` (``python -m jobs.train --reap``, every sweep's start).
+  marked FAILED: :mod:`.reap` (``python -m jobs.reap``, every sweep's start).
 - A run ends FINISHED only when its block ends normally: an exception ends it FAILED, Ctrl-C or
   SIGTERM (``ray job stop``) KILLED; never left RUNNING, never marked FINISHED by MLflow's atexit
   hook (runs are made with the client, not the fluent API).

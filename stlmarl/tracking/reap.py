@@ -13,7 +13,7 @@ the epoch, which tells a reused PID from the driver). A RUNNING run is *orphaned
 
 :func:`reap` marks orphaned runs FAILED, with the tag ``reaped`` saying why; a reaped run can still
 be continued from its last checkpoint (``python -m jobs.train --resume <run id>``, a sweep run
-again). ``python -m jobs.train --reap`` and every sweep's start call it.
+again). ``python -m jobs.reap`` and every sweep's start call it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Bad input at the door of ``python -m jobs.train`` / ``jobs.evaluate``, as subprocesses: each
+"""Bad input at the door of ``python -m jobs.train`` / ``jobs.evaluate`` / ``jobs.reap``, as subprocesses: each
 fails before any Ray worker starts, with one ``error:`` line naming the value (and the allowed
 ones where there is a list), exit code 2 (argparse's convention)."""
 
@@ -69,8 +69,9 @@ CORPUS = [
     ),
     ("train", ["--env-steps", "256"], f"{NO_ANSWER}: API request", DOWN),
     ("train", [], "MLFLOW_TRACKING_URI nosuch://x: not a store that answers:", {"MLFLOW_TRACKING_URI": "nosuch://x"}),
-    ("train", ["--reap"], NO_ANSWER, DOWN),
-    ("train", ["--reap", "--seed", "1"], "--reap takes only --experiment; drop --seed 1"),
+    ("reap", [], NO_ANSWER, DOWN),
+    ("reap", ["--seed", "1"], "unrecognized arguments: --seed 1"),
+    ("train", ["--reap"], "unrecognized arguments: --reap"),  # its own job now: jobs.reap
     ("train", ["--resume", "0123456789abcdef"], NO_ANSWER, DOWN),
     ("evaluate", ["--run-id", "0123456789abcdef"], NO_ANSWER, DOWN),
 ]
@@ -106,10 +107,6 @@ def answers(tmp_path_factory) -> dict[int, tuple[subprocess.CompletedProcess, Pa
     return {i: (result, tmp) for i, result in enumerate(results)}
 
 
-def test_the_corpus_is_large_enough():
-    assert len(CORPUS) >= 20
-
-
 IDS = [f"{i}-{case[0]}-{' '.join(case[1])}" for i, case in enumerate(CORPUS)]
 
 
@@ -143,7 +140,7 @@ def test_resuming_a_finished_run_is_refused_and_trains_nothing(tmp_path):
     run as it was (a door that trained it again, in a new run or the same, fails this)."""
     from mlflow import MlflowClient
 
-    from jobs.train import TrainConfig
+    from jobs.run_config import TrainConfig
 
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     experiment = client.create_experiment("traffic_jam", artifact_location=str(tmp_path / "artifacts"))

@@ -23,7 +23,8 @@ import torch
 from mlflow import MlflowClient
 
 from envs.scenarios import get_scenario
-from jobs.train import TrainConfig, parse_args, train
+from jobs.run_config import TrainConfig
+from jobs.train import parse_args, train
 from stlmarl.rllib.evaluation import ModulePolicy, evaluate, load_modules, random_policy
 from stlmarl.stl import load_spec
 

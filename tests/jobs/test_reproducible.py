@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 from mlflow import MlflowClient
 
-from jobs.train import TrainConfig, train
+from jobs.run_config import TrainConfig
+from jobs.train import train
 
 
 def metric_histories(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, float]]]:

@@ -11,6 +11,7 @@ import time
 import pytest
 from mlflow import MlflowClient
 
+import jobs.experiment
 from jobs.experiment import load_experiment
 from jobs.sweep import PARENT, cell_id, sweep
 from stlmarl.tracking.reap import orphaned_runs
@@ -18,6 +19,7 @@ from tests.platform.servers import assert_loopback_only, group_alive, ray_socket
 from tests.tracking.test_reap import killed_run
 
 from .experiments import tiny_experiment
+from .test_cell_identity import with_new_field
 
 
 @pytest.fixture
@@ -34,7 +36,7 @@ def runs(client: MlflowClient) -> list:
 
 
 @pytest.mark.slow
-def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, store, tmp_path, capsys):
+def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, store, tmp_path, capsys, monkeypatch):
     path = tiny_experiment(tmp_path, "tiny", checkpoint_every=1)
     experiment = load_experiment(path)
     cells = sweep(experiment, uri=store)
@@ -62,6 +64,15 @@ def test_a_sweep_runs_each_cell_once_as_children_of_one_parent(ray_session, stor
     # again: nothing to do
     capsys.readouterr()
     assert sweep(experiment, uri=store) == cells
+    assert "2 cells, 2 finished before" in capsys.readouterr().out
+    assert len(runs(client)) == 3
+
+    # a later version whose TrainConfig has one more field (at its default): still nothing to do
+    with monkeypatch.context() as patch:
+        patch.setattr(jobs.experiment, "TrainConfig", with_new_field())
+        later = load_experiment(path)
+        assert all(hasattr(c, "new_knob") for c in later.cells())
+        assert sweep(later, uri=store) == cells
     assert "2 cells, 2 finished before" in capsys.readouterr().out
     assert len(runs(client)) == 3
 

@@ -13,7 +13,8 @@ from mlflow import MlflowClient
 import jobs.train as train_job
 from jobs import evaluate as evaluate_job
 from jobs.resume import resumable
-from jobs.train import TrainConfig, parse_args, train
+from jobs.run_config import TrainConfig
+from jobs.train import parse_args, train
 from stlmarl.tracking.provenance import provenance_tags
 
 

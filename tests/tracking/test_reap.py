@@ -1,5 +1,5 @@
 """Runs whose driver is gone are found by their driver tags and marked FAILED (by
-``python -m jobs.train --reap``); runs whose driver lives are left alone."""
+``python -m jobs.reap``); runs whose driver lives are left alone."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def killed_run(store: str, experiment: str = "reaping") -> str:
     return done.stdout.split()[0]
 
 
-def test_jobs_train_reap_marks_a_killed_drivers_run_failed_and_leaves_a_live_one(tmp_path, monkeypatch):
+def test_jobs_reap_marks_a_killed_drivers_run_failed_and_leaves_a_live_one(tmp_path, monkeypatch):
     store = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store)
     dead = killed_run(store)
@@ -47,7 +47,7 @@ def test_jobs_train_reap_marks_a_killed_drivers_run_failed_and_leaves_a_live_one
     assert client.get_run(dead).info.status == "RUNNING"
     with start_run("reaping", "alive") as live:  # this process: its driver lives
         reaped = subprocess.run(
-            [sys.executable, "-m", "jobs.train", "--reap"],
+            [sys.executable, "-m", "jobs.reap"],
             capture_output=True,
             text=True,
             timeout=300,

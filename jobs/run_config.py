@@ -1,0 +1,174 @@
+"""A training run's configuration: :class:`TrainConfig`, how a run saves it and how it is read back.
+
+``jobs.train`` builds one from its flags, ``jobs.experiment`` one per cell of an experiment
+file; a run saves its resolved form (every setting, as trained) as the ``config.yaml`` artifact
+(:func:`write_config`), and ``jobs.resume`` and ``jobs.evaluate`` read it back
+(:func:`read_config`). A sweep recognises a finished cell by :meth:`TrainConfig.identity`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from envs.scenarios import SCENARIOS, get_scenario
+from stlmarl.methods import ALGORITHMS, REWARDS, Method
+from stlmarl.rllib import MODELS
+from stlmarl.rllib.settings import SAMPLERS
+
+#: the artifact a run's resolved configuration is saved as
+CONFIG_ARTIFACT = "config.yaml"
+
+#: MADDPG settings that must be positive (a bad value is named by its key)
+MADDPG_POSITIVE = ("actor_lr", "critic_lr", "tau", "train_batch_size", "buffer_capacity", "env_steps_per_update")
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Env steps count joint steps (all agents of one step are one).
+
+    Its fields are of three kinds for a sweep's cell identity (:meth:`identity`): those that
+    define the experiment (:data:`DEFINING`), those that say where a run logs and how often it
+    checkpoints (:data:`OPERATIONAL`), and the rest (the sampling layout, a new field), which
+    count when not at their defaults.
+    """
+
+    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
+    algorithm: str = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
+    reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
+    shield: bool = True  # mask the actions the STL safety shield does not certify
+    seed: int = 0
+    env_steps: int | None = None  # stop once this many env steps were sampled; None: the scenario's budget
+    env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
+    envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
+    shared_policy: bool = True  # one module for all agents (else one per agent)
+    model: str = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
+    # batched: all sub-envs of a runner as one batch (stlmarl.rllib.batched_runner); rllib: RLlib's
+    # own env runner. MADDPG and the gru model always sample with rllib (see sampler_used)
+    sampler: str = "batched"
+    checkpoint_every: int = 10  # iterations; 0: only at the end
+    eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
+    output: str = "runs"  # checkpoints go to <output>/<run name>/
+    experiment: str = ""  # MLflow experiment; default: the scenario name
+    spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
+    env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
+    ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields (mappo, maa2c)
+    maddpg: dict = field(default_factory=dict)  # stlmarl.rllib.settings.MADDPGSettings fields (maddpg)
+
+    def validate(self) -> None:
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
+        if self.algorithm == "maddpg" and self.model != "mlp":
+            raise ValueError(f"model: maddpg's actor and critic are MLPs, not {self.model!r}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler: one of {list(SAMPLERS)}, got {self.sampler!r}")
+        least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
+        for key, smallest in least.items():
+            value = getattr(self, key)
+            if value is None and key == "env_steps":
+                continue
+            if value < smallest:
+                raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
+        positive = {"ppo": ("train_batch_size", "minibatch_size", "num_epochs", "lr"), "maddpg": MADDPG_POSITIVE}
+        for group, keys in positive.items():
+            for key in keys:
+                value = getattr(self, group).get(key)
+                if isinstance(value, int | float) and value <= 0:
+                    raise ValueError(f"{group}.{key}: must be positive, got {value}")
+        if self.spec and not Path(self.spec).is_file():
+            raise ValueError(f"spec: no file {self.spec!r}")
+
+    @property
+    def spec_file(self) -> Path:
+        """The STL spec this run trains, shields and scores with."""
+        return Path(self.spec) if self.spec else get_scenario(self.scenario).spec_path
+
+    @property
+    def envs(self) -> int:
+        """The sub-envs this run samples: ``envs_per_runner`` on each env runner, or on the
+        driver when it has none."""
+        return max(self.env_runners, 1) * self.envs_per_runner
+
+    @property
+    def env_kwargs(self) -> dict:
+        """The scenario env's keywords: ``env_config``, plus ``spec`` when a user's spec is given."""
+        return {**self.env_config, "spec": self.spec} if self.spec else dict(self.env_config)
+
+    @property
+    def model_config(self) -> dict:
+        """The MAPPO / MAA2C module's model config: the named ``model``, ``ppo["model"]``'s keys over it."""
+        return {**MODELS[self.model], **self.ppo.get("model", {})}
+
+    @property
+    def sampler_used(self) -> str:
+        """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
+        recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
+        recurrent = self.model_config.get("recurrent")
+        return "rllib" if self.algorithm == "maddpg" or recurrent else self.sampler
+
+    @property
+    def method(self) -> str:
+        """The paper's name of this cell (``stl_guided``, ``mappo``, ...), else the cell's name
+        (:mod:`stlmarl.methods`)."""
+        return Method(self.algorithm, self.reward, self.shield).name
+
+    def identity(self) -> dict[str, Any]:
+        """What defines this run as an experiment, for a sweep's cell identity
+        (``jobs.sweep.cell_id``): the :data:`DEFINING` fields, every other field but the
+        :data:`OPERATIONAL` ones where it is not at its default, and the spec's content (its
+        parsed YAML, whatever its path or comments) instead of its path. So a new field with a
+        default leaves every identity as it was, and a field set away from its default changes
+        it. Changing a default is a change of the code, which no cell identity records (as none
+        records the code a cell was trained with)."""
+        values = dataclasses.asdict(self)
+        out = {name: values[name] for name in DEFINING}
+        for f in dataclasses.fields(self):
+            if f.name in DEFINING or f.name in OPERATIONAL or f.name == "spec":
+                continue
+            default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            if values[f.name] != default:
+                out[f.name] = values[f.name]
+        out["spec"] = yaml.safe_load(self.spec_file.read_text())
+        return out
+
+
+#: fields that define the experiment: always in :meth:`TrainConfig.identity`
+DEFINING = (
+    "scenario", "algorithm", "reward", "shield", "seed", "env_steps", "model", "shared_policy", "env_config", "ppo",
+    "maddpg", "eval_episodes",
+)  # fmt: skip
+#: fields that say where a run logs and how often it checkpoints: never in its identity
+OPERATIONAL = ("output", "experiment", "checkpoint_every")
+
+
+def write_config(resolved: dict[str, Any], path: Path) -> Path:
+    """Save a run's resolved configuration (``TrainConfig``'s fields with every setting
+    filled in, and what the run derived: ``spec_file``, ``agents``) as YAML at ``path``."""
+    path.write_text(yaml.safe_dump(resolved, sort_keys=False))
+    return path
+
+
+def read_config(data: dict[str, Any] | str | Path) -> TrainConfig:
+    """The :class:`TrainConfig` of a saved configuration (:func:`write_config`; its dict, or the
+    file): its fields as saved, the derived keys left out, so the run goes on as it was set up.
+    A field saved by a newer version that this one lacks is left out too."""
+    if not isinstance(data, dict):
+        data = yaml.safe_load(Path(data).read_text())
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    return TrainConfig(**{key: value for key, value in data.items() if key in names})
+
+
+def dumps_identity(config: TrainConfig) -> str:
+    """:meth:`TrainConfig.identity` as canonical JSON (sorted keys), the text a cell id hashes."""
+    return json.dumps(config.identity(), sort_keys=True, default=str)
