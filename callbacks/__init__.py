@@ -1,4 +1,5 @@
-"""RLlib callbacks (STL reward, safety and STL metrics, MLflow logging): the training issue.
+"""RLlib callbacks: the STL reward (rewritten into the episodes, so GAE sees it), the episodes'
+safety and STL metrics (:mod:`callbacks.stl`).
 
 Layering: ``stlmarl`` <- ``envs`` <- ``callbacks`` <- ``jobs``; RLlib is imported only here and in
 ``stlmarl.rllib``.

@@ -67,7 +67,7 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
                 for k, v in curves.items()
             }
     for ax, (key, label) in zip(axes.ravel(), curves.items(), strict=True):
-        points = [(steps, m[key]) for steps, m in history if key in m and np.isfinite(m[key])]
+        points = curve_points(history, key)
         if points:
             x, y = zip(*points, strict=True)
             ax.plot(x, y, linewidth=1.2)
@@ -75,6 +75,12 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
         env_steps_axis(ax)
         ax.grid(alpha=0.3)
     return _save(fig, path, title)
+
+
+def curve_points(history: Sequence[tuple[int, Mapping[str, float]]], key: str) -> list[tuple[int, float]]:
+    """``(env steps, value)`` of metric ``key`` over ``history``, the iterations that lack it or
+    logged a non-finite value (no episode ended: NaN) left out."""
+    return [(steps, m[key]) for steps, m in history if key in m and np.isfinite(m[key])]
 
 
 def steps_label(steps: float) -> str:

@@ -3,12 +3,18 @@ and ``callbacks`` change.
 
 - :mod:`~stlmarl.rllib.env`: PettingZoo parallel env -> RLlib ``MultiAgentEnv`` with global state.
 - :mod:`~stlmarl.rllib.batched_runner`: the batched sampler, an env runner stepping all its sub-envs
-  as one batch (``sampler="batched"``, the default).
+  as one batch (``sampler="batched"``, the default); its policy inference in numpy:
+  :mod:`~stlmarl.rllib.numpy_policy`.
 - :mod:`~stlmarl.rllib.shield_connector`: the shield's action mask as an env-to-module connector.
 - :mod:`~stlmarl.rllib.lean`: MAPPO's and MAA2C's learner update with torch's multi-tensor kernels.
 - :mod:`~stlmarl.rllib.mappo`: the masking actor / centralized-critic RLModule (MLP or GRU).
 - :mod:`~stlmarl.rllib.a2c`: MAA2C on PPO's extension points (config, algorithm, learner).
+- :mod:`~stlmarl.rllib.maddpg`, :mod:`~stlmarl.rllib.maddpg_module`, :mod:`~stlmarl.rllib.joint_replay`:
+  MADDPG (its algorithm and learner, its actor and centralized critic, its replay of joint steps).
 - :mod:`~stlmarl.rllib.algorithms`: ``PPOConfig`` builders and checkpoint restore.
+- :mod:`~stlmarl.rllib.evaluation`: a checkpoint's greedy and sampled episodes on held-out seeds.
+- :mod:`~stlmarl.rllib.results`: RLlib's result dicts as the platform's metric names.
+- :mod:`~stlmarl.rllib.quiet`: Ray's messages that say nothing to a user, dropped at their source.
 - :mod:`~stlmarl.rllib.settings`: hyper-parameters, model and sampler names, importable without RLlib.
 
 The names below load their submodule on first use (PEP 562), so that ``import stlmarl.rllib`` (or

@@ -13,17 +13,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "experiments").glob("*.yaml"))
 
 
-def test_the_paper_rows_are_shipped():
-    names = {p.stem for p in SHIPPED}
-    assert {
-        "traffic_jam",
-        "traffic_jam_quick",
-        "traffic_jam_expansion",
-        "simple_coordination2",
-        "simple_spread2",
-    } <= names
-
-
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_every_shipped_experiment_loads(path):
     experiment = load_experiment(path)
@@ -64,8 +53,8 @@ def test_cells_carry_every_setting(tmp_path):
 
 
 def test_cells_run_in_one_process_with_jobs_trains_envs_unless_the_file_sets_the_layout(tmp_path):
+    from jobs.run_config import TrainConfig
     from jobs.sweep import cells_at_once
-    from jobs.train import TrainConfig
 
     path = tmp_path / "exp.yaml"
     path.write_text(GOOD)

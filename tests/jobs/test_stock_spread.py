@@ -7,7 +7,7 @@ import pytest
 from mlflow import MlflowClient
 
 from jobs import stock_spread
-from stlmarl.rllib.evaluation import episode_returns, random_policy
+from stlmarl.rllib.evaluation import episode_returns, load_modules, random_policy
 
 
 def test_both_algorithms_train_evaluate_and_are_compared(ray_session, tmp_path, monkeypatch, capsys):
@@ -23,7 +23,10 @@ def test_both_algorithms_train_evaluate_and_are_compared(ray_session, tmp_path, 
         run = runs[name]
         assert run.info.status == "FINISHED"
         assert {"train/return", "eval/return", "eval_stochastic/return"} <= set(run.data.metrics)
-        assert run.data.metrics["eval/return"] < 0  # simple spread pays minus the distances
+        # the greedy return of the saved policy on the held-out episodes, as the job logged it
+        modules = load_modules(tmp_path / "runs" / stock_spread.EXPERIMENT / name)
+        greedy = episode_returns(modules, stock_spread.make_stock_spread, episodes=2)
+        assert run.data.metrics["eval/return"] == pytest.approx(greedy.mean())
     assert [a.path for a in client.list_artifacts(runs["comparison"].info.run_id)] == ["curves.png"]
     assert "random policy: eval/return" in capsys.readouterr().out
 

@@ -7,7 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from stlmarl.plots import CURVES, env_steps_axis, learning_curves, robustness_figure, steps_label
+from stlmarl.plots import CURVES, curve_points, env_steps_axis, learning_curves, robustness_figure, steps_label
 
 
 def test_robustness_figure_is_a_png_with_the_zero_line(tmp_path):
@@ -22,9 +22,18 @@ def test_robustness_figure_is_a_png_with_the_zero_line(tmp_path):
 
 def test_learning_curves_skip_iterations_without_the_metric(tmp_path):
     history = [(1024 * k, {"train/stl_return": -100.0 + k} if k % 2 else {}) for k in range(1, 8)]
+    history.append((8000, {"train/stl_return": float("nan")}))  # an iteration in which no episode ended
     history.append((9000, dict.fromkeys(CURVES, 1.0)))
+    assert curve_points(history, "train/stl_return") == [
+        (1024, -99.0),
+        (3072, -97.0),
+        (5120, -95.0),
+        (7168, -93.0),
+        (9000, 1.0),
+    ]
+    assert curve_points(history, "train/safety_rate") == [(9000, 1.0)]
     path = learning_curves(history, tmp_path / "c.png")
-    assert matplotlib.image.imread(path).shape[2] in (3, 4)
+    assert matplotlib.image.imread(path).shape[2] in (3, 4)  # the panels drawn from those points
 
 
 def test_env_steps_ticks_are_short():

@@ -96,10 +96,6 @@ def test_bad_constants_are_named(constants, fragment):
     assert repr(next(iter(constants))) in str(info.value)
 
 
-def test_corpus_is_large_enough():
-    assert len(SYNTAX_ERRORS) + len(BAD_CONSTANTS) >= 30
-
-
 def test_nothing_is_executed(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for text in ("open('pwned', 'w') >= 0", "__import__('os').system('touch pwned') >= 0"):

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from envs.scenarios import SCENARIOS, get_scenario
 from envs.specs import SPEC_DIR, spec_path
 from stlmarl.stl import STLError, STLSyntaxError, load_spec, score_windows
 
@@ -27,8 +28,10 @@ TOY = {
 }
 
 
-def test_every_paper_scenario_has_a_spec():
-    assert {p.stem for p in SPEC_FILES} >= {"traffic_jam", "simple_coordination2", "simple_spread2"}
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_every_scenario_trains_on_a_spec_that_loads(name):
+    spec = load_spec(get_scenario(name).spec_path)
+    assert spec.task or spec.safety  # formulas to reward and to shield with
 
 
 @pytest.mark.parametrize("path", SPEC_FILES, ids=lambda p: p.stem)
