@@ -2,8 +2,8 @@
 
 How to run:  .venv/bin/python -m bench.mpe_clone [--scenario simple_spread2] [--demos 2400] [--hidden 64 64]
 
-MAPPO's version-5 Simple Spread II policies end where the nearest-goal rule ends (README, MPE
-training), below the local rule and the expert. That is either the network (its actor cannot
+MAPPO's version-5 Simple Spread II policies end where the nearest-goal rule ends
+(docs/scenarios/mpe.md), below the local rule and the expert. That is either the network (its actor cannot
 express the better rules) or the learning (it does not find them). This tells which: every
 scripted reference of :data:`bench.mpe_references.REFERENCES` (the random floor aside) is run
 under the shield for ``--demos`` episodes on the demonstration seeds ``0 .. demos - 1``; an

@@ -24,7 +24,7 @@ steps, 2 runners x 8 envs on 2 cores; 500-800 env steps/s, 7-10 minutes): ``trai
 1.0 and ``train/collisions`` 0 throughout (the shield); no arrivals and an STL return near -850
 for the first ~150,000 env steps, then within ~30,000 steps a jump to 80-100% of agents arriving
 and an STL return near -400; the greedy evaluation 82-97% arriving, the sampled one 93-100%
-(README, "results to expect"). Iterations in which no episode ends show ``-``.
+(docs/results.md, "Results to expect"). Iterations in which no episode ends show ``-``.
 """
 
 from __future__ import annotations

@@ -35,6 +35,11 @@ def test_quick_start_is_exactly_two_commands():
     assert commands[1].endswith("-m pytest")
 
 
+def test_the_readme_is_a_manual_of_at_most_300_lines():
+    """Measurements' history, per-version tables and what did not work live in docs/."""
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 300
+
+
 def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert quick_start_commands()[1] in ci

@@ -14,7 +14,7 @@ then cover its stage-2 landmark, without touching another agent (the paper's "MP
 `first_rel` and `second_rel` are its landmarks' positions relative to it, `visited_first` is 1
 once it has visited the first, and `goal_rel` is its current goal relative to it: `first_rel`
 until the visit, then `second_rel` (without it, PPO agents learned the visit and then hovered:
-the switch of goals had to be read off a single flag; see the README).
+the switch of goals had to be read off a single flag; see docs/scenarios/mpe.md).
 Episodes last `max_cycles` steps (25); nothing ends them early.
 Agents start at rest at least 0.3 apart; each stage's landmarks are at least 0.3 apart.
 

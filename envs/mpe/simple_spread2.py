@@ -21,7 +21,7 @@ II), with the pairs ranked by the agent's distance to their current goal (neares
 order in `first_rel`, `second_rel`, `visited` and `goal_rel`), and `others_rel` ranked by
 distance too. In landmark order, a policy has to find the nearest of N goals in N slots, and
 trained on it MAPPO agents visited 35-43% of the stage-1 landmarks; ranked, with the agent rows
-and difference rewards of the spec, 65-70% (README, MPE training). Episodes last `max_cycles`
+and difference rewards of the spec, 65-70% (docs/scenarios/mpe.md). Episodes last `max_cycles`
 steps (25). Agents start at rest at least 0.3 apart; each stage's landmarks are at least 0.3
 apart.
 

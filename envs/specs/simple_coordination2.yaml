@@ -61,7 +61,7 @@ formulas:
   # -1 from eps_2 + 1/K on and before the visit, and its sign the cover's (positive exactly when
   # covered). Paid as progress, ending covered rather than just outside is worth 2 x 5 = 10; the
   # cover term still pulls from afar. With it (same runs): visited 82-86%, covered 35-40%, and
-  # the STL return above the expert's (README, MPE training).
+  # the STL return above the expert's (docs/scenarios/mpe.md).
   - name: settle_second
     role: task
     weight: 5.0

@@ -15,7 +15,7 @@ bias: 0.0
 # every other agent's own terms too. With the team's mean and the landmark rows alone, MAPPO
 # visited 35-43% and covered 0-1%; with difference rewards alone 40% / 43% (seeds 0, 1), no better:
 # an agent nearest to no landmark gets no signal from min-over-agents rows at all, hence the agent
-# rows (README, MPE training).
+# rows (docs/scenarios/mpe.md).
 credit: difference
 shield:
   # The CBF condition h(x') >= (1 - gamma) h(x) with gamma = 1: the next coast gap >= D_safe. The
@@ -96,7 +96,7 @@ formulas:
   # -1 from eps_2 + 1/K on and before the visit, and its sign the cover's (positive exactly when
   # covered). Paid as progress, ending covered rather than just outside is worth 2 x 5 = 10; the
   # cover term still pulls from afar. With it (same runs on this task): visited 35-43%, covered
-  # 0-1%: no better at covering (README, MPE training).
+  # 0-1%: no better at covering (docs/scenarios/mpe.md).
   - name: settle_second
     role: task
     weight: 5.0

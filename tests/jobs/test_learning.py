@@ -7,7 +7,7 @@ nobody collides, and most agents arrive. About 10 minutes on 2 cores at 500 env 
 (machines here vary up to 5x).
 
 The issue's target is >= 80% of agents arriving under the greedy policy. Measured here, seeds 0,
-1, 2: greedy 82%, 85%, 97%, see the README's "results to expect"; sampled 93%, 98%, 100%.
+1, 2: greedy 82%, 85%, 97%, see docs/results.md, "Results to expect"; sampled 93%, 98%, 100%.
 Training on two env runners is not bit-reproducible (two runs of seed 0 differ from the third
 iteration on), and the arrival rate jumps from 0 to ~85% at a discovery point that varies by
 seed (50% arriving after 177,000 / 158,000 / 180,000 env steps on seeds 0 / 1 / 2), so the
