@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.mpe.expert import expert_policy
-from envs.scenarios import get_scenario
+from envs.scenarios import STAGES, get_scenario
 from envs.specs import spec_path
 from stlmarl.stl import Spec, load_spec
 
@@ -79,7 +79,8 @@ def scored(policy: Callable, make_env: Callable, spec: Spec, episodes: int) -> d
     training's evaluation, under the shield, on its held-out episodes."""
     from stlmarl.rllib.evaluation import evaluate  # torch and RLlib: after the flags
 
-    result = evaluate(policy, make_env, spec, shield_spec=spec, episodes=episodes, record_episode=None)
+    flags = [m.flag for m in STAGES]  # both MPE tasks' (envs.scenarios): what COLUMNS reads
+    result = evaluate(policy, make_env, spec, shield_spec=spec, episodes=episodes, record_episode=None, flags=flags)
     return {key: float(np.mean([e[key] for e in result.episodes])) for key in COLUMNS}
 
 

@@ -9,12 +9,15 @@ mode ``baseline`` leaves the env's hand-engineered reward. Both log the STL retu
 
 Per finished episode it logs (mean over the iteration's episodes): ``stl_return``,
 ``stl_return/<agent>``, ``safety_rate``, ``collisions``, ``arrivals``, ``mean_wait``,
-``satisfaction/<formula>`` and, from the shield connector, ``shield/interventions``,
-``shield/fallbacks`` and ``shield/removed``. RLlib reports them under ``result["env_runners"]``.
+``satisfaction/<formula>``, the scenario's own metrics (``flags``: ``envs.scenarios.Scenario``)
+and, from the shield connector, ``shield/interventions``, ``shield/fallbacks`` and
+``shield/removed``: every key of :meth:`stlmarl.metrics.EpisodeScore.summary`, under
+:data:`stlmarl.metrics.EPISODE_METRICS` (RLlib reports them under
+``result["env_runners"][EPISODE_METRICS]``).
 
 How to use::
 
-    config.callbacks(callbacks_class=stl_callbacks("envs/specs/traffic_jam.yaml", reward="stl"))
+    config.callbacks(callbacks_class=stl_callbacks("envs/specs/traffic_jam.yaml", reward="stl", flags=()))
 """
 
 from __future__ import annotations
@@ -26,10 +29,10 @@ from typing import Any
 import numpy as np
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from stlmarl.metrics import SHIELD_KEY, EpisodeScore, ShieldTally
+from stlmarl.methods import REWARDS
+from stlmarl.metrics import EPISODE_METRICS, SHIELD_KEY, EpisodeScore, ShieldTally
 from stlmarl.stl import load_spec, score_windows
 
-REWARD_MODES = ("stl", "baseline")
 SCORE_KEY = "stl_score"
 
 
@@ -45,18 +48,19 @@ class STLCallbacks(RLlibCallback):
     step of an unscored episode raises instead of writing a reward to the wrong step.
     """
 
-    def __init__(self, spec: str | Path, reward: str = "stl"):
+    def __init__(self, spec: str | Path, reward: str = "stl", flags: tuple[str, ...] = ()):
         super().__init__()
-        if reward not in REWARD_MODES:
-            raise ValueError(f"reward mode must be one of {list(REWARD_MODES)}, got {reward!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward mode must be one of {list(REWARDS)}, got {reward!r}")
         self.spec = load_spec(spec)
         self.reward_mode = reward
+        self.flags = tuple(flags)
         #: steps recorded but not yet scored: (episode, its score, the agents present)
         self._pending: list[tuple[Any, EpisodeScore, np.ndarray]] = []
 
     def on_episode_start(self, *, episode, env=None, env_index: int = 0, **kwargs) -> None:
         agents = env.envs[env_index].unwrapped.possible_agents
-        score = EpisodeScore(self.spec, agents)
+        score = EpisodeScore(self.spec, agents, flags=self.flags)
         score.start(episode.get_infos(-1))
         episode.custom_data[SCORE_KEY] = score
         self._flush_after(env, env_index)
@@ -79,7 +83,7 @@ class STLCallbacks(RLlibCallback):
         score.shield = episode.custom_data.get(SHIELD_KEY, ShieldTally())
         if metrics_logger is not None:
             for key, value in score.summary().items():
-                metrics_logger.log_value(key, value, reduce="mean")
+                metrics_logger.log_value((EPISODE_METRICS, key), value, reduce="mean")
 
     def _flush_after(self, env, env_index: int) -> None:
         """Score the pending steps if ``env_index`` is the vector step's last sub-env."""
@@ -106,12 +110,13 @@ class STLCallbacks(RLlibCallback):
                 episode.set_rewards(new_data=rewards, at_indices=-1)
 
 
-def _make(spec: str, reward: str) -> STLCallbacks:
-    return STLCallbacks(spec, reward)
+def _make(spec: str, reward: str, flags: tuple[str, ...] = ()) -> STLCallbacks:
+    return STLCallbacks(spec, reward, flags)
 
 
-def stl_callbacks(spec: str | Path, *, reward: str = "stl") -> Any:
-    """The ``callbacks_class`` for ``AlgorithmConfig.callbacks``: a picklable factory."""
-    if reward not in REWARD_MODES:
-        raise ValueError(f"reward mode must be one of {list(REWARD_MODES)}, got {reward!r}")
-    return functools.partial(_make, str(spec), reward)
+def stl_callbacks(spec: str | Path, *, reward: str = "stl", flags: tuple[str, ...] = ()) -> Any:
+    """The ``callbacks_class`` for ``AlgorithmConfig.callbacks``: a picklable factory. ``flags``:
+    the scenario's info flags to report (``envs.scenarios.Scenario.flags``)."""
+    if reward not in REWARDS:
+        raise ValueError(f"reward mode must be one of {list(REWARDS)}, got {reward!r}")
+    return functools.partial(_make, str(spec), reward, tuple(flags))

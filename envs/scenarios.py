@@ -25,19 +25,61 @@ if TYPE_CHECKING:
 
 
 @dataclass(frozen=True)
+class EpisodeMetric:
+    """One of a scenario's own episode metrics, beside the ones every scenario has (STL return,
+    safety rate, the shield's counts; :meth:`stlmarl.metrics.EpisodeScore.summary`).
+
+    ``name`` is its key in an episode's summary, logged as ``train/<name>``, ``eval/<name>`` and
+    ``eval_stochastic/<name>``; ``label`` says what it measures (plots), ``column`` is its name in
+    tables and the progress line. With ``flag`` it is the share of agents whose info carried
+    ``flag`` true at their last step (the scorer reads it, :class:`stlmarl.metrics.EpisodeScore`'s
+    ``flags``); without, the scorer computes it (``arrival_rate``: from the ``arrived`` info)."""
+
+    name: str
+    label: str
+    column: str
+    flag: str | None = None
+
+
+#: Traffic-jam's: the share of agents that reach their destinations
+ARRIVALS = (EpisodeMetric("arrival_rate", "arrival rate (arrivals / agents)", "arrival rate"),)
+#: the two-stage MPE tasks': each stage's share of agents at the episode's end
+STAGES = (
+    EpisodeMetric(
+        "visited_first", "first stage visited (share of agents at the end)", "visited first", "visited_first"
+    ),
+    EpisodeMetric(
+        "covered_second",
+        "second stage covered, first visited (share of agents at the end)",
+        "covered second",
+        "covered_second",
+    ),
+)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A named scenario: ``make_env(**config)`` builds it; ``spec`` names its STL spec file;
-    ``env_steps`` is its default training budget (env steps; the one its learning claim holds at)."""
+    ``env_steps`` is its default training budget (env steps; the one its learning claim holds at);
+    ``metrics`` are its own episode metrics (:class:`EpisodeMetric`): what it adds to every
+    scenario's, declared here once for the scorer, the logs, the plots, the progress line and
+    the report. The last one is its headline (the progress line's, the learning curves')."""
 
     name: str
     make_env: Callable[..., ParallelEnv]
     spec: str
     shieldable: bool = True
     env_steps: int = 300_000
+    metrics: tuple[EpisodeMetric, ...] = ()
 
     @property
     def spec_path(self) -> Path:
         return spec_path(self.spec)
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        """The info flags its metrics read (:attr:`EpisodeMetric.flag`), for the scorer."""
+        return tuple(m.flag for m in self.metrics if m.flag)
 
 
 # each env module is imported when its first env is built: naming the scenarios (a job's command
@@ -69,16 +111,22 @@ def _simple_spread2(**config) -> ParallelEnv:
 
 
 SCENARIOS: dict[str, Scenario] = {
-    "traffic_jam": Scenario("traffic_jam", _traffic_jam, "traffic_jam"),
+    "traffic_jam": Scenario("traffic_jam", _traffic_jam, "traffic_jam", metrics=ARRIVALS),
     "traffic_jam_expansion": Scenario(
-        "traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam", env_steps=600_000
+        "traffic_jam_expansion", _traffic_jam_expansion, "traffic_jam", env_steps=600_000, metrics=ARRIVALS
     ),
     # the paper's MPE budget: 30,000 episodes of 25 steps
     "simple_coordination2": Scenario(
-        "simple_coordination2", _simple_coordination2, "simple_coordination2", env_steps=750_000
+        "simple_coordination2", _simple_coordination2, "simple_coordination2", env_steps=750_000, metrics=STAGES
     ),
-    "simple_spread2": Scenario("simple_spread2", _simple_spread2, "simple_spread2", env_steps=750_000),
+    "simple_spread2": Scenario("simple_spread2", _simple_spread2, "simple_spread2", env_steps=750_000, metrics=STAGES),
 }
+
+
+def scenario_metrics(name: str) -> tuple[EpisodeMetric, ...]:
+    """The episode metrics of scenario ``name``; none for a name this version does not know (a
+    run of a user's scenario, read back by a report)."""
+    return SCENARIOS[name].metrics if name in SCENARIOS else ()
 
 
 def get_scenario(name: str) -> Scenario:

@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from envs.scenarios import SCENARIOS, get_scenario
+from envs.scenarios import SCENARIOS, get_scenario, scenario_metrics
 from jobs.run_config import CONFIG_ARTIFACT, read_config
 from stlmarl.stl import load_spec
 
@@ -70,6 +70,7 @@ def run_evaluation(
         episodes=episodes,
         stochastic=stochastic,
         record_episode=None if stochastic else 0,
+        flags=scenario.flags,
     )
 
 
@@ -116,21 +117,16 @@ def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, s
     metrics = {}
     for prefix, evaluation in evaluations.items():
         metrics.update(log_evaluation(run, evaluation, step=step, fps=5.0, prefix=prefix))
-    print(_summary(metrics), flush=True)
+    print(_summary(metrics, config.scenario), flush=True)
     return metrics
 
 
-def _summary(metrics: dict[str, float]) -> str:
-    keys = (
-        "stl_return",
-        "safety_rate",
-        "collisions",
-        "arrivals",
-        "arrival_rate",
-        "visited_first",
-        "covered_second",
-        "shield/interventions",
-    )
+#: the evaluation metrics every scenario's summary line shows; a scenario's own follow them
+SUMMARY_KEYS = ("stl_return", "safety_rate", "collisions", "shield/interventions")
+
+
+def _summary(metrics: dict[str, float], scenario: str) -> str:
+    keys = (*SUMMARY_KEYS, *(m.name for m in scenario_metrics(scenario)))
     lines = []
     for prefix, stochastic in MODES.items():
         shown = [f"{k} {metrics[f'{prefix}/{k}']:.2f}" for k in keys if f"{prefix}/{k}" in metrics]
@@ -187,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         evaluations = run_evaluations(
             args.checkpoint, args.scenario, shield=args.shield == "on", episodes=args.episodes, env_config=env_config
         )
-        print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}))
+        print(_summary({f"{p}/{k}": v for p, e in evaluations.items() for k, v in e.metrics().items()}, args.scenario))
         return
 
     from mlflow.exceptions import MlflowException
@@ -217,7 +213,7 @@ def main(argv: list[str] | None = None) -> None:
         metrics = {}
         for prefix, evaluation in evaluations.items():
             metrics.update(log_evaluation(tracked, evaluation, step=step, fps=5.0, prefix=prefix))
-    print(_summary(metrics))
+    print(_summary(metrics, config.scenario))
 
 
 if __name__ == "__main__":

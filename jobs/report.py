@@ -43,6 +43,7 @@ import numpy as np
 from mlflow import MlflowClient
 from scipy import stats
 
+from envs.scenarios import scenario_metrics
 from stlmarl.methods import METHODS, Method, resolve_method
 from stlmarl.plots import env_steps_axis
 from stlmarl.tracking import tracking_uri
@@ -70,12 +71,14 @@ PAPER = {
     "simple_spread2": {"stl_maddpg": {"return": -120.47}, "maddpg": {"return": -128.36}},
 }
 PER_AGENT = ("traffic_jam",)  # scenarios whose table shows each agent's return
-#: a task's progress columns, the first group the runs have: (metric, column) each
-PROGRESS = (
-    (("visited_first", "visited first"), ("covered_second", "covered second")),  # MPE
-    (("arrival_rate", "arrival rate"),),  # Traffic-jam
-)
-CURVES = ("train/stl_return", "train/arrival_rate", "train/visited_first", "train/covered_second", "train/safety_rate")
+#: the training metrics of every scenario drawn in the learning curves; a scenario's own
+#: (envs.scenarios.Scenario.metrics) come between them, as its table's columns do
+CURVES = ("train/stl_return", "train/safety_rate")
+
+
+def curve_metrics(scenario: str) -> tuple[str, ...]:
+    """The metrics ``scenario``'s learning curves draw: the STL return, its own, the safety rate."""
+    return (CURVES[0], *(f"train/{m.name}" for m in scenario_metrics(scenario)), *CURVES[1:])
 
 
 @dataclass
@@ -118,7 +121,7 @@ def load_scores(client: MlflowClient, experiment: str, sweep: str | None = None)
             continue
         latest[key] = RunScore(*key, run.info.run_id, dict(run.data.metrics))
     for score in latest.values():
-        for name in CURVES:
+        for name in curve_metrics(score.scenario):
             points = client.get_metric_history(score.run_id, name)
             if points:
                 score.curves[name] = np.array(sorted((p.step, p.value) for p in points), dtype=float)
@@ -191,7 +194,7 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     groups = group(scores, "cell")
     n_agents = max((sum(k.startswith("eval/stl_return/") for k in s.metrics) for s in scores), default=0)
     per_agent = scenario in PER_AGENT and n_agents > 0
-    progress = next((g for g in PROGRESS if any(f"eval/{g[-1][0]}" in s.metrics for s in scores)), ())
+    progress = [(m.name, m.column) for m in scenario_metrics(scenario)]
     paper = PAPER.get(scenario, {})
     header = ["method", "env steps", "seeds"]
     header += [f"return agent {i + 1}" for i in range(n_agents)] if per_agent else ["return (all agents)"]
@@ -257,9 +260,7 @@ def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]
 
 def curve_figure(scores: Sequence[RunScore], path: Path, title: str) -> Path | None:
     """Each training metric against env steps: mean over seeds and a 95% bootstrap band."""
-    metrics = [m for m in CURVES if any(m in s.curves for s in scores)]
-    if "train/covered_second" in metrics and "train/arrival_rate" in metrics:  # MPE: stages, not arrivals
-        metrics.remove("train/arrival_rate")
+    metrics = [m for m in curve_metrics(scores[0].scenario) if any(m in s.curves for s in scores)] if scores else []
     if not metrics:
         return None
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)

@@ -10,8 +10,9 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from envs.scenarios import scenario_metrics
 from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, read_config
-from stlmarl.plots import CURVES, PROGRESS
+from stlmarl.plots import CURVES
 from stlmarl.tracking import prepare_store
 
 
@@ -46,7 +47,8 @@ def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
     checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
     checkpoint = checkpoints[-1] if checkpoints else None
     points: dict[int, dict] = {}
-    for key in (*CURVES, *PROGRESS, "time/env_steps_per_s"):
+    own = [f"train/{metric.name}" for metric in scenario_metrics(config.scenario)]
+    for key in (*CURVES, *own, "time/env_steps_per_s"):
         for point in client.get_metric_history(run_id, key):
             points.setdefault(point.step, {})[key] = point.value
     iteration = int(checkpoint.name.split("_")[1]) if checkpoint else 0

@@ -251,7 +251,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         "env": scenario.name,
         "env_config": {**config.env_kwargs, "run_seed": config.seed},
         "agents": agents,
-        "callbacks": stl_callbacks(spec_file, reward=config.reward),
+        "callbacks": stl_callbacks(spec_file, reward=config.reward, flags=scenario.flags),
         "shield_spec": spec_file if config.shield else None,
         "shared_policy": config.shared_policy,
         "seed": config.seed * 1000,
@@ -311,7 +311,8 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         with clock("artifacts"):  # the checkpoint and the learning curves into the store
             run.log_artifact(checkpoint, "checkpoint")
             with tempfile.TemporaryDirectory() as tmp:
-                run.log_artifact(learning_curves(history, Path(tmp) / "learning_curves.png", run_name))
+                curves = learning_curves(history, Path(tmp) / "learning_curves.png", run_name, headline(scenario))
+                run.log_artifact(curves)
         if config.eval_episodes > 0:
             with clock("evaluation"):  # greedy and sampled episodes, the GIF and the robustness plot
                 evaluate_run_checkpoint(run, checkpoint, config, step=steps)
@@ -336,6 +337,7 @@ def _train_loop(
     (after ``resume``: from its checkpoint's iteration, logging only past its last logged step)."""
     from stlmarl.rllib.results import flat_metrics, progress
 
+    scenario = get_scenario(config.scenario)
     iteration = resume.iteration if resume else 0
     logged = resume.logged_steps if resume else 0
     steps, start = (resume.checkpoint_steps if resume else 0), time.perf_counter()
@@ -354,7 +356,8 @@ def _train_loop(
         if steps > logged:  # an iteration redone after a resume was logged the first time
             run.log_metrics(metrics, step=steps)
             history.append((steps, metrics))
-        print(_progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start), flush=True)
+        line = _progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start, scenario=scenario)
+        print(line, flush=True)
         if config.checkpoint_every and iteration % config.checkpoint_every == 0:
             algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
     algo.save_to_path(str(checkpoint.resolve()))
@@ -384,18 +387,24 @@ class Stopwatch:
         return ", ".join(f"{phase} {value:.1f} s" for phase, value in self.seconds.items())
 
 
-def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float) -> str:
+def headline(scenario) -> tuple[str, str] | None:
+    """The scenario's headline metric as ``(train/<name>, label)`` (the last of its
+    ``metrics``), for the learning curves; None if it declares none."""
+    if not scenario.metrics:
+        return None
+    metric = scenario.metrics[-1]
+    return f"train/{metric.name}", metric.label
+
+
+def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float, *, scenario=None) -> str:
     def show(key: str, fmt: str = ".1f") -> str:  # "-": no episode ended in this iteration
         value = metrics.get(key, math.nan)
         return format(value, fmt) if math.isfinite(value) else "-"
 
-    if "train/covered_second" in metrics:  # MPE: the stages
-        progress = f"visited {show('train/visited_first', '.0%')}  covered {show('train/covered_second', '.0%')}"
-    else:
-        progress = f"arrivals {show('train/arrivals', '.2f')} ({show('train/arrival_rate', '.0%')})"
+    own = "  ".join(f"{m.column} {show(f'train/{m.name}', '.0%')}" for m in (scenario.metrics if scenario else ()))
     return (
         f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
-        f"safety {show('train/safety_rate', '.2f')}  {progress}  "
+        f"safety {show('train/safety_rate', '.2f')}  {own}  "
         f"fallbacks {show('train/shield/fallback_share', '.1%')}  "
         f"{show('time/env_steps_per_s', '.0f')} steps/s  {elapsed:.0f} s"
     )

@@ -8,8 +8,7 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``crashed`` | optional bool: the agent has crashed |
 | ``arrived`` | optional bool: the agent reached its destination |
 | ``wait`` | optional number: steps the agent has waited so far |
-| ``visited_first`` | optional bool (MPE): the agent's stage-1 landmark visited so far |
-| ``covered_second`` | optional bool (MPE): its stage-2 landmark covered now, after the first |
+| a flag of ``flags`` | optional bool: a scenario's own metric (MPE's ``visited_first``) |
 | ``stl_counterfactual`` | ``credit: difference``: each row's task signals without this agent (:mod:`stlmarl.credit`) |
 
 Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward
@@ -54,14 +53,21 @@ class ShieldTally:
 
 
 SHIELD_KEY = "shield"
-#: optional per-agent bools of the infos whose values at the episode's end are reported (share of agents)
-END_FLAGS = ("visited_first", "covered_second")
+#: the namespace of the episode metrics (:meth:`EpisodeScore.summary`) in RLlib's env runner
+#: results (``result["env_runners"][EPISODE_METRICS]``): every key reported, none dropped by a
+#: list of known names (``stlmarl.rllib.results.flat_metrics``)
+EPISODE_METRICS = "stl"
 
 
 class EpisodeScore:
-    """The running score of one multi-agent episode: call :meth:`start`, then :meth:`step`."""
+    """The running score of one multi-agent episode: call :meth:`start`, then :meth:`step`.
 
-    def __init__(self, spec: Spec, agents: Sequence[str], *, record_robustness: bool = False):
+    ``flags``: the per-agent bools of the infos whose latest values the summary reports as a
+    share of agents (a scenario's own metrics: ``envs.scenarios.Scenario.flags``)."""
+
+    def __init__(
+        self, spec: Spec, agents: Sequence[str], *, record_robustness: bool = False, flags: Sequence[str] = ()
+    ):
         self.spec = spec
         #: with ``record_robustness``: per rewarded step, each formula's robustness ``[n]`` (NaN for
         #: the agents absent from that step), what :func:`stlmarl.plots.robustness_figure` draws
@@ -82,7 +88,8 @@ class EpisodeScore:
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
         self.wait = np.zeros(n)
-        #: the END_FLAGS the infos carry, each agent's latest value
+        self._flag_names = tuple(flags)
+        #: each flag of ``flags`` the infos carried: each agent's latest value
         self.flags: dict[str, np.ndarray] = {}
         self.shield = ShieldTally()
         #: with the spec's ``credit: difference``: the counterfactual task payments (:mod:`stlmarl.credit`)
@@ -175,7 +182,7 @@ class EpisodeScore:
                 self.arrived[i] = True
             if "wait" in info:
                 self.wait[i] = info["wait"]
-            for flag in END_FLAGS:
+            for flag in self._flag_names:
                 if flag in info:
                     self.flags.setdefault(flag, np.zeros(len(self.agents), dtype=bool))[i] = bool(info[flag])
         self.window.push(values)

@@ -15,15 +15,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
-#: the training metrics :func:`learning_curves` draws, with their panel titles
+#: the training metrics :func:`learning_curves` draws for every scenario, with their panel titles
 CURVES = {
     "train/stl_return": "STL return (episode, all agents)",
-    "train/arrival_rate": "arrival rate (arrivals / agents)",
     "train/safety_rate": "safety rate (episodes without collision)",
     "train/shield/interventions": "shield interventions (agent-steps / episode)",
 }
-#: a task's own progress metric, drawn instead of the arrival rate where the run logged it (MPE)
-PROGRESS = {"train/covered_second": "second stage covered, first visited (share of agents at the end)"}
 
 
 def robustness_figure(
@@ -54,19 +51,22 @@ def robustness_figure(
     return _save(fig, path, title)
 
 
-def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: str | Path, title: str = "") -> Path:
+def learning_curves(
+    history: Sequence[tuple[int, Mapping[str, float]]],
+    path: str | Path,
+    title: str = "",
+    headline: tuple[str, str] | None = None,
+) -> Path:
     """The :data:`CURVES` metrics against env steps, one panel each, from ``history``: one
     ``(env steps, metrics)`` pair per training iteration (iterations without the metric, e.g. no
-    episode ended, are skipped). Written to ``path`` (PNG)."""
+    episode ended, are skipped), with the scenario's headline metric ``(key, title)`` second
+    (``envs.scenarios.Scenario.metrics``: Traffic-jam's arrival rate, MPE's covered share).
+    Written to ``path`` (PNG)."""
+    curves = list(CURVES.items())
+    if headline is not None:
+        curves.insert(1, headline)
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), squeeze=False)
-    curves = dict(CURVES)
-    for key, label in PROGRESS.items():
-        if any(key in m for _, m in history):
-            curves = {
-                (key if k == "train/arrival_rate" else k): (label if k == "train/arrival_rate" else v)
-                for k, v in curves.items()
-            }
-    for ax, (key, label) in zip(axes.ravel(), curves.items(), strict=True):
+    for ax, (key, label) in zip(axes.ravel(), curves, strict=False):
         points = curve_points(history, key)
         if points:
             x, y = zip(*points, strict=True)
@@ -74,6 +74,8 @@ def learning_curves(history: Sequence[tuple[int, Mapping[str, float]]], path: st
         ax.set_title(label, fontsize=10)
         env_steps_axis(ax)
         ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(curves) :]:
+        ax.set_visible(False)
     return _save(fig, path, title)
 
 

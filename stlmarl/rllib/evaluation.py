@@ -9,7 +9,7 @@ compare directly. Seeds: training envs draw from ``SeedSequence`` streams
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -158,8 +158,10 @@ def evaluate(
     seed_base: int = EVAL_SEED_BASE,
     record_episode: int | None = 0,
     stochastic: bool = False,
+    flags: Sequence[str] = (),
 ) -> Evaluation:
-    """``episodes`` episodes of ``policy``; ``record_episode`` (an index) is rendered to ``frames``.
+    """``episodes`` episodes of ``policy``; ``record_episode`` (an index) is rendered to ``frames``;
+    ``flags``: the scenario's info flags its episodes report (``envs.scenarios.Scenario.flags``).
     Modules act greedily (the most likely allowed action), or with ``stochastic`` draw from their
     distributions (one generator seeded by ``seed_base``), through :class:`ModulePolicy`: then
     every episode runs at once, one forward pass per module and one batched shield pass per step
@@ -173,11 +175,11 @@ def evaluate(
     else:
         batches = [[k] for k in range(episodes)]
     for batch in batches:
-        _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result)
+        _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result, tuple(flags))
     return result
 
 
-def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result) -> None:  # noqa: PLR0917
+def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_episode, result, flags) -> None:  # noqa: PLR0917
     """Episodes ``batch`` (indices) stepped together, into ``result`` (their summaries in order,
     the recorded one's frames and robustness). ``policy`` sees every live agent of every episode
     in one dict, keyed by agent name for one episode, by ``(episode, agent)`` for several (as
@@ -188,7 +190,7 @@ def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_
     for k, env in zip(batch, envs, strict=True):
         obs, infos = env.reset(seed=seed_base + k)
         observations.append(obs)
-        scores.append(EpisodeScore(spec, env.possible_agents, record_robustness=k == record_episode))
+        scores.append(EpisodeScore(spec, env.possible_agents, record_robustness=k == record_episode, flags=flags))
         scores[-1].start(infos)
     if hasattr(policy, "reset"):
         policy.reset()

@@ -2,8 +2,8 @@
 
 | name | from |
 | --- | --- |
-| ``train/<key>`` | the STL callback's episode metrics (:mod:`callbacks.stl`), e.g. |
-| | ``train/stl_return``, ``train/stl_return/agent_0``, ``train/safety_rate`` |
+| ``train/<key>`` | every episode metric the STL callback logs (:mod:`callbacks.stl`, under |
+| | :data:`stlmarl.metrics.EPISODE_METRICS`), e.g. ``train/stl_return``, ``train/stl_return/agent_0`` |
 | ``train/return``, ``train/episode_length`` | RLlib's episode return (the reward trained on) and length |
 | ``learner/<module>/<key>`` | PPO's losses, entropy, KL, gradient norm |
 | ``train/env_runner_restarts`` | env runners restarted after a failure so far (RLlib's fault tolerance) |
@@ -24,22 +24,8 @@ from ray.rllib.utils.metrics import (
     NUM_ENV_STEPS_SAMPLED_LIFETIME,
 )
 
-#: keys the STL callback logs per episode (prefixes for the per-agent / per-formula families)
-EPISODE_KEYS = (
-    "stl_return",
-    "safety_rate",
-    "collisions",
-    "arrivals",
-    "arrival_rate",
-    "mean_wait",
-    "visited_first",
-    "covered_second",
-    "shield/interventions",
-    "shield/fallbacks",
-    "shield/fallback_share",
-    "shield/removed",
-)
-EPISODE_PREFIXES = ("stl_return/", "satisfaction/")
+from stlmarl.metrics import EPISODE_METRICS
+
 #: PPO's and A2C's learner stats, then MADDPG's (stlmarl.rllib.maddpg)
 LEARNER_KEYS = (
     "policy_loss",
@@ -103,7 +89,7 @@ def flat_metrics(result: Mapping[str, Any]) -> dict[str, float]:
     episode ended (RLlib then reports NaN: that means "none", not a broken number); a learner's
     NaN stays, so that tracking warns about it."""
     runners = result.get(ENV_RUNNER_RESULTS, {})
-    picked = [(f"train/{k}", v) for k, v in runners.items() if k in EPISODE_KEYS or k.startswith(EPISODE_PREFIXES)]
+    picked = [(f"train/{k}", v) for k, v in runners.get(EPISODE_METRICS, {}).items()]
     for ours, theirs in (("train/return", "episode_return_mean"), ("train/episode_length", "episode_len_mean")):
         if theirs in runners:
             picked.append((ours, runners[theirs]))

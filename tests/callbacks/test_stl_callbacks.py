@@ -9,7 +9,7 @@ from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
 from callbacks.stl import SCORE_KEY, STLCallbacks, stl_callbacks
 from envs.scenarios import get_scenario
-from stlmarl.metrics import EpisodeScore
+from stlmarl.metrics import EPISODE_METRICS, EpisodeScore
 from stlmarl.stl import load_spec
 from tests.rllib.tiny import SCENARIO, small_config
 
@@ -32,7 +32,8 @@ def offline_rewards(episode, spec) -> dict[str, list[float]]:
 def sample_one_episode(reward: str, spec=None):
     runner = MultiAgentEnvRunner(config=small_config(shield=True, reward=reward, envs_per_runner=1, spec=spec))
     (episode,) = runner.sample(num_episodes=1)
-    metrics = {k: v.peek() if hasattr(v, "peek") else v for k, v in runner.get_metrics().items()}
+    logged = runner.get_metrics()[EPISODE_METRICS]  # every episode metric, in the callback's namespace
+    metrics = {k: v.peek() if hasattr(v, "peek") else v for k, v in logged.items()}
     runner.stop()
     return episode, metrics
 

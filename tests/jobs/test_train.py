@@ -302,11 +302,11 @@ def test_a_crashed_run_resumes_from_its_checkpoint_in_the_same_run(ray_session, 
     progress = train_job._progress
     calls = []
 
-    def crash_in_iteration_2(iteration, *args):
+    def crash_in_iteration_2(iteration, *args, **kwargs):
         calls.append(iteration)
         if len(calls) == 2:
             raise RuntimeError("driver lost")
-        return progress(iteration, *args)
+        return progress(iteration, *args, **kwargs)
 
     config = tiny(tmp_path, scenario="simple_coordination2", env_steps=768, eval_episodes=1, checkpoint_every=1)
     monkeypatch.setattr(train_job, "_progress", crash_in_iteration_2)

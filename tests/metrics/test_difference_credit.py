@@ -129,7 +129,7 @@ def still_episode(agents_at, first, second) -> tuple[np.ndarray, EpisodeScore]:
     env.reset(seed=0)
     place(env, agents_at, first, second)
     names = env.possible_agents
-    score, own = EpisodeScore(LANDMARKS, names), EpisodeScore(LANDMARKS_OWN, names)
+    score, own = EpisodeScore(LANDMARKS, names, flags=("visited_first",)), EpisodeScore(LANDMARKS_OWN, names)
     task = EpisodeScore(LANDMARKS.task_spec, names)
     raw = env.unwrapped
     infos = raw.scenario.infos(raw.world, raw.stl_signals())  # the built scene's, not the reset's

@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from envs import traffic_jam
+from envs.scenarios import get_scenario
 from envs.specs import spec_path
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import STLError, load_spec
@@ -139,7 +140,9 @@ def test_end_of_episode_flags_are_reported_as_shares_of_agents():
     spec = dataclasses.replace(load_spec(spec_path("simple_spread2")), credit="own")  # rows scored alone
     signals = {"cover_first": 1.0, "cover_second": 1.0, "visited_first": 0.0, "coast_gap": 1.0}
     signals |= {"nearest_first": 1.0, "nearest_second": 1.0}
-    score = EpisodeScore(spec, ["a", "b"])
+    flags = get_scenario("simple_spread2").flags  # the scenario's own metrics, declared once
+    assert flags == ("visited_first", "covered_second")
+    score = EpisodeScore(spec, ["a", "b"], flags=flags)
     info = {"stl_signals": signals, "visited_first": False, "covered_second": False}
     score.start({"a": info, "b": info})
     score.step({"a": {**info, "visited_first": True, "covered_second": True}, "b": {**info, "visited_first": True}})
@@ -147,9 +150,12 @@ def test_end_of_episode_flags_are_reported_as_shares_of_agents():
     summary = score.summary()
     assert summary["visited_first"] == 1.0
     assert summary["covered_second"] == 0.0  # at the end, not at some step
-    plain = EpisodeScore(spec, ["a"])
+    plain = EpisodeScore(spec, ["a"], flags=flags)
     plain.start({"a": {"stl_signals": signals}})
     assert "covered_second" not in plain.summary()  # only where the infos carry it
+    unasked = EpisodeScore(spec, ["a"])
+    unasked.start({"a": info})
+    assert "visited_first" not in unasked.summary()  # only the flags it is given
 
 
 def test_a_formula_paid_at_end_or_as_progress_adds_its_value_at_each_agents_last_step():

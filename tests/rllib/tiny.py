@@ -32,7 +32,7 @@ def small_config(
         env=env_name,
         env_config={"run_seed": kw.pop("run_seed", 0)},
         agents=AGENTS,
-        callbacks=stl_callbacks(spec or scenario.spec_path, reward=reward),
+        callbacks=stl_callbacks(spec or scenario.spec_path, reward=reward, flags=scenario.flags),
         shield_spec=scenario.spec_path if shield else None,
         env_runners=env_runners,
         envs_per_runner=envs_per_runner,
