@@ -37,7 +37,7 @@ import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
 from jobs.run_config import TrainConfig
-from stlmarl.methods import Method, resolve_method
+from stlmarl.methods import ALGORITHMS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
 from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
@@ -109,8 +109,8 @@ class Experiment:
                 env_steps=self.env_steps or get_scenario(self.scenario).env_steps,
                 eval_episodes=self.eval_episodes,
                 spec=self.spec,
-                ppo=dict(self.ppo) if method.algorithm != "maddpg" else {},
-                maddpg=dict(self.maddpg) if method.algorithm == "maddpg" else {},
+                ppo=dict(self.ppo) if ALGORITHMS[method.algorithm].settings == "ppo" else {},
+                maddpg=dict(self.maddpg) if ALGORITHMS[method.algorithm].settings == "maddpg" else {},
             )
             for method in self.methods
             for seed in self.seeds

@@ -67,8 +67,8 @@ class TrainConfig:
             raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
         if self.model not in MODELS:
             raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
-        if self.algorithm == "maddpg" and self.model != "mlp":
-            raise ValueError(f"model: maddpg's actor and critic are MLPs, not {self.model!r}")
+        if ALGORITHMS[self.algorithm].settings != "ppo" and self.model != "mlp":
+            raise ValueError(f"model: {self.algorithm}'s actor and critic are MLPs, not {self.model!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
         if self.sampler not in SAMPLERS:
@@ -115,7 +115,21 @@ class TrainConfig:
         """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
         recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
         recurrent = self.model_config.get("recurrent")
-        return "rllib" if self.algorithm == "maddpg" or recurrent else self.sampler
+        return "rllib" if not ALGORITHMS[self.algorithm].batched or recurrent else self.sampler
+
+    @property
+    def settings_group(self) -> str:
+        """The field holding this run's algorithm settings: ``ppo`` or ``maddpg``
+        (:attr:`stlmarl.methods.Algorithm.settings`)."""
+        return ALGORITHMS[self.algorithm].settings
+
+    def algorithm_settings(self) -> Any:
+        """The algorithm's settings object (``PPOSettings`` with :attr:`model_config` as its
+        model, or ``MADDPGSettings``) from this run's :attr:`settings_group` field."""
+        from stlmarl.rllib.settings import algorithm_settings
+
+        model = self.model_config if self.settings_group == "ppo" else None
+        return algorithm_settings(self.settings_group, getattr(self, self.settings_group), model)
 
     @property
     def method(self) -> str:

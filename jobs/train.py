@@ -2,8 +2,9 @@
 
 How to run::
 
-    python -m jobs.train --scenario traffic_jam --reward stl --shield on --seed 0 --env-steps 20000
+    python -m jobs.train --scenario traffic_jam --method stl_guided --seed 0 --env-steps 20000
     python -m jobs.train --method maa2c --model gru     # a paper method by name; GRU actor and critic
+    python -m jobs.train --method maa2c-stl-shield      # any cell: <algorithm>-<reward>-<shield|noshield>
     python -m jobs.train --scenario simple_spread2 --method mappo --eval-episodes 50   # an MPE task
     ray job submit --working-dir . -- python -m jobs.train --env-steps 20000   # on a cluster
     python -m jobs.train --resume <run id>   # continue a killed run from its last checkpoint
@@ -43,7 +44,7 @@ import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
 from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, write_config
-from stlmarl.methods import ALGORITHMS, METHODS, REWARDS, Method, resolve_method
+from stlmarl.methods import ALGORITHMS, METHODS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
 from stlmarl.rllib.settings import SAMPLERS, MADDPGSettings
 from stlmarl.stl import STLError, load_spec
@@ -62,12 +63,14 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser.add_argument("--scenario", default=defaults.scenario, choices=sorted(SCENARIOS))
     parser.add_argument(
         "--method",
-        help=f"a paper method ({', '.join(METHODS)}) or a cell <algorithm>-<reward>-<shield|noshield>: "
-        "sets the three flags below (stlmarl.methods)",
+        default=Method(defaults.algorithm, defaults.reward, defaults.shield).name,
+        help=f"what to train: a paper method ({', '.join(METHODS)}) or a cell "
+        f"<algorithm>-<reward>-<shield|noshield> (algorithm in {', '.join(ALGORITHMS)}; reward stl or baseline, "
+        "the env's hand reward), e.g. maa2c-stl-shield: MAA2C on the STL reward with the shield; the paper's "
+        "maa2c is MAA2C on the hand reward (default: %(default)s; stlmarl.methods)",
     )
-    parser.add_argument("--algorithm", choices=sorted(ALGORITHMS), help=f"default: {defaults.algorithm}")
-    parser.add_argument("--reward", choices=REWARDS, help=f"default: {defaults.reward}")
-    parser.add_argument("--shield", choices=["on", "off"], help=f"default: {'on' if defaults.shield else 'off'}")
+    for gone in ("--algorithm", "--reward", "--shield"):  # one flag names the method: --method
+        parser.add_argument(gone, dest=f"gone_{gone[2:]}", help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument(
         "--env-steps", type=int, default=defaults.env_steps, help="default: the scenario's budget (traffic_jam 300,000)"
@@ -119,17 +122,16 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         "--lr", type=float, help=f"default {ppo.lr}; maddpg: actor's and critic's (default {MADDPGSettings.actor_lr})"
     )
     args = parser.parse_args(argv)
-    factors = {"algorithm": args.algorithm, "reward": args.reward, "shield": args.shield}
-    base = Method(defaults.algorithm, defaults.reward, defaults.shield)
-    if args.method is not None:
-        try:
-            base = resolve_method(args.method)
-        except ValueError as exc:
-            parser.error(str(exc))
-        named = {"algorithm": base.algorithm, "reward": base.reward, "shield": "on" if base.shield else "off"}
-        clash = [f"--{k} {v}" for k, v in factors.items() if v is not None and v != named[k]]
-        if clash:
-            parser.error(f"--method {args.method} is {base.cell}: it conflicts with {', '.join(clash)}")
+    for factor in ("algorithm", "reward", "shield"):
+        if getattr(args, f"gone_{factor}") is not None:
+            parser.error(
+                f"--{factor} is gone: --method names the method, a paper name or a cell "
+                "<algorithm>-<reward>-<shield|noshield> (e.g. --method maa2c-stl-shield, --method mappo_noshield)"
+            )
+    try:
+        base = resolve_method(args.method)
+    except ValueError as exc:
+        parser.error(str(exc))
     env_config = {}
     for item in args.env_config:
         key, sep, value = item.partition("=")
@@ -139,8 +141,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
             env_config[key] = yaml.safe_load(value)
         except yaml.YAMLError as exc:
             parser.error(f"--env-config {item!r}: the value is not YAML ({str(exc).splitlines()[0]})")
-    algorithm = args.algorithm or base.algorithm
-    if algorithm == "maddpg":
+    algorithm = base.algorithm
+    if ALGORITHMS[algorithm].settings == "maddpg":
         ppo_flags = {}
         maddpg_flags = {"train_batch_size": args.train_batch_size, "actor_lr": args.lr, "critic_lr": args.lr}
     else:
@@ -152,8 +154,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     config = TrainConfig(
         scenario=args.scenario,
         algorithm=algorithm,
-        reward=args.reward or base.reward,
-        shield=base.shield if args.shield is None else args.shield == "on",
+        reward=base.reward,
+        shield=base.shield,
         seed=args.seed,
         env_steps=args.env_steps,
         env_runners=args.env_runners,
@@ -241,8 +243,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     from callbacks.stl import stl_callbacks
     from jobs.evaluate import evaluate_run_checkpoint
     from stlmarl.plots import learning_curves
-    from stlmarl.rllib import mappo_config, register_scenario_env, restore
-    from stlmarl.rllib.algorithms import maddpg_config
+    from stlmarl.rllib import algorithm_config, register_scenario_env, restore
     from stlmarl.tracking.provenance import provenance_tags
 
     init_ray()
@@ -259,15 +260,9 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         "envs_per_runner": config.envs_per_runner,
     }
     resolved = {**dataclasses.asdict(config), "spec_file": str(spec_file), "agents": agents}
-    if config.algorithm == "maddpg":
-        settings = MADDPGSettings(**config.maddpg)
-        algo_config = maddpg_config(**common, settings=settings)
-        resolved["maddpg"] = dataclasses.asdict(settings)
-    else:
-        ppo = {key: value for key, value in config.ppo.items() if key != "model"}
-        settings = PPOSettings(**ppo, model=config.model_config)
-        algo_config = mappo_config(**common, settings=settings, algorithm=config.algorithm, sampler=config.sampler_used)
-        resolved["ppo"] = dataclasses.asdict(settings)
+    settings = config.algorithm_settings()
+    algo_config = algorithm_config(config.algorithm, settings=settings, sampler=config.sampler_used, **common)
+    resolved[config.settings_group] = dataclasses.asdict(settings)
     resolved["sampler"] = config.sampler_used
     run_name = (
         resume.run_name

@@ -17,14 +17,38 @@ name               algorithm  reward             shield  paper row
 
 Any other cell goes by its three factors, ``<algorithm>-<reward>-<shield|noshield>`` (for
 instance ``maa2c-stl-shield``, the STL-guided method on MAA2C). Every method gets the same budget,
-network, PPO/A2C settings and evaluation (``jobs.train``'s defaults).
+network, PPO/A2C settings and evaluation (``jobs.train``'s defaults). A run names its method one
+way, ``jobs.train --method`` (a paper name or a cell).
+
+:data:`ALGORITHMS` and :data:`REWARDS` are the platform's one vocabulary of both; each algorithm
+says which settings it takes (a run's ``ppo`` or ``maddpg`` group: ``stlmarl.rllib.settings``)
+and whether the batched sampler runs it. Its RLlib config is built by
+``stlmarl.rllib.algorithms.algorithm_config``, one builder per name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-ALGORITHMS = ("mappo", "maa2c", "maddpg")
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One of the platform's algorithms: ``settings`` names its settings group (``ppo``:
+    ``PPOSettings``, ``maddpg``: ``MADDPGSettings``; a run config's field and an experiment
+    file's key), ``batched``: whether the batched sampler runs it (stateless on-policy modules)."""
+
+    name: str
+    settings: str
+    batched: bool
+    title: str
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "mappo": Algorithm("mappo", "ppo", True, "MAPPO: RLlib's PPO, masking actor, centralized critic"),
+    "maa2c": Algorithm("maa2c", "ppo", True, "MAA2C: one A2C step per batch, on PPO's extension points"),
+    "maddpg": Algorithm("maddpg", "maddpg", False, "MADDPG: Gumbel-softmax actors, a critic per agent"),
+}
+#: the rewards a method trains on: ``stl`` (the spec's STL reward) or ``baseline`` (the env's hand reward)
 REWARDS = ("stl", "baseline")
 
 

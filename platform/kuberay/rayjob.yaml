@@ -7,7 +7,7 @@ kind: RayJob
 metadata:
   name: stlmarl-train-traffic-jam
 spec:
-  entrypoint: python -m jobs.train --scenario traffic_jam --reward stl --shield on --seed 0 --env-steps 200000 --env-runners 8
+  entrypoint: python -m jobs.train --scenario traffic_jam --method stl_guided --seed 0 --env-steps 200000 --env-runners 8
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
   runtimeEnvYAML: |

@@ -31,7 +31,7 @@ from .settings import MODELS, PPOSettings
 
 if TYPE_CHECKING:
     from .a2c import A2C, A2CConfig, A2CTorchLearner
-    from .algorithms import ALGORITHMS, SHARED_POLICY, mappo_config, restore
+    from .algorithms import CONFIG_CLASSES, SHARED_POLICY, algorithm_config, mappo_config, restore
     from .env import OBSERVATION, STATE, ParallelEnvAdapter, register_scenario_env
     from .mappo import MaskedActorCritic
     from .shield_connector import ACTION_MASK, ShieldConnector
@@ -43,7 +43,8 @@ _LAZY = {
     "A2C": "a2c",
     "A2CConfig": "a2c",
     "A2CTorchLearner": "a2c",
-    "ALGORITHMS": "algorithms",
+    "CONFIG_CLASSES": "algorithms",
+    "algorithm_config": "algorithms",
     "SHARED_POLICY": "algorithms",
     "mappo_config": "algorithms",
     "restore": "algorithms",
@@ -68,7 +69,7 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "A2C",
     "ACTION_MASK",
-    "ALGORITHMS",
+    "CONFIG_CLASSES",
     "MODELS",
     "OBSERVATION",
     "SHARED_POLICY",
@@ -79,6 +80,7 @@ __all__ = [
     "PPOSettings",
     "ParallelEnvAdapter",
     "ShieldConnector",
+    "algorithm_config",
     "mappo_config",
     "register_scenario_env",
     "restore",

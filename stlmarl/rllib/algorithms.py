@@ -6,8 +6,9 @@
 the shield connector when the shield is on, and the caller's callbacks (STL reward and metrics
 live in the ``callbacks`` package, above this one). :func:`maddpg_config` builds
 :class:`~stlmarl.rllib.maddpg.MADDPGConfig` on the same env, runners, shield, callbacks and
-fault tolerance. :func:`restore` loads a checkpoint and then pushes the weights to every env
-runner, blocking.
+fault tolerance. :func:`algorithm_config` builds any algorithm of
+:data:`stlmarl.methods.ALGORITHMS` by its name (the one place that chooses a builder).
+:func:`restore` loads a checkpoint and then pushes the weights to every env runner, blocking.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
+from stlmarl.methods import ALGORITHMS
+
 from .a2c import A2CConfig
 from .batched_runner import SAMPLERS, BatchedEnvRunner
 from .lean import LeanPPOTorchLearner
@@ -31,9 +34,9 @@ from .settings import MADDPGSettings, PPOSettings
 from .shield_connector import shield_connector
 
 SHARED_POLICY = "shared"
-#: the algorithms, their RLlib config classes (:func:`mappo_config` builds the first two,
-#: :func:`maddpg_config` the last)
-ALGORITHMS = {"mappo": PPOConfig, "maa2c": A2CConfig, "maddpg": MADDPGConfig}
+#: each algorithm's RLlib config class (:func:`mappo_config` builds the first two,
+#: :func:`maddpg_config` the last); the names are :data:`stlmarl.methods.ALGORITHMS`'
+CONFIG_CLASSES = {"mappo": PPOConfig, "maa2c": A2CConfig, "maddpg": MADDPGConfig}
 
 
 def _share(agent_id: Any, episode: Any = None, **kwargs) -> str:
@@ -84,8 +87,8 @@ def mappo_config(
             "batched pass without CBF-QP corrections, and the env runner cannot apply a corrected control; "
             "use traffic_jam.parallel_env(shield=True, shield_correction=True) outside RLlib"
         )
-    if algorithm not in ALGORITHMS or algorithm == "maddpg":
-        known = sorted(set(ALGORITHMS) - {"maddpg"})
+    if algorithm not in ALGORITHMS or ALGORITHMS[algorithm].settings != "ppo":
+        known = sorted(name for name, a in ALGORITHMS.items() if a.settings == "ppo")
         raise ValueError(f"mappo_config builds {known}, not {algorithm!r} (MADDPG: maddpg_config)")
     settings = settings or PPOSettings()
     if algorithm == "maa2c":  # one gradient step on the whole batch, no clipping (stlmarl.rllib.a2c)
@@ -101,7 +104,7 @@ def mappo_config(
     if sampler is None:
         sampler = "rllib" if settings.model.get("recurrent") else "batched"
     config = _on_platform(
-        ALGORITHMS[algorithm](),
+        CONFIG_CLASSES[algorithm](),
         env=env,
         env_config=env_config,
         agents=agents,
@@ -176,6 +179,18 @@ def maddpg_config(
         grad_clip=settings.grad_clip,
         actor_regularization=settings.actor_regularization,
     )
+
+
+def algorithm_config(algorithm: str, *, settings: Any, sampler: str | None = None, **common: Any):
+    """The RLlib config of ``algorithm`` (a name of :data:`stlmarl.methods.ALGORITHMS`) with its
+    ``settings`` (``PPOSettings`` or ``MADDPGSettings``, its group's) and ``common``, the
+    keywords every builder takes (env, agents, callbacks, shield, runners, seed). ``sampler``:
+    :func:`mappo_config`'s (MADDPG always samples with RLlib's env runner)."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {algorithm!r}")
+    if ALGORITHMS[algorithm].settings == "maddpg":
+        return maddpg_config(**common, settings=settings)
+    return mappo_config(**common, settings=settings, algorithm=algorithm, sampler=sampler)
 
 
 def _on_platform(

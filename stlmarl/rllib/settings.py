@@ -68,3 +68,16 @@ class MADDPGSettings:
     actor_regularization: float = 1e-3
     rollout_fragment_length: int = 25  # env steps per sub-env in one sample call
     model: dict[str, Any] = field(default_factory=dict)  # MADDPGModule model_config
+
+
+#: each settings group (``stlmarl.methods.Algorithm.settings``) and its settings class
+SETTINGS: dict[str, type] = {"ppo": PPOSettings, "maddpg": MADDPGSettings}
+
+
+def algorithm_settings(group: str, values: dict[str, Any], model: dict[str, Any] | None = None) -> Any:
+    """The settings object of ``group`` from a run's ``values`` (its ``ppo`` or ``maddpg``
+    field); ``model`` (PPO's: the module's model config) replaces ``values["model"]``."""
+    values = {key: value for key, value in values.items() if key != "model" or model is None}
+    if model is not None:
+        values["model"] = model
+    return SETTINGS[group](**values)

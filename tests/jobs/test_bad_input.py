@@ -28,10 +28,9 @@ NO_ANSWER = "MLFLOW_TRACKING_URI http://127.0.0.1:9: not a store that answers"
 CORPUS = [
     ("train", ["--scenario", "nope"], "invalid choice: 'nope' (choose from 'simple_coordination2'"),
     ("train", ["--method", "nope"], "method: unknown 'nope'; known: ['maa2c', 'maddpg', 'mappo'"),
-    ("train", ["--method", "mappo", "--shield", "off"], "conflicts with --shield off"),
-    ("train", ["--reward", "hand"], "invalid choice: 'hand' (choose from 'stl', 'baseline')"),
-    ("train", ["--shield", "maybe"], "invalid choice: 'maybe' (choose from 'on', 'off')"),
-    ("train", ["--algorithm", "dqn"], "invalid choice: 'dqn' (choose from 'maa2c', 'maddpg', 'mappo')"),
+    ("train", ["--method", "mappo", "--shield", "off"], "--shield is gone: --method names the method"),
+    ("train", ["--method", "mappo-hand-shield"], "or a cell <algorithm>-<reward>-<shield|noshield> with algorithm in"),
+    ("train", ["--method", "dqn-stl-shield"], "with algorithm in ['mappo', 'maa2c', 'maddpg'] and reward in"),
     ("train", ["--model", "cnn"], "invalid choice: 'cnn' (choose from 'gru', 'mlp')"),
     ("train", ["--env-steps", "0"], "env_steps: must be positive, got 0"),
     ("train", ["--env-steps", "many"], "argument --env-steps: invalid int value: 'many'"),

@@ -6,20 +6,23 @@ import pytest
 
 from jobs.train import parse_args
 from stlmarl import methods
-from stlmarl.methods import METHODS, Method, resolve_method
-from stlmarl.rllib import ALGORITHMS
+from stlmarl.methods import METHODS, resolve_method
+from stlmarl.rllib import CONFIG_CLASSES
 
 
-def test_the_paper_rows_are_their_cells():
-    assert {
-        "stl_guided": Method("mappo", "stl", True),
-        "mappo": Method("mappo", "baseline", True),
-        "maa2c": Method("maa2c", "baseline", True),
-        "mappo_noshield": Method("mappo", "baseline", False),
-        "maddpg": Method("maddpg", "baseline", True),
-        "stl_maddpg": Method("maddpg", "stl", True),
-    } == METHODS
-    assert set(methods.ALGORITHMS) == set(ALGORITHMS)  # the table knows every algorithm RLlib builds
+def test_one_vocabulary_of_algorithms_and_rewards():
+    """RLlib's side builds exactly the platform's algorithms, each from its settings group, and
+    the STL callback takes exactly its rewards."""
+    from callbacks.stl import stl_callbacks
+    from stlmarl.rllib.settings import SETTINGS
+
+    assert set(CONFIG_CLASSES) == set(methods.ALGORITHMS)
+    assert {a.settings for a in methods.ALGORITHMS.values()} == set(SETTINGS)
+    for reward in methods.REWARDS:
+        stl_callbacks("envs/specs/traffic_jam.yaml", reward=reward)
+    with pytest.raises(ValueError, match="one of"):
+        stl_callbacks("envs/specs/traffic_jam.yaml", reward="hand")
+    assert {m.algorithm for m in METHODS.values()} == set(methods.ALGORITHMS)  # every algorithm has a paper row
 
 
 @pytest.mark.parametrize(
@@ -39,19 +42,20 @@ def test_an_unknown_method_lists_the_known_ones():
         resolve_method("mappo-hand-shield")
 
 
-def test_method_and_flags_both_work():
+def test_the_method_flag_names_the_cell_one_way():
     config = parse_args(["--method", "maa2c", "--seed", "2"])
     assert (config.algorithm, config.reward, config.shield, config.method) == ("maa2c", "baseline", True, "maa2c")
-    flags = parse_args(["--algorithm", "maa2c", "--reward", "baseline"])
-    assert flags.method == "maa2c"
+    cell = parse_args(["--method", "maa2c-stl-shield"])
+    assert (cell.algorithm, cell.reward, cell.shield, cell.method) == ("maa2c", "stl", True, "maa2c-stl-shield")
     assert parse_args([]).method == "stl_guided"
-    assert parse_args(["--method", "mappo_noshield", "--shield", "off"]).shield is False  # agreeing flags are fine
+    assert parse_args(["--method", "mappo_noshield"]).shield is False
 
 
-def test_a_flag_that_contradicts_the_method_is_refused(capsys):
+@pytest.mark.parametrize("flag", [["--algorithm", "maa2c"], ["--reward", "baseline"], ["--shield", "off"]])
+def test_the_factor_flags_are_gone_with_a_pointer_to_the_method(capsys, flag):
     with pytest.raises(SystemExit):
-        parse_args(["--method", "maa2c", "--reward", "stl"])
-    assert "--method maa2c is maa2c-baseline-shield: it conflicts with --reward stl" in capsys.readouterr().err
+        parse_args(flag)
+    assert f"{flag[0]} is gone: --method names the method" in capsys.readouterr().err
 
 
 def test_maddpg_takes_the_batch_and_learning_rate_flags_as_its_own(capsys):

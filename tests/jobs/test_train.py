@@ -45,7 +45,7 @@ def store(tmp_path, monkeypatch) -> str:
 
 
 def test_flags_become_the_config():
-    config = parse_args(["--reward", "baseline", "--shield", "off", "--seed", "4", "--env-steps", "5000"])
+    config = parse_args(["--method", "mappo_noshield", "--seed", "4", "--env-steps", "5000"])
     assert (config.reward, config.shield, config.seed, config.env_steps) == ("baseline", False, 4, 5000)
     assert config.method == "mappo_noshield"
 
@@ -131,7 +131,7 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
 
 
 def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
-    assert parse_args(["--algorithm", "maa2c"]).method == "maa2c-stl-shield"
+    assert parse_args(["--method", "maa2c-stl-shield"]).method == "maa2c-stl-shield"
     with pytest.raises(ValueError, match=r"algorithm: one of \['maa2c', 'maddpg', 'mappo'\]"):
         TrainConfig(algorithm="a3c").validate()
     run_id = train(tiny(tmp_path, method_args("maa2c"), eval_episodes=0, checkpoint_every=0))
