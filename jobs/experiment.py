@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +38,7 @@ from envs.scenarios import SCENARIOS, get_scenario
 from jobs.run_config import TrainConfig
 from stlmarl.methods import ALGORITHMS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
-from stlmarl.rllib.settings import MADDPGSettings
+from stlmarl.rllib.settings import MADDPGSettings, SettingsError, check_field
 from stlmarl.stl import STLError, load_spec
 
 KEYS = ("name", "scenario", "spec", "methods", "seeds", "env_steps", "eval_episodes", "train", "ppo", "maddpg")
@@ -247,46 +246,20 @@ class _Checker:
         return tuple(seeds)
 
     def overrides(self, pair: tuple | None, key: str, cls: type, exclude: tuple[str, ...] = ()) -> dict:
-        """``train:`` / ``ppo:``: each key a field of ``cls`` (less ``exclude``), of its type."""
+        """``train:`` / ``ppo:`` / ``maddpg:``: each key a field of ``cls`` (less ``exclude``), of
+        its type and within its bounds (:func:`stlmarl.rllib.settings.check_field`)."""
         if pair is None or self.value(pair[1]) is None:
             return {}
-        hints = typing.get_type_hints(cls)
         allowed = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
         out = {}
         for name, (knode, vnode) in self.mapping(pair[1], key).items():
             if name not in allowed:
                 self.fail(knode, f"{key}.{name}", f"not a setting here; allowed: {', '.join(allowed)}")
-            value = self.value(vnode)
-            if not _conforms(value, hints[name]):
-                self.fail(vnode, f"{key}.{name}", f"must be {_type_name(hints[name])}, got {value!r}")
-            out[name] = value
+            try:
+                out[name] = check_field(cls, name, self.value(vnode), key)
+            except SettingsError as exc:
+                self.fail(vnode, exc.key, exc.message)
         return out
-
-
-def _conforms(value: Any, hint: Any) -> bool:
-    """Whether a YAML value fits a dataclass field's type (ints pass for floats; bools only for bools)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        return any(_conforms(value, arg) for arg in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if hint is Any:
-        return True
-    if hint is bool:
-        return isinstance(value, bool)
-    if isinstance(value, bool):
-        return False
-    if hint is float:
-        return isinstance(value, (int, float))
-    return isinstance(value, origin or hint)
-
-
-def _type_name(hint: Any) -> str:
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(arg) for arg in typing.get_args(hint))
-    return {type(None): "null", dict: "a mapping", list: "a list"}.get(
-        typing.get_origin(hint) or hint, getattr(hint, "__name__", str(hint))
-    )
 
 
 def load_or_exit(parser: argparse.ArgumentParser, path: Path) -> Experiment:

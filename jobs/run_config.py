@@ -24,9 +24,6 @@ from stlmarl.rllib.settings import SAMPLERS
 #: the artifact a run's resolved configuration is saved as
 CONFIG_ARTIFACT = "config.yaml"
 
-#: MADDPG settings that must be positive (a bad value is named by its key)
-MADDPG_POSITIVE = ("actor_lr", "critic_lr", "tau", "train_batch_size", "buffer_capacity", "env_steps_per_update")
-
 
 @dataclass
 class TrainConfig:
@@ -80,12 +77,7 @@ class TrainConfig:
                 continue
             if value < smallest:
                 raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
-        positive = {"ppo": ("train_batch_size", "minibatch_size", "num_epochs", "lr"), "maddpg": MADDPG_POSITIVE}
-        for group, keys in positive.items():
-            for key in keys:
-                value = getattr(self, group).get(key)
-                if isinstance(value, int | float) and value <= 0:
-                    raise ValueError(f"{group}.{key}: must be positive, got {value}")
+        self.algorithm_settings()  # its type and bounds (stlmarl.rllib.settings: SettingsError names the key)
         if self.spec and not Path(self.spec).is_file():
             raise ValueError(f"spec: no file {self.spec!r}")
 

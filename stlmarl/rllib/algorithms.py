@@ -166,19 +166,7 @@ def maddpg_config(
         sampler="rllib",
     )
     mapping = _share if shared_policy else _own
-    return config.training(
-        agent_modules={str(agent): mapping(agent) for agent in agents},
-        actor_lr=settings.actor_lr,
-        critic_lr=settings.critic_lr,
-        gamma=settings.gamma,
-        tau=settings.tau,
-        train_batch_size_per_learner=settings.train_batch_size,
-        buffer_capacity=settings.buffer_capacity,
-        learning_starts=settings.learning_starts,
-        env_steps_per_update=settings.env_steps_per_update,
-        grad_clip=settings.grad_clip,
-        actor_regularization=settings.actor_regularization,
-    )
+    return config.training(agent_modules={str(agent): mapping(agent) for agent in agents}, **settings.training_kwargs())
 
 
 def algorithm_config(algorithm: str, *, settings: Any, sampler: str | None = None, **common: Any):

@@ -65,30 +65,24 @@ from ray.rllib.utils.metrics import (
 from .joint_replay import JointReplayBuffer
 from .maddpg_module import MADDPGModule
 from .mappo import masked_logits
+from .settings import MADDPGSettings
 
 CRITIC_LOSS, ACTOR_LOSS, Q_MEAN, TARGET_MEAN = "critic_loss", "actor_loss", "q_mean", "q_target_mean"
 
 
 class MADDPGConfig(AlgorithmConfig):
-    """MADDPG's settings; defaults are the paper's table (its "MPE Testbed" section) and, where it
-    is silent, the original code's (tau, the update period, gradient clipping, the regularizer).
+    """MADDPG's settings; the defaults are :class:`~stlmarl.rllib.settings.MADDPGSettings`' (the
+    paper's table and, where it is silent, the original code's), taken from there.
     ``train_batch_size_per_learner`` is the number of rows per agent and update."""
 
     def __init__(self, algo_class: type | None = None):
         super().__init__(algo_class=algo_class or MADDPG)
-        self.actor_lr = 1e-3
-        self.critic_lr = 1e-3
-        self.gamma = 0.95
-        self.tau = 0.01
-        self.train_batch_size_per_learner = 1024
-        self.buffer_capacity = 1_000_000  # env steps
-        self.learning_starts = 25 * 1024  # env steps sampled before the first update
-        self.env_steps_per_update = 100
-        self.actor_regularization = 1e-3
-        self.grad_clip = 0.5
+        defaults = MADDPGSettings()
+        for key, value in defaults.training_kwargs().items():
+            setattr(self, key, value)
         self.grad_clip_by = "global_norm"
         self.agent_modules: dict[str, str] = {}  # agent id -> its module id, in the env's agent order
-        self.rollout_fragment_length = 25
+        self.rollout_fragment_length = defaults.rollout_fragment_length
 
     @override(AlgorithmConfig)
     def training(

@@ -70,4 +70,4 @@ def test_maddpg_takes_the_batch_and_learning_rate_flags_as_its_own(capsys):
     assert "maddpg's actor and critic are MLPs" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parse_args(["--method", "maddpg", "--lr", "-1"])
-    assert "maddpg.actor_lr: must be positive" in capsys.readouterr().err
+    assert "maddpg.actor_lr: must be > 0, got -1" in capsys.readouterr().err
