@@ -38,18 +38,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import matplotlib
 import numpy as np
 from mlflow import MlflowClient
 from scipy import stats
 
 from envs.scenarios import scenario_metrics
 from stlmarl.methods import METHODS, Method, resolve_method
-from stlmarl.plots import env_steps_axis
+from stlmarl.plots import Curve, curve_panels
 from stlmarl.tracking import tracking_uri
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 
 REFERENCE = "stl_guided"  # the reference of every baseline whose own algorithm's STL method is absent
 #: the paper's tables: scenario -> method -> {"return": per-agent list or a total, "safety_rate"}
@@ -153,11 +149,13 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, axis: int = -1) -> 
     return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
 
 
-def interval(statistic, *samples: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
-    """The point estimate and a 95% percentile bootstrap interval (each sample resampled on its
-    own); with a single value per sample the interval is the point."""
-    point = float(statistic(*samples))
-    if min(len(s) for s in samples) < 2 or all(np.ptp(s) == 0 for s in samples):
+def bootstrap(statistic, *samples: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The one bootstrap of the report: ``statistic`` of ``samples`` (each ``[seeds, ...]``,
+    resampled on its own along axis 0) and its 95% percentile interval, elementwise over the
+    trailing axes (a point per env step for a band). With a single value per sample, or samples
+    without spread, the interval is the point."""
+    point = np.asarray(statistic(*samples, axis=0), dtype=float)
+    if min(len(s) for s in samples) < 2 or all(np.ptp(s, axis=0).max() == 0 for s in samples):
         return point, point, point
     result = stats.bootstrap(
         samples,
@@ -167,9 +165,16 @@ def interval(statistic, *samples: np.ndarray, seed: int = 0) -> tuple[float, flo
         method="percentile",
         paired=False,
         vectorized=True,
+        axis=0,
         rng=np.random.default_rng(seed),
     )
-    return point, float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return point, np.asarray(result.confidence_interval.low), np.asarray(result.confidence_interval.high)
+
+
+def interval(statistic, *samples: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """The point estimate and a 95% percentile bootstrap interval of one number (:func:`bootstrap`)."""
+    point, low, high = bootstrap(statistic, *samples, seed=seed)
+    return float(point), float(low), float(high)
 
 
 def _mean_std(values: Sequence[float]) -> str:
@@ -259,35 +264,25 @@ def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]
 
 
 def curve_figure(scores: Sequence[RunScore], path: Path, title: str) -> Path | None:
-    """Each training metric against env steps: mean over seeds and a 95% bootstrap band."""
+    """Each training metric against env steps: mean over seeds and a 95% bootstrap band
+    (:func:`bootstrap`), one line per (method, budget)."""
     metrics = [m for m in curve_metrics(scores[0].scenario) if any(m in s.curves for s in scores)] if scores else []
     if not metrics:
         return None
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
-    for ax, metric in zip(axes[0], metrics, strict=True):
+    panels = []
+    for metric in metrics:
+        lines = []
         for (method, budget), runs in group(scores, "cell").items():
             curves = [r.curves[metric] for r in runs if metric in r.curves and len(r.curves[metric]) > 1]
-            if not curves:
+            if not curves:  # a curve needs 2 points: some runs may have none
                 continue
             grid = np.linspace(max(c[0, 0] for c in curves), min(c[-1, 0] for c in curves), 60)
             values = np.array([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])  # [seeds, points]
-            mean = values.mean(axis=0)
-            (line,) = ax.plot(grid, mean, label=f"{method}, {_budget(budget)} (n={len(curves)})")
-            if len(curves) > 1:
-                rng = np.random.default_rng(0)
-                picks = rng.integers(0, len(curves), size=(1000, len(curves)))
-                band = np.percentile(values[picks].mean(axis=1), [2.5, 97.5], axis=0)
-                ax.fill_between(grid, band[0], band[1], color=line.get_color(), alpha=0.2)
-        env_steps_axis(ax)
-        ax.set_title(metric.removeprefix("train/"))
-        ax.grid(alpha=0.3)
-    if axes[0][0].get_legend_handles_labels()[0]:  # a curve needs 2 points: some runs may have none
-        axes[0][0].legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+            mean, low, high = bootstrap(np.mean, values)
+            band = (low, high) if len(curves) > 1 else None
+            lines.append(Curve(grid, mean, f"{method}, {_budget(budget)} (n={len(curves)})", band=band))
+        panels.append((metric.removeprefix("train/"), lines))
+    return curve_panels(panels, path, title, columns=len(panels))
 
 
 def markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:

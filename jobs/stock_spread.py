@@ -115,27 +115,16 @@ def train_and_evaluate(
 def plot_curves(curves: dict[tuple[str, int], list[tuple[int, float]]], path: Path, floor: float) -> Path:
     """Every run's ``train/return`` against env steps, one colour per algorithm, the random
     policy's held-out return as a dashed line."""
-    import matplotlib
+    from stlmarl.plots import Curve, curve_panels
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from stlmarl.plots import env_steps_axis
-
-    fig, ax = plt.subplots(figsize=(7, 4))
     colours = dict(zip(ALGORITHMS, ("tab:red", "tab:blue"), strict=True))
-    for (algorithm, seed), points in sorted(curves.items()):
-        if points:
-            x, y = zip(*points, strict=True)
-            ax.plot(x, y, color=colours.get(algorithm), alpha=0.8, label=f"{algorithm}, seed {seed}")
-    ax.axhline(floor, color="grey", linestyle="--", label="random policy (held-out)")
-    ax.set(ylabel="episode return (3 agents, 25 steps)", title="mpe2 simple_spread_v4")
-    env_steps_axis(ax)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    lines = [
+        Curve(*zip(*points, strict=True), f"{algorithm}, seed {seed}", colours.get(algorithm))
+        for (algorithm, seed), points in sorted(curves.items())
+        if points
+    ]
+    title = "mpe2 simple_spread_v4: episode return (3 agents, 25 steps)"
+    return curve_panels([(title, lines)], path, columns=1, hlines=[(floor, "random policy (held-out)")])
 
 
 def main(argv: Sequence[str] | None = None) -> None:

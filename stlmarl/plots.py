@@ -1,11 +1,15 @@
-"""Figures for MLflow: robustness of an evaluated episode, learning curves of a training run.
+"""Figures for MLflow: robustness of an evaluated episode, and metrics against env steps.
 
-Headless: matplotlib's Agg backend, PNG files. Neither function imports RLlib.
+:func:`curve_panels` is the one drawing of curves against env steps: a training's learning
+curves (:func:`learning_curves`), the report's means over seeds with their bootstrap bands
+(``jobs.report``) and ``jobs.stock_spread``'s comparison all go through it. Headless:
+matplotlib's Agg backend, PNG files. Nothing here imports RLlib.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -51,6 +55,50 @@ def robustness_figure(
     return _save(fig, path, title)
 
 
+@dataclass
+class Curve:
+    """One line of a panel: ``x`` (env steps) and ``y`` ``[points]``; ``band`` ``(low, high)``,
+    each ``[points]``, is shaded around it (a confidence band over seeds)."""
+
+    x: Sequence[float]
+    y: Sequence[float]
+    label: str = ""
+    color: str | None = None
+    band: tuple[Sequence[float], Sequence[float]] | None = None
+    style: str = "-"
+
+
+def curve_panels(
+    panels: Sequence[tuple[str, Sequence[Curve]]],
+    path: str | Path,
+    title: str = "",
+    *,
+    columns: int = 2,
+    hlines: Sequence[tuple[float, str]] = (),
+) -> Path:
+    """The one way the platform draws metrics against env steps: one panel per ``(title,
+    curves)`` of ``panels``, ``columns`` per row, each curve a line (its band shaded), a legend
+    where curves are labelled, ``hlines`` ``(value, label)`` dashed in every panel (a reference
+    such as a random policy's return). Written to ``path`` (PNG)."""
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns + 0.8, 3.2 * rows), squeeze=False)
+    for ax, (name, curves) in zip(axes.ravel(), panels, strict=False):
+        for curve in curves:
+            (line,) = ax.plot(curve.x, curve.y, curve.style, color=curve.color, label=curve.label, linewidth=1.2)
+            if curve.band is not None:
+                ax.fill_between(curve.x, curve.band[0], curve.band[1], color=line.get_color(), alpha=0.2)
+        for value, label in hlines:
+            ax.axhline(value, color="grey", linestyle="--", label=label)
+        ax.set_title(name, fontsize=10)
+        env_steps_axis(ax)
+        ax.grid(alpha=0.3)
+        if any(c.label for c in curves) or hlines:
+            ax.legend(fontsize=8)
+    for ax in axes.ravel()[len(panels) :]:
+        ax.set_visible(False)
+    return _save(fig, path, title)
+
+
 def learning_curves(
     history: Sequence[tuple[int, Mapping[str, float]]],
     path: str | Path,
@@ -62,21 +110,14 @@ def learning_curves(
     episode ended, are skipped), with the scenario's headline metric ``(key, title)`` second
     (``envs.scenarios.Scenario.metrics``: Traffic-jam's arrival rate, MPE's covered share).
     Written to ``path`` (PNG)."""
-    curves = list(CURVES.items())
+    metrics = list(CURVES.items())
     if headline is not None:
-        curves.insert(1, headline)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), squeeze=False)
-    for ax, (key, label) in zip(axes.ravel(), curves, strict=False):
+        metrics.insert(1, headline)
+    panels = []
+    for key, label in metrics:
         points = curve_points(history, key)
-        if points:
-            x, y = zip(*points, strict=True)
-            ax.plot(x, y, linewidth=1.2)
-        ax.set_title(label, fontsize=10)
-        env_steps_axis(ax)
-        ax.grid(alpha=0.3)
-    for ax in axes.ravel()[len(curves) :]:
-        ax.set_visible(False)
-    return _save(fig, path, title)
+        panels.append((label, [Curve(*zip(*points, strict=True))] if points else []))
+    return curve_panels(panels, path, title)
 
 
 def curve_points(history: Sequence[tuple[int, Mapping[str, float]]], key: str) -> list[tuple[int, float]]:
