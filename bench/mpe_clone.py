@@ -111,7 +111,7 @@ def clones(
             continue
         net = clone(demonstrations(shielded, keywords, range(demos)), hidden)
         held_out = demonstrations(shielded, keywords, range(demos, demos + max(demos // 10, 1)))
-        table[name] = {"agreement": agreement(net, held_out), **scored(greedy(net), make_env, spec, episodes)}
+        table[name] = {"agreement": agreement(net, held_out), **scored(greedy(net), make_env, spec, episodes, scenario)}
     return table
 
 

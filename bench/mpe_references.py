@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.mpe.expert import expert_policy
-from envs.scenarios import STAGES, get_scenario
+from envs.scenarios import get_scenario
 from envs.specs import spec_path
 from stlmarl.stl import Spec, load_spec
 
@@ -74,12 +74,12 @@ def reference_envs(scenario: str, n_agents: int, spec_file: str | Path | None = 
     return make_env, load_spec(spec_file)
 
 
-def scored(policy: Callable, make_env: Callable, spec: Spec, episodes: int) -> dict[str, float]:
+def scored(policy: Callable, make_env: Callable, spec: Spec, episodes: int, scenario: str) -> dict[str, float]:
     """``{metric: mean over the episodes}`` (:data:`COLUMNS`) of ``policy`` run through the
-    training's evaluation, under the shield, on its held-out episodes."""
+    training's evaluation, under the shield, on its held-out episodes of ``scenario``."""
     from stlmarl.rllib.evaluation import evaluate  # torch and RLlib: after the flags
 
-    flags = [m.flag for m in STAGES]  # both MPE tasks' (envs.scenarios): what COLUMNS reads
+    flags = get_scenario(scenario).flags  # the stages COLUMNS reads
     result = evaluate(policy, make_env, spec, shield_spec=spec, episodes=episodes, record_episode=None, flags=flags)
     return {key: float(np.mean([e[key] for e in result.episodes])) for key in COLUMNS}
 
@@ -98,7 +98,7 @@ def references(
             policy, make = random_policy(make_env().action_space("agent_0").n, seed=seed), make_env
         else:
             policy, make = scripted(make_env, keywords)
-        table[name] = scored(policy, make, spec, episodes)
+        table[name] = scored(policy, make, spec, episodes, scenario)
     return table
 
 

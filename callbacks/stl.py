@@ -17,7 +17,8 @@ and, from the shield connector, ``shield/interventions``, ``shield/fallbacks`` a
 
 How to use::
 
-    config.callbacks(callbacks_class=stl_callbacks("envs/specs/traffic_jam.yaml", reward="stl", flags=()))
+    scenario = get_scenario("traffic_jam")  # envs.scenarios
+    config.callbacks(callbacks_class=stl_callbacks(scenario.spec_path, reward="stl", flags=scenario.flags))
 """
 
 from __future__ import annotations

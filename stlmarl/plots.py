@@ -65,7 +65,6 @@ class Curve:
     label: str = ""
     color: str | None = None
     band: tuple[Sequence[float], Sequence[float]] | None = None
-    style: str = "-"
 
 
 def curve_panels(
@@ -84,7 +83,7 @@ def curve_panels(
     fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns + 0.8, 3.2 * rows), squeeze=False)
     for ax, (name, curves) in zip(axes.ravel(), panels, strict=False):
         for curve in curves:
-            (line,) = ax.plot(curve.x, curve.y, curve.style, color=curve.color, label=curve.label, linewidth=1.2)
+            (line,) = ax.plot(curve.x, curve.y, color=curve.color, label=curve.label, linewidth=1.2)
             if curve.band is not None:
                 ax.fill_between(curve.x, curve.band[0], curve.band[1], color=line.get_color(), alpha=0.2)
         for value, label in hlines:

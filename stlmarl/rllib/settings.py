@@ -109,9 +109,7 @@ def check_settings(cls: type, values: dict[str, Any], group: str) -> Any:
     try:
         return cls(**values)
     except ValidationError as exc:
-        error = exc.errors()[0]
-        name = str(error["loc"][0]) if error["loc"] else "?"
-        raise SettingsError(f"{group}.{name}", f"{_phrase(error)}, got {error['input']!r}") from None
+        raise _settings_error(exc, group) from None
 
 
 def check_field(cls: type, name: str, value: Any, group: str) -> Any:
@@ -123,8 +121,17 @@ def check_field(cls: type, name: str, value: Any, group: str) -> Any:
     try:
         return TypeAdapter(hint, config=ConfigDict(strict=True)).validate_python(value)
     except ValidationError as exc:
-        error = exc.errors()[0]
-        raise SettingsError(f"{group}.{name}", f"{_phrase(error)}, got {value!r}") from None
+        raise _settings_error(exc, group, (name, value)) from None
+
+
+def _settings_error(exc: ValidationError, group: str, field_value: tuple[str, Any] | None = None) -> SettingsError:
+    """pydantic's first error as :class:`SettingsError` ``<group>.<field>: <rule>, got <value>``;
+    ``field_value``: the field and the value checked alone (else both come from the error)."""
+    error = exc.errors()[0]
+    if field_value is None:
+        field_value = (str(error["loc"][0]) if error["loc"] else "?", error["input"])
+    name, value = field_value
+    return SettingsError(f"{group}.{name}", f"{_phrase(error)}, got {value!r}")
 
 
 def _phrase(error: dict) -> str:
