@@ -11,7 +11,7 @@ batches it is timed on a sample of traces and scaled to the batch (its loop is l
 batch by construction; the sample size is printed). Results are checked equal before timing.
 
 Then the per-step reward: ``robustness(t=0)`` of each formula on 48 windows of 25 steps (6 agents
-x 8 envs) and the whole ``Spec.reward`` of the scenario. Targets: >= 200x rtamt at batch 1024 x
+x 8 envs) and the scenario's whole reward (``stlmarl.stl.reward.window_reward``). Targets: >= 200x rtamt at batch 1024 x
 150 steps for every formula; under 50 us per formula for the per-step reward.
 """
 
@@ -25,6 +25,7 @@ import numpy as np
 from envs.specs import SPEC_DIR
 from stlmarl.stl import load_spec
 from stlmarl.stl.export import to_rtamt
+from stlmarl.stl.reward import window_reward, window_trace
 
 
 def best_time(fn, rounds: int, min_seconds: float = 0.05) -> float:
@@ -116,15 +117,15 @@ def main() -> None:
     worst = 0.0
     for spec in specs:
         signals = {n: rng.uniform(0.0, 30.0, size=(48, spec.window)) for n in spec.signal_names}
-        trace = spec.trace(signals)
+        trace = window_trace(spec, signals)
         for entry in spec.formulas:
             t = best_time(lambda f=entry.formula, x=signals: f.robustness(x, 0), rounds)
             worst = max(worst, t)
             print(f"{spec.name + '/' + entry.name:42s} {t * 1e6:13.1f} us")
-        whole = best_time(lambda sp=spec, x=signals: sp.reward(x), rounds)
-        shared = best_time(lambda sp=spec, x=trace: sp.reward(x), rounds)
+        whole = best_time(lambda sp=spec, x=signals: window_reward(sp, x), rounds)
+        shared = best_time(lambda sp=spec, x=trace: window_reward(sp, x), rounds)
         print(
-            f"{spec.name + ' Spec.reward (all formulas)':42s} {whole * 1e6:13.1f} us"
+            f"{spec.name + ' reward (all formulas)':42s} {whole * 1e6:13.1f} us"
             f"   ({shared * 1e6:.1f} us on an already validated trace)"
         )
     print(f"\nslowest formula per step: {worst * 1e6:.1f} us (target < 50 us)")

@@ -9,16 +9,14 @@ The infos convention (each agent's info dict, at reset and at every step it take
 | ``arrived`` | optional bool: the agent reached its destination |
 | ``wait`` | optional number: steps the agent has waited so far |
 | a flag of ``flags`` | optional bool: a scenario's own metric (MPE's ``visited_first``) |
-| ``stl_counterfactual`` | ``credit: difference``: each row's task signals without this agent (:mod:`stlmarl.credit`) |
+| ``stl_counterfactual`` | ``credit: difference``: each row's task signals without this agent |
+| | (:class:`stlmarl.stl.reward.DifferenceCredit`) |
 
-Agent ``i``'s STL reward at step ``t`` is the spec's windowed reward
-(:meth:`stlmarl.stl.Spec.score`) over its signals up to and including ``t`` (step 0 is the reset),
-plus, at the agent's last step, the formulas the spec pays ``at_end``
-(:meth:`stlmarl.stl.Spec.end_reward`), plus the change of the formulas paid ``progress`` since its
-previous step (:meth:`stlmarl.stl.Spec.potential`; 0 before its first), mixed with the team's by the
-spec's ``team_share`` (:meth:`stlmarl.stl.Spec.share`), or with ``credit: difference`` its task part
-replaced by its difference reward (:mod:`stlmarl.credit`); the STL return counts the agent's own. An
-agent that has left the episode keeps its last values in the window and gets no further reward.
+Agent ``i``'s STL reward at step ``t`` is what its spec pays (:mod:`stlmarl.stl.reward`: the
+windowed reward over its signals up to and including ``t``, step 0 being the reset, the ``at_end``
+and ``progress`` payments, the team share or the difference credit); this module tallies it. The
+STL return counts the agent's own reward. An agent that has left the episode keeps its last values
+in the window and gets no further reward.
 ``satisfaction/<formula>`` is the share of rewarded agent-steps with ``rho >= 0``; of a formula paid
 ``at_end``, the share of agents' last steps.
 """
@@ -32,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from stlmarl.credit import DifferenceCredit
 from stlmarl.stl import Spec, STLError
+from stlmarl.stl.reward import DifferenceCredit, SignalWindow, payment, team_mix
 
 
 @dataclass
@@ -75,7 +73,7 @@ class EpisodeScore:
         self.agents = list(agents)
         self._index = {a: i for i, a in enumerate(self.agents)}
         n = len(self.agents)
-        self.window = spec.window_buffer((n,))
+        self.window = SignalWindow(spec, (n,))
         self._names = sorted(spec.signal_names)
         self._values = {name: np.zeros(n) for name in self._names}
         self.stl_return = np.zeros(n)
@@ -83,7 +81,7 @@ class EpisodeScore:
         self.ended = np.zeros(n, dtype=bool)  # the agent's last step has been scored
         self._ending = np.zeros(n, dtype=bool)  # the pushed step is the agent's last
         self._at_end = frozenset(f.name for f in spec.at_end)  # the formulas paid at_end
-        self._potential = np.zeros(n)  # each agent's potential (Spec.potential) at its latest step
+        self._potential = np.zeros(n)  # each agent's potential (stlmarl.stl.reward.potential) at its latest step
         self.satisfied = {f.name: np.zeros(n, dtype=np.int64) for f in spec.formulas}
         self.crashed = np.zeros(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
@@ -92,7 +90,7 @@ class EpisodeScore:
         #: each flag of ``flags`` the infos carried: each agent's latest value
         self.flags: dict[str, np.ndarray] = {}
         self.shield = ShieldTally()
-        #: with the spec's ``credit: difference``: the counterfactual task payments (:mod:`stlmarl.credit`)
+        #: with the spec's ``credit: difference``: the counterfactual task payments
         self.credit = DifferenceCredit(spec, self.agents) if spec.credit == "difference" else None
 
     def start(self, infos: Mapping[str, Mapping]) -> None:
@@ -134,10 +132,12 @@ class EpisodeScore:
         ``progress`` formulas), and the ``at_end`` formulas for those the pushed step ends;
         returns their training rewards: each agent's own, mixed with the team's by the spec's
         ``team_share``, or with ``credit: difference`` its difference reward
-        (:meth:`stlmarl.credit.DifferenceCredit.rewards`; ``counterfactual``: the score of
+        (:meth:`stlmarl.stl.reward.DifferenceCredit.rewards`; ``counterfactual``: the score of
         ``self.credit.window`` if already computed)."""
         ending = present & self._ending
-        reward, self._potential = self.spec.payment(reward, robustness, present, ending, self._potential)
+        reward, self._potential = payment(
+            self.spec, reward, robustness, present=present, ending=ending, previous_potential=self._potential
+        )
         self.stl_return += np.where(present, reward, 0.0)
         self.steps += present
         self.ended |= ending
@@ -148,7 +148,7 @@ class EpisodeScore:
         if self.credit is not None:
             training = self.credit.rewards(present, ending, reward, robustness, counterfactual)
         else:
-            training = self.spec.share(reward, present)
+            training = team_mix(self.spec, reward, present)
         values = training.tolist()
         return {agent: values[i] for i, agent in enumerate(self.agents) if present[i]}
 

@@ -20,8 +20,8 @@ from mpe2._mpe_utils.scenario import BaseScenario
 from mpe2._mpe_utils.simple_env import SimpleEnv
 
 from envs.specs import spec_path
-from stlmarl.credit import COUNTERFACTUAL_KEY
 from stlmarl.stl import STLError, load_spec
+from stlmarl.stl.reward import COUNTERFACTUAL_KEY
 
 from .model import MPEModel, nearest_agent_distance
 
@@ -52,7 +52,8 @@ class Frame:
     observations: np.ndarray  # [N, obs_dim] float32
     #: the task signals had agent ``i`` not been there, ``[N removed, N rows]`` each (the spec's
     #: signal names; ``visited_first`` over the counterfactual episode), or None where the
-    #: scenario has none (:meth:`TwoStageScenario.counterfactual_distances`; :mod:`stlmarl.credit`)
+    #: scenario has none (:meth:`TwoStageScenario.counterfactual_distances`;
+    #: :class:`stlmarl.stl.reward.DifferenceCredit`)
     counterfactual: dict[str, np.ndarray] | None = None
     #: the scenario's own per-agent signals, ``[N]`` each (:meth:`TwoStageScenario.agent_signals`)
     agent_signals: dict[str, np.ndarray] = field(default_factory=dict)

@@ -36,7 +36,7 @@ nearest stage-1 landmark and to the nearest open stage-2 one, whose stage-1 part
 3 if none), `collision`, `crashed`, `visited_first`, `covered_second`, and (N >= 2)
 `stl_counterfactual`: those task signals of every row `k` (lists of N) as they would be without
 this agent (its own `nearest_*` row then 3: nobody there), for a spec with `credit: difference`
-(`stlmarl.credit`).
+(`stlmarl.stl.reward.DifferenceCredit`).
 
 ### Arguments
 

@@ -13,15 +13,18 @@ Syntax (precedence from loosest): ``->``/``implies`` < ``or``/``|`` < ``and``/``
 **``, unary minus, ``abs() sqrt() min() max()``, numbers such as ``1e-3``, signal and constant
 names). Binary logical operators associate to the right. Intervals are integer steps; a bound may
 be a named constant; ``[a, inf]`` or no interval at all runs to the end of the trace.
-Semantics and the partial-trace convention: :mod:`stlmarl.stl.semantics`.
+Semantics and the partial-trace convention: :mod:`stlmarl.stl.semantics`; spec files:
+:mod:`stlmarl.stl.spec`; the reward a spec pays: :mod:`stlmarl.stl.reward`.
 """
 
 from .errors import STLError, STLSyntaxError
 from .formula import Formula, parse
+from .reward import DifferenceCredit, SignalWindow, score_windows
 from .semantics import Trace, prepare_trace
-from .spec import SignalWindow, Spec, SpecFormula, load_spec, score_windows
+from .spec import Spec, SpecFormula, load_spec
 
 __all__ = [
+    "DifferenceCredit",
     "Formula",
     "STLError",
     "STLSyntaxError",

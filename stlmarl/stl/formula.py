@@ -55,7 +55,7 @@ class Formula:
 
     def evaluate_at(self, trace: semantics.Trace, t: int) -> np.ndarray:
         """:meth:`robustness` without its checks, for callers that evaluate many formulas on one
-        validated trace (:meth:`Spec.score`): ``trace`` from :meth:`trace`, ``0 <= t <
+        validated trace (:func:`stlmarl.stl.reward.score`): ``trace`` from :meth:`trace`, ``0 <= t <
         trace.length``, floating-point warnings silenced by the caller (``np.errstate``)."""
         trace = trace.fresh()
         if math.prod(trace.shape[:-1]) * trace.length <= semantics.CHUNK_SAMPLES:

@@ -1,4 +1,4 @@
-"""Scenario STL specifications (YAML) and the windowed STL reward.
+"""Scenario STL specification files (YAML): their format, loading and checking.
 
 A spec file::
 
@@ -7,7 +7,7 @@ A spec file::
     bias: 0.0             # b
     clip: 50.0            # optional: each robustness is clipped to [-clip, clip] in the reward
     team_share: 0.0       # optional, in [0, 1]: the share of the team's mean in each agent's reward
-    credit: own           # optional: own (default) or difference (stlmarl.credit: difference rewards)
+    credit: own           # optional: own (default) or difference (difference rewards: stlmarl.stl.reward)
     constants: {eps_1: 2.0, H: 24}
     shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin
     signals:              # every signal the formulas may read, with its meaning and unit
@@ -23,30 +23,9 @@ A spec file::
         paid: progress    # optional: every_step (default), at_end or progress
         formula: eventually[0, H] always[0, H] (dist_goal <= eps_2)
 
-Agent ``i``'s reward at step ``t`` is ``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` where ``w`` is
-the partial trace of the last ``window`` steps (time index 0 = the oldest kept step), the sum over
-the formulas paid ``every_step``. A formula paid ``at_end`` adds ``c_j * clip(rho(phi_j, w, 0))``
-once, at the agent's last step of the episode, over the window that ends there
-(:meth:`Spec.end_reward`): a property of the whole episode, such as "end at the goal and stay",
-which over a window that reaches the present step would only say "be at the goal now" (the
-suffix after now is not yet known), so that paid each step it would be distance shaping. A
-formula paid ``progress`` pays the same total as it accrues: at each step the change of
-``c_j * clip(rho(phi_j, w, 0))`` since the agent's previous step (from 0 before its first;
-:meth:`Spec.potential`), which sums to its value at the agent's last step. That is potential-based
-shaping (Ng et al., 1999) of the ``at_end`` payment: dense, and with no discount the same optimal
-policies. Signals are arrays ``[..., steps]``: leading axes are agents / envs, evaluated in one batch.
-
-With ``team_share`` = s, the reward an agent is trained on is ``(1 - s) r_i + s mean_j r_j``
-over the agents present at the step (mpe2's ``local_ratio`` mix, the other way round), for a
-task where agent ``i``'s formulas speak for a part of the team's job that any agent may do
-(Simple Spread II: landmark ``i``, covered by whoever). The STL return reported stays each
-agent's own ``r_i``; its mean over the agents is the same either way.
-
-With ``credit: difference`` (no ``team_share`` then), agent ``i`` is trained on its own reward
-with its own row's task payment ``t_i`` replaced by its difference reward ``sum_k t_k - sum_k
-t_k^{-i}``: what the task formulas pay over every row ``k``, less what they would pay had agent
-``i`` not been there (:mod:`stlmarl.credit`; the env supplies those counterfactual signals). Its
-safety formulas and the bias stay its own.
+A spec is what the file says: its formulas with their weights, roles and payment modes, the
+window, the bias, the team share and the credit; what it pays an agent step by step is
+:mod:`stlmarl.stl.reward`. Errors name the file, the key and, for a formula, its line and column.
 """
 
 from __future__ import annotations
@@ -55,18 +34,16 @@ import dataclasses
 import functools
 import math
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import yaml
-from numpy.typing import ArrayLike
 
 from .errors import STLError, STLSyntaxError
 from .formula import Formula, parse
 from .parser import check_constants
-from .semantics import Trace, prepare_trace
 
 ROLES = ("task", "safety")
 _SPEC_KEYS = {
@@ -123,9 +100,10 @@ class Spec:
     source: str = "<mapping>"
     #: shield settings: ``gamma`` in (0, 1], the CBF decay rate (see :mod:`stlmarl.shield`)
     shield: Mapping[str, float] = field(default_factory=dict)
-    #: in [0, 1]: the team's mean reward's share in each agent's training reward (:meth:`share`)
+    #: in [0, 1]: the team's mean reward's share in each agent's training reward (:func:`stlmarl.stl.reward.team_mix`)
     team_share: float = 0.0
-    #: one of CREDITS: ``difference`` trains each agent on its difference reward (:mod:`stlmarl.credit`)
+    #: one of CREDITS: ``difference`` trains each agent on its difference reward
+    #: (:class:`stlmarl.stl.reward.DifferenceCredit`)
     credit: str = "own"
 
     @property
@@ -152,12 +130,13 @@ class Spec:
 
     @functools.cached_property
     def at_end(self) -> tuple[SpecFormula, ...]:
-        """The formulas paid once, at an agent's last step (``paid: at_end``; :meth:`end_reward`)."""
+        """The formulas paid once, at an agent's last step (``paid: at_end``;
+        :func:`stlmarl.stl.reward.end_payment`)."""
         return tuple(f for f in self.formulas if f.paid == "at_end")
 
     @functools.cached_property
     def progress(self) -> tuple[SpecFormula, ...]:
-        """The formulas paid as they progress (``paid: progress``; :meth:`potential`)."""
+        """The formulas paid as they progress (``paid: progress``; :func:`stlmarl.stl.reward.potential`)."""
         return tuple(f for f in self.formulas if f.paid == "progress")
 
     @functools.cached_property
@@ -166,206 +145,15 @@ class Spec:
         return frozenset().union(*(f.formula.signals for f in self.formulas))
 
     @functools.cached_property
-    def _nan_check(self) -> frozenset[str]:
+    def nan_checked_signals(self) -> frozenset[str]:
         """The signals any formula needs scanned for NaN on input."""
         return frozenset().union(*(f.formula.nan_check for f in self.formulas))
-
-    def share(self, reward: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """The training reward ``[n]`` of one step: each present agent's own ``reward`` ``[n]``
-        mixed with the mean over the ``present`` ones (bool ``[n]``) by ``team_share``."""
-        if self.team_share == 0.0 or not present.any():
-            return reward
-        team = reward[present].mean()
-        return (1.0 - self.team_share) * reward + self.team_share * team
 
     def __getitem__(self, name: str) -> SpecFormula:
         for f in self.formulas:
             if f.name == name:
                 return f
         raise KeyError(f"spec {self.name!r} has no formula {name!r}; formulas: {[f.name for f in self.formulas]}")
-
-    def trace(self, signals: Mapping[str, ArrayLike] | Trace) -> Trace:
-        """The last ``window`` steps of ``signals`` (arrays ``[..., steps]``), validated."""
-        trace = signals if isinstance(signals, Trace) else prepare_trace(signals, self.signal_names, self._nan_check)
-        steps = trace.length
-        if steps <= self.window:
-            return trace
-        cut = {n: (a[..., -self.window :] if a.shape[-1] == steps else a) for n, a in trace.arrays.items()}
-        return Trace(cut, (*trace.shape[:-1], self.window))
-
-    def robustness(self, signals: Mapping[str, ArrayLike] | Trace) -> dict[str, np.ndarray]:
-        """Unclipped ``rho(phi_j, w, 0)`` of every formula over the window: name -> ``[...]``."""
-        trace = self.trace(signals)
-        return {f.name: f.formula.robustness(trace, 0) for f in self.formulas}
-
-    def reward(self, signals: Mapping[str, ArrayLike] | Trace) -> np.ndarray:
-        """``sum_j c_j * clip(rho(phi_j, w, 0)) + b`` over the last-``window`` steps and the
-        formulas paid ``every_step``: ``[...]`` (add :meth:`end_reward` at an agent's last step)."""
-        return self.score(signals)[0]
-
-    def score(self, signals: Mapping[str, ArrayLike] | Trace) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The step reward (:meth:`reward`) and the unclipped robustness of every formula (those
-        paid ``at_end`` included), from one evaluation."""
-        trace = self.trace(signals)
-        total = np.full(trace.shape[:-1], self.bias, dtype=np.float64)
-        robustness = {}
-        with np.errstate(all="ignore"):
-            for f in self.formulas:
-                rho = robustness[f.name] = f.formula.evaluate_at(trace, 0)
-                if f.paid == "every_step":
-                    total += f.weight * f.clipped(rho)
-        return total, robustness
-
-    def step_reward(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
-        """:meth:`reward` from :meth:`score`'s robustness: ``sum_j c_j * clip(rho_j) + b`` over the
-        formulas paid ``every_step`` (``robustness`` may hold other formulas too)."""
-        return _weighted(self.every_step, robustness) + self.bias
-
-    def end_reward(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
-        """What the formulas paid ``at_end`` add at an agent's last step: ``sum_j c_j *
-        clip(rho_j)`` over them, from :meth:`score`'s robustness of the window ending there
-        (0.0 if the spec has none)."""
-        return _weighted(self.at_end, robustness)
-
-    def potential(self, robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
-        """``sum_j c_j * clip(rho_j)`` over the formulas paid ``progress``, from :meth:`score`'s
-        robustness: an agent's reward adds its change since the agent's previous step (0.0 if
-        the spec has none)."""
-        return _weighted(self.progress, robustness)
-
-    def payment(
-        self,
-        reward: np.ndarray,
-        robustness: Mapping[str, np.ndarray],
-        present: np.ndarray,
-        ending: np.ndarray,
-        potential: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """What one step pays each row and the rows' new potential: ``reward`` (the formulas
-        paid ``every_step``, :meth:`score`'s), plus :meth:`end_reward` where ``ending``, plus the
-        change of :meth:`potential` since ``potential`` (each row's at its previous step) for the
-        rows ``present``; the others keep their potential. ``present``, ``ending``: bool, the
-        batch shape."""
-        if self.at_end and ending.any():
-            reward = reward + np.where(ending, self.end_reward(robustness), 0.0)
-        if self.progress:
-            new_potential = np.where(present, self.potential(robustness), potential)
-            reward = reward + new_potential - potential
-            potential = new_potential
-        return reward, potential
-
-    def window_buffer(self, batch_shape: tuple[int, ...] = ()) -> SignalWindow:
-        """An incremental window of this spec's signals for ``batch_shape`` traces."""
-        return SignalWindow(self, batch_shape)
-
-
-def _weighted(formulas: Sequence[SpecFormula], robustness: Mapping[str, np.ndarray]) -> np.ndarray | float:
-    """``sum_j c_j * clip(rho_j)`` over ``formulas``."""
-    total: np.ndarray | float = 0.0
-    for f in formulas:
-        total = total + f.weight * f.clipped(robustness[f.name])
-    return total
-
-
-class SignalWindow:
-    """The last ``spec.window`` steps of a spec's signals, pushed one step at a time.
-
-    ``push`` takes each signal's value at the new step, shape ``batch_shape`` (e.g. one value per
-    agent); ``reward()`` evaluates :meth:`Spec.reward` on the steps kept so far.
-    """
-
-    def __init__(self, spec: Spec, batch_shape: tuple[int, ...] = ()):
-        self.spec = spec
-        self.batch_shape = tuple(batch_shape)
-        self._names = sorted(spec.signal_names)
-        # a ring of 2 * window columns: the last ``window`` steps are always one contiguous slice
-        self._buffers = {n: np.zeros((*self.batch_shape, 2 * spec.window)) for n in self._names}
-        self.count = 0
-        self._end = 0  # the column after the newest step
-
-    def __len__(self) -> int:
-        return min(self.count, self.spec.window)
-
-    def reset(self) -> None:
-        self.count = 0
-        self._end = 0
-
-    def push(self, step: Mapping[str, ArrayLike]) -> None:
-        missing = [n for n in self._names if n not in step]
-        if missing:
-            raise STLError(
-                f"step is missing signal(s) {', '.join(map(repr, missing))} of spec {self.spec.name!r}; "
-                f"the spec reads {', '.join(self._names)}; given: {', '.join(sorted(step)) or 'none'}"
-            )
-        window = self.spec.window
-        if self._end == 2 * window:  # full ring: move the last window - 1 steps to the front
-            for buffer in self._buffers.values():
-                buffer[..., : window - 1] = buffer[..., window + 1 :]
-            self._end = window - 1
-        column = self._end
-        for name in self._names:
-            try:  # assignment broadcasts the value to the batch shape
-                self._buffers[name][..., column] = np.asarray(step[name], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise STLError(
-                    f"signal {name!r} has shape {list(np.shape(step[name]))}, the window holds "
-                    f"{list(self.batch_shape)} traces"
-                ) from None
-        self._end += 1
-        self.count += 1
-
-    def signals(self) -> dict[str, np.ndarray]:
-        """The kept steps, oldest first: name -> ``[*batch_shape, len(self)]`` (a copy)."""
-        return {n: b.copy() for n, b in self._views().items()}
-
-    def _views(self) -> dict[str, np.ndarray]:
-        """:meth:`signals` as views into the ring (valid until the next push)."""
-        if self.count == 0:
-            raise STLError("the signal window is empty: push a step first")
-        start = self._end - len(self)
-        return {n: b[..., start : self._end] for n, b in self._buffers.items()}
-
-    def reward(self) -> np.ndarray:
-        return self.spec.reward(self._views())
-
-    def score(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """:meth:`Spec.score` of the kept steps: the reward and each formula's robustness."""
-        return self.spec.score(self._views())
-
-    def __deepcopy__(self, memo: dict) -> SignalWindow:
-        """A copy of the buffers that shares the (immutable) spec."""
-        twin = SignalWindow.__new__(SignalWindow)
-        twin.spec, twin.batch_shape, twin._names, twin.count = self.spec, self.batch_shape, self._names, self.count
-        twin._end = self._end
-        twin._buffers = {n: b.copy() for n, b in self._buffers.items()}
-        return twin
-
-    def robustness(self) -> dict[str, np.ndarray]:
-        return self.spec.robustness(self._views())
-
-
-def score_windows(windows: Sequence[SignalWindow]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
-    """:meth:`SignalWindow.score` of several windows of one spec, in as few evaluations as
-    possible: windows that keep the same number of steps and batch shape are stacked along a new
-    leading axis and scored together (the cost of an evaluation is mostly per numpy call, not
-    per number, so one evaluation of 8 windows costs little more than one of 1). Results come in
-    the order of ``windows``."""
-    results: list = [None] * len(windows)
-    groups: dict[tuple, list[int]] = {}
-    for index, window in enumerate(windows):
-        if window.spec is not windows[0].spec:
-            raise STLError("score_windows needs windows of one spec")
-        groups.setdefault((len(window), window.batch_shape), []).append(index)
-    for members in groups.values():
-        if len(members) == 1:
-            results[members[0]] = windows[members[0]].score()
-            continue
-        views = [windows[i]._views() for i in members]
-        stacked = {name: np.stack([v[name] for v in views]) for name in views[0]}
-        reward, robustness = windows[members[0]].spec.score(stacked)
-        for k, index in enumerate(members):
-            results[index] = (reward[k], {name: rho[k] for name, rho in robustness.items()})
-    return results
 
 
 # ----------------------------------------------------------------------------- loading

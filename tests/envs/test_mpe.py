@@ -14,6 +14,7 @@ from envs.mpe.expert import expert_policy
 from envs.scenarios import SCENARIOS, get_scenario
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import load_spec
+from stlmarl.stl.reward import window_robustness
 
 D_SAFE = load_spec(get_scenario("simple_spread2").spec_path).constants["D_safe"]
 
@@ -380,7 +381,7 @@ def stage_robustness(name: str, d_second: list[float], visited: list[int]) -> di
     }
     if name == "simple_spread2":  # the agent rows: its own nearest landmarks, as far as the rest
         signals |= {"nearest_first": np.ones(steps), "nearest_second": np.ones(steps)}
-    return {formula: float(rho) for formula, rho in spec.robustness(signals).items()}
+    return {formula: float(rho) for formula, rho in window_robustness(spec, signals).items()}
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

@@ -16,6 +16,7 @@ from envs.specs import spec_path
 from envs.traffic_jam import ConfigError, scene
 from envs.traffic_jam.config import BRAKE, KEEP
 from stlmarl.stl import load_spec
+from stlmarl.stl.reward import window_reward
 
 SPEC = load_spec(spec_path(traffic_jam.SPEC))
 
@@ -75,7 +76,7 @@ def test_spaces_signals_and_state():
     assert env.state_space.contains(env.state())
     # the STL reward runs on the env's own signals
     signals = scene.stl_signals(env.snapshot())
-    assert SPEC.reward({k: v[:, None] for k, v in signals.items()}).shape == (3,)
+    assert window_reward(SPEC, {k: v[:, None] for k, v in signals.items()}).shape == (3,)
 
 
 # ----------------------------------------------------------------------------- hand-built scenes

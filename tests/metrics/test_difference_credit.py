@@ -1,6 +1,6 @@
-"""Difference rewards (``credit: difference``, :mod:`stlmarl.credit`) on Simple Spread II: against
-an oracle that removes each agent from recorded episodes by hand, and on built scenes where the
-answer is known (a redundant agent earns nothing, one that covers nothing earns nothing)."""
+"""Difference rewards (``credit: difference``, :class:`stlmarl.stl.reward.DifferenceCredit`) on
+Simple Spread II: against an oracle that removes each agent from recorded episodes by hand, and
+on built scenes where the answer is known (a redundant agent earns nothing, one that covers nothing earns nothing)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import yaml
 
 from envs.mpe import simple_coordination2, simple_spread2
 from envs.specs import spec_path
-from stlmarl.credit import COUNTERFACTUAL_KEY
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import STLError, load_spec
+from stlmarl.stl.reward import COUNTERFACTUAL_KEY
 from tests.envs.test_mpe import place
 
 AGENT_ROWS = {"nearest_first", "nearest_second"}  # Simple Spread II's agent rows: the agent's own distances

@@ -15,6 +15,7 @@ from envs.scenarios import get_scenario
 from envs.specs import spec_path
 from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import STLError, load_spec
+from stlmarl.stl.reward import window_reward, window_robustness
 
 SPEC = load_spec(spec_path("traffic_jam"))
 
@@ -41,7 +42,7 @@ def test_rewards_are_the_specs_reward_over_the_partial_trajectory():
             history[agent].append(info["stl_signals"])
             window = history[agent][-SPEC.window :]
             signals = {n: np.array([s[n] for s in window]) for n in SPEC.signal_names}
-            assert rewards[agent] == pytest.approx(float(SPEC.reward(signals)), rel=1e-9)
+            assert rewards[agent] == pytest.approx(float(window_reward(SPEC, signals)), rel=1e-9)
 
 
 def test_team_share_trains_on_the_mix_and_reports_each_agents_own_return():
@@ -182,7 +183,8 @@ def test_a_formula_paid_at_end_or_as_progress_adds_its_value_at_each_agents_last
 
     def goal_value(agent: str) -> float:  # 3 * clip(rho), over the window ending at the agent's latest step
         window = history[agent][-at_end.window :]
-        rho = at_end.robustness({n: np.array([s[n] for s in window]) for n in at_end.signal_names})[goal["name"]]
+        trace = {n: np.array([s[n] for s in window]) for n in at_end.signal_names}
+        rho = window_robustness(at_end, trace)[goal["name"]]
         return 3.0 * min(max(float(rho), -2.0), 2.0)
 
     last_steps, satisfied, previous = {}, [], dict.fromkeys(env.possible_agents, 0.0)

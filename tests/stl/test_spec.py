@@ -1,4 +1,4 @@
-"""Spec files, the windowed STL reward and its incremental window."""
+"""Spec files: their loading, checking and the shipped ones."""
 
 from __future__ import annotations
 
@@ -6,12 +6,11 @@ import textwrap
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from envs.scenarios import SCENARIOS, get_scenario
 from envs.specs import SPEC_DIR, spec_path
-from stlmarl.stl import STLError, STLSyntaxError, load_spec, score_windows
+from stlmarl.stl import STLError, STLSyntaxError, load_spec
+from stlmarl.stl.reward import window_reward
 
 SPEC_FILES = sorted(SPEC_DIR.glob("*.yaml"))
 
@@ -49,7 +48,7 @@ def test_spec_files_parse_and_declare_their_signals(path):
     for name, values in signals.items():
         if (name.startswith("dist_") and "front" in name) or name == "dist_nearest_agent":
             values[1] = np.inf
-    reward = spec.reward(signals)
+    reward = window_reward(spec, signals)
     assert reward.shape == (3,)
     assert np.all(np.isfinite(reward))
 
@@ -70,75 +69,6 @@ def test_traffic_jam_spec_is_the_papers():
     one.update(speed=[[10.0]], dist_front=[[12.0]], speed_front=[[0.0]])
     one.update(dist_left_front=[[np.inf]], dist_right_front=[[np.inf]])
     assert spec["safe_distance"].formula.robustness(one) == pytest.approx([12 - 10 - 1.0])
-
-
-def test_reward_is_weighted_clipped_robustness_over_the_last_window():
-    spec = load_spec(TOY)
-    x = np.array([[9.0, 5.0, 3.0, 2.0, 4.0], [0.0, 0.0, 9.0, 9.0, 9.0]])
-    y = np.array([[1.0, 1.0, 2.0, 3.0, -1.0], [5.0, 6.0, 7.0, 8.0, 9.0]])
-    # last 3 steps: agent 0 x=[3,2,4] -> G(x>=1)=1 ; y=[2,3,-1] -> F(y<=0)=1
-    #               agent 1 x=[9,9,9] -> 8 clipped to 1.5 ; y=[7,8,9] -> -7
-    expected = np.array([2.0 * 1 - 0.5 * 1 + 0.5, 2.0 * 1.5 - 0.5 * -7 + 0.5])
-    np.testing.assert_allclose(spec.reward({"x": x, "y": y}), expected)
-    rob = spec.robustness({"x": x, "y": y})
-    np.testing.assert_allclose(rob["safe"], [1.0, 8.0])  # unclipped
-    # at the start of an episode the window is shorter
-    np.testing.assert_allclose(
-        spec.reward({"x": x[:, :1], "y": y[:, :1]}), [2 * 1.5 - 0.5 * -1 + 0.5, 2 * -1 - 0.5 * -5 + 0.5]
-    )
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.integers(1, 12), st.integers(0, 2**31 - 1))
-def test_incremental_window_equals_the_full_trajectory(steps, seed):
-    spec = load_spec(TOY)
-    rng = np.random.default_rng(seed)
-    traj = {"x": rng.normal(size=(4, steps)), "y": rng.normal(size=(4, steps))}
-    window = spec.window_buffer((4,))
-    for t in range(steps):
-        window.push({"x": traj["x"][:, t], "y": traj["y"][:, t], "unused": 0.0})
-        expected = spec.reward({k: v[:, : t + 1] for k, v in traj.items()})
-        np.testing.assert_allclose(window.reward(), expected, rtol=0, atol=1e-12)
-    assert len(window) == min(steps, spec.window)
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.integers(1, 8), min_size=1, max_size=7), st.integers(0, 2**31 - 1))
-def test_windows_scored_together_equal_each_scored_alone(lengths, seed):
-    """score_windows stacks windows of one length and scores them at once: same numbers as
-    each window's own score, in the input order (lengths past the window size coincide)."""
-    spec = load_spec(TOY)
-    rng = np.random.default_rng(seed)
-    windows = []
-    for steps in lengths:
-        window = spec.window_buffer((2,))
-        for _ in range(steps):
-            window.push({"x": rng.normal(size=2), "y": rng.normal(size=2)})
-        windows.append(window)
-    for window, (reward, robustness) in zip(windows, score_windows(windows), strict=True):
-        expected_reward, expected_robustness = window.score()
-        np.testing.assert_array_equal(reward, expected_reward)
-        assert robustness.keys() == expected_robustness.keys()
-        for name, rho in robustness.items():
-            np.testing.assert_array_equal(rho, expected_robustness[name])
-
-
-def test_score_windows_refuses_windows_of_different_specs():
-    first, other = load_spec(TOY).window_buffer(), load_spec(TOY).window_buffer()
-    for window in (first, other):
-        window.push({"x": 1.0, "y": 0.0})
-    with pytest.raises(STLError, match="one spec"):
-        score_windows([first, other])
-
-
-def test_window_errors():
-    window = load_spec(TOY).window_buffer((2,))
-    with pytest.raises(STLError, match="empty"):
-        window.reward()
-    with pytest.raises(STLError, match=r"missing signal\(s\) 'y'.*given: x"):
-        window.push({"x": [1.0, 2.0]})
-    with pytest.raises(STLError, match="'x' has shape \\[3\\]"):
-        window.push({"x": [1.0, 2.0, 3.0], "y": [0.0, 0.0]})
 
 
 def _with(**changes):
@@ -252,57 +182,3 @@ def test_bad_shield_settings(shield, fragment):
 def test_shield_settings_are_kept():
     assert load_spec(_with(shield={"gamma": 0.25})).shield == {"gamma": 0.25}
     assert load_spec(spec_path("traffic_jam")).shield == {"gamma": 0.5, "cut_in_margin": 5.0}
-
-
-def test_team_share_mixes_each_reward_with_the_present_agents_mean():
-    own = np.array([1.0, 2.0, 6.0, 100.0])
-    present = np.array([True, True, True, False])
-    assert load_spec(TOY).share(own, present) is own  # default 0: untouched
-    half = load_spec(_with(team_share=0.5)).share(own, present)
-    assert half[:3] == pytest.approx([0.5 * 1 + 0.5 * 3, 0.5 * 2 + 0.5 * 3, 0.5 * 6 + 0.5 * 3])  # mean of present: 3
-    team = load_spec(_with(team_share=1.0)).share(own, present)
-    assert team[:3] == pytest.approx([3.0, 3.0, 3.0])
-    assert load_spec(_with(team_share=1.0)).share(own, np.zeros(4, dtype=bool)) is own  # nobody present
-
-
-def test_a_formula_paid_at_end_is_left_out_of_the_step_reward_and_paid_by_end_reward():
-    data = {**TOY, "formulas": [dict(f) for f in TOY["formulas"]]}
-    data["formulas"][1].update(paid="at_end", weight=4.0, clip=3.0)
-    spec, plain = load_spec(data), load_spec(TOY)
-    assert [f.name for f in spec.at_end] == ["goal"]
-    assert plain.at_end == ()
-    assert spec["safe"].paid == "every_step"
-    x = np.array([[9.0, 5.0, 3.0, 2.0, 4.0], [0.0, 0.0, 9.0, 9.0, 9.0]])
-    y = np.array([[1.0, 1.0, 2.0, 3.0, -1.0], [5.0, 6.0, 7.0, 8.0, 9.0]])
-    reward, robustness = spec.score({"x": x, "y": y})
-    np.testing.assert_allclose(reward, [2.0 * 1 + 0.5, 2.0 * 1.5 + 0.5])  # safe only, plus the bias
-    np.testing.assert_allclose(robustness["goal"], [1.0, -7.0])  # still evaluated, unclipped
-    np.testing.assert_allclose(spec.end_reward(robustness), [4.0 * 1.0, 4.0 * -3.0])  # clipped to 3
-    assert plain.end_reward(plain.robustness({"x": x, "y": y})) == 0.0
-
-
-def test_a_formula_paid_as_progress_is_left_out_of_the_step_reward_and_gives_the_potential():
-    data = {**TOY, "formulas": [dict(f) for f in TOY["formulas"]]}
-    data["formulas"][1].update(paid="progress", weight=4.0, clip=3.0)
-    spec = load_spec(data)
-    assert [f.name for f in spec.progress] == ["goal"]
-    assert spec.at_end == ()
-    x, y = np.array([[3.0, 2.0, 4.0], [9.0, 9.0, 9.0]]), np.array([[2.0, 3.0, -1.0], [7.0, 8.0, 9.0]])
-    reward, robustness = spec.score({"x": x, "y": y})
-    np.testing.assert_allclose(reward, [2.0 * 1 + 0.5, 2.0 * 1.5 + 0.5])
-    np.testing.assert_allclose(spec.potential(robustness), [4.0 * 1.0, 4.0 * -3.0])
-    assert spec.end_reward(robustness) == 0.0
-
-
-def test_task_spec_keeps_the_task_formulas_and_step_reward_is_the_reward_from_robustness():
-    spec = load_spec(_with(credit="difference"))
-    assert spec.credit == "difference"
-    assert load_spec(TOY).credit == "own"
-    task = spec.task_spec
-    assert [f.name for f in task.formulas] == ["goal"]
-    assert (task.bias, task.credit, task.team_share) == (0.0, "own", 0.0)
-    signals = {"x": np.array([[2.0, 0.5, 3.0], [1.0, 1.0, 1.0]]), "y": np.array([[1.0, -1.0, 2.0], [3.0, 2.0, 1.0]])}
-    reward, robustness = spec.score(signals)
-    np.testing.assert_allclose(spec.step_reward(robustness), reward)  # bias 0.5 included
-    np.testing.assert_allclose(task.step_reward(robustness), task.reward(signals))
-    np.testing.assert_allclose(task.reward(signals), -0.5 * np.array([1.0, -1.0]))  # eventually (y <= 0): -min y
