@@ -22,22 +22,24 @@ def add_time(owner, method: str, spent: dict[str, float], key: str) -> None:
 
 def timed_rounds(variants: dict, iterations: int) -> tuple[dict, dict, dict, dict]:
     """Build each variant's algorithm, one warm-up iteration each, then ``iterations`` rounds
-    alternating between them, timed around ``algo.train()``. Returns env steps, agent steps,
-    seconds and the last result per variant."""
+    alternating between them, each timed around ``algo.train()`` by the platform's training loop
+    (:func:`stlmarl.rllib.loop.training_iterations`). Returns env steps, agent steps, seconds and
+    the last result per variant."""
+    from stlmarl.rllib.loop import training_iterations
+
     algos = {name: config.build_algo() for name, config in variants.items()}
+    loops = {name: training_iterations(algo) for name, algo in algos.items()}
     seconds, steps, agent_steps, last = dict.fromkeys(algos, 0.0), dict.fromkeys(algos, 0), dict.fromkeys(algos, 0), {}
     for name, algo in algos.items():  # warm-up: actor start, first weight sync, torch init, numba cache load
-        algo.train()
+        next(loops[name])
         _time_learner(algo, name)
     for _ in range(iterations):
-        for name, algo in algos.items():
-            start = time.perf_counter()
-            result = algo.train()
-            seconds[name] += time.perf_counter() - start
-            runners = result["env_runners"]
-            steps[name] += int(runners["num_env_steps_sampled"])
-            agent_steps[name] += int(sum(runners["num_agent_steps_sampled"].values()))
-            last[name] = result
+        for name, loop in loops.items():
+            it = next(loop)
+            seconds[name] += it.seconds
+            steps[name] += it.new_env_steps
+            agent_steps[name] += int(sum(it.result["env_runners"]["num_agent_steps_sampled"].values()))
+            last[name] = it.result
     for algo in algos.values():
         algo.stop()
     return steps, agent_steps, seconds, last

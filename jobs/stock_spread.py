@@ -72,7 +72,7 @@ def train_and_evaluate(
     """One tracked run (``runners``: env runners, envs per runner); returns its run id and its
     curve ``[(env steps, train/return)]``."""
     from stlmarl.rllib.evaluation import episode_returns, load_modules
-    from stlmarl.rllib.results import flat_metrics, progress
+    from stlmarl.rllib.loop import training_iterations
     from stlmarl.tracking import start_run
 
     config = algorithm_config(algorithm, seed, env_runners=runners[0], envs_per_runner=runners[1])
@@ -82,15 +82,13 @@ def train_and_evaluate(
         EXPERIMENT, f"{algorithm}__{seed}", params=params, tags={"algorithm": algorithm, "seed": str(seed)}
     ) as run:
         algo = config.build_algo()
-        steps, stalled, start = 0, None, time.perf_counter()
+        steps, start = 0, time.perf_counter()
         try:
-            while steps < env_steps:
-                result = algo.train()
-                steps, stalled = progress(result, steps, stalled)
-                metrics = flat_metrics(result)
-                run.log_metrics(metrics, step=steps)
-                if np.isfinite(metrics.get("train/return", np.nan)):
-                    curve.append((steps, metrics["train/return"]))
+            for it in training_iterations(algo, env_steps=env_steps):
+                steps = it.env_steps
+                run.log_metrics(it.metrics, step=steps)
+                if np.isfinite(it.metrics.get("train/return", np.nan)):
+                    curve.append((steps, it.metrics["train/return"]))
             checkpoint = output / f"{algorithm}__{seed}"
             algo.save_to_path(str(checkpoint.resolve()))
         finally:

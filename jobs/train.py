@@ -330,31 +330,23 @@ def _train_loop(
 ) -> tuple[Path, int]:
     """Train to ``config.env_steps``; each iteration's (env steps, metrics) go to ``history`` too
     (after ``resume``: from its checkpoint's iteration, logging only past its last logged step)."""
-    from stlmarl.rllib.results import flat_metrics, progress
+    from stlmarl.rllib.loop import training_iterations
 
     scenario = get_scenario(config.scenario)
-    iteration = resume.iteration if resume else 0
     logged = resume.logged_steps if resume else 0
     steps, start = (resume.checkpoint_steps if resume else 0), time.perf_counter()
-    stalled = None  # since when no new env step came (a failing env: stlmarl.rllib.results.progress)
     checkpoint = out_dir / "checkpoint_final"
-    while steps < config.env_steps:
-        tic = time.perf_counter()
-        result = algo.train()
-        seconds = time.perf_counter() - tic
-        iteration += 1
-        new_steps, stalled = progress(result, steps, stalled)
-        metrics = flat_metrics(result)
-        metrics["time/iteration_s"] = seconds
-        metrics["time/env_steps_per_s"] = (new_steps - steps) / seconds
-        steps = new_steps
+    for it in training_iterations(
+        algo, env_steps=config.env_steps, start_steps=steps, start_iteration=resume.iteration if resume else 0
+    ):
+        steps = it.env_steps
         if steps > logged:  # an iteration redone after a resume was logged the first time
-            run.log_metrics(metrics, step=steps)
-            history.append((steps, metrics))
-        line = _progress(iteration, steps, config.env_steps, metrics, time.perf_counter() - start, scenario=scenario)
+            run.log_metrics(it.metrics, step=steps)
+            history.append((steps, it.metrics))
+        line = _progress(it.number, steps, config.env_steps, it.metrics, time.perf_counter() - start, scenario=scenario)
         print(line, flush=True)
-        if config.checkpoint_every and iteration % config.checkpoint_every == 0:
-            algo.save_to_path(str((out_dir / f"checkpoint_{iteration:05d}").resolve()))
+        if config.checkpoint_every and it.number % config.checkpoint_every == 0:
+            algo.save_to_path(str((out_dir / f"checkpoint_{it.number:05d}").resolve()))
     algo.save_to_path(str(checkpoint.resolve()))
     return checkpoint, steps
 

@@ -10,7 +10,8 @@ import pytest
 
 from callbacks.stl import stl_callbacks
 from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env, results
-from stlmarl.rllib.results import SamplingStalledError, flat_metrics, progress
+from stlmarl.rllib.loop import training_iterations
+from stlmarl.rllib.results import SamplingStalledError
 
 from .faulty import faulty_env
 from .tiny import AGENTS, SCENARIO
@@ -37,11 +38,7 @@ def test_a_runner_whose_env_throws_is_restarted_and_training_goes_on(ray_session
     algo = faulty_config(fail_once=str(marker)).build_algo()
     try:
         marker.touch()  # the runner's next step throws, once
-        metrics, steps, stalled = [], 0, None
-        while steps < 512:
-            result = algo.train()
-            steps, stalled = progress(result, steps, stalled)
-            metrics.append(flat_metrics(result))
+        metrics = [it.metrics for it in training_iterations(algo, env_steps=512)]
         assert not marker.exists()  # the failure happened
         assert metrics[-1]["train/env_runner_restarts"] == 1
         assert metrics[-1]["train/env_runners_healthy"] == 1
@@ -52,14 +49,10 @@ def test_a_runner_whose_env_throws_is_restarted_and_training_goes_on(ray_session
 def train_a_while(config, iterations: int = 20) -> int:
     """Train (as jobs.train does); returns the iterations done."""
     algo = config.build_algo()
-    steps, stalled, done = 0, None, 0
     try:
-        for _ in range(iterations):
-            steps, stalled = progress(algo.train(), steps, stalled)
-            done += 1
+        return sum(1 for _ in training_iterations(algo, iterations=iterations))
     finally:
         algo.stop()
-    return done
 
 
 def test_an_env_failing_on_every_reset_stops_the_training_soon(ray_session, monkeypatch):
