@@ -32,6 +32,7 @@ nav:
       - The spec file reference: spec-reference.md
   - Tutorials:
       - Write your own spec: tutorials/write-your-own-spec.md
+      - Add your own scenario: tutorials/add-your-own-scenario.md
   - Scenarios:
       - Traffic-jam: scenarios/traffic-jam.md
       - MPE: scenarios/mpe.md

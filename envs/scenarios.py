@@ -4,6 +4,7 @@
 >>> scenario = get_scenario("traffic_jam")
 >>> env = scenario.make_env(n_agents=3)        # unshielded PettingZoo ParallelEnv
 >>> scenario.spec_path                           # envs/specs/traffic_jam.yaml
+>>> get_scenario("my_corridor:SCENARIO")         # a user's: a Scenario in an importable module
 
 A scenario env is a PettingZoo ``ParallelEnv`` with ``state()`` (the critic's global state) and
 infos carrying ``stl_signals`` (name -> value, per agent and step). A shieldable one also has
@@ -13,6 +14,7 @@ from a snapshot).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +61,9 @@ STAGES = (
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named scenario: ``make_env(**config)`` builds it; ``spec`` names its STL spec file;
+    """A named scenario: ``make_env(**config)`` builds it; ``spec`` is its STL spec file, a
+    shipped spec's name (``envs/specs/<spec>.yaml``) or a path ending in ``.yaml``; ``shieldable``:
+    its env has ``snapshot()`` and ``scenario_model()``, so that the shield can guard it;
     ``env_steps`` is its default training budget (env steps; the one its learning claim holds at);
     ``metrics`` are its own episode metrics (:class:`EpisodeMetric`): what it adds to every
     scenario's, declared here once for the scorer, the logs, the plots, the progress line and
@@ -74,7 +78,8 @@ class Scenario:
 
     @property
     def spec_path(self) -> Path:
-        return spec_path(self.spec)
+        path = Path(self.spec)
+        return path if path.suffix in {".yaml", ".yml"} else spec_path(self.spec)
 
     @property
     def flags(self) -> tuple[str, ...]:
@@ -124,14 +129,47 @@ SCENARIOS: dict[str, Scenario] = {
 
 
 def scenario_metrics(name: str) -> tuple[EpisodeMetric, ...]:
-    """The episode metrics of scenario ``name``; none for a name this version does not know (a
-    run of a user's scenario, read back by a report)."""
-    return SCENARIOS[name].metrics if name in SCENARIOS else ()
+    """The episode metrics of scenario ``name``; none for a name that no longer resolves (a run
+    of a user's scenario that is not importable here, read back by a report)."""
+    try:
+        return get_scenario(name).metrics
+    except ScenarioError:
+        return ()
+
+
+class ScenarioError(KeyError):
+    """A scenario name that names none: the message lists the known ones, or says why a user's
+    ``module:attribute`` does not resolve."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
 
 
 def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name``; an unknown name is an error listing the known ones."""
-    try:
+    """The scenario called ``name``: a built-in one (:data:`SCENARIOS`), or a user's, named
+    ``module:attribute``: a :class:`Scenario` object in a module Python can import (from the
+    working directory, or an installed package; the env runners import it too). An unknown
+    name is a :class:`ScenarioError` that lists the known ones."""
+    if name in SCENARIOS:
         return SCENARIOS[name]
-    except KeyError:
-        raise KeyError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}") from None
+    if ":" not in name:
+        raise ScenarioError(
+            f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}, or module:attribute for your own"
+        )
+    module_name, _, attribute = name.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ScenarioError(
+            f"scenario {name!r}: cannot import module {module_name!r} ({exc}); a user's scenario is "
+            "module:attribute, the module importable from the working directory or installed"
+        ) from None
+    scenario = getattr(module, attribute, None)
+    if not isinstance(scenario, Scenario):
+        found = sorted(k for k, v in vars(module).items() if isinstance(v, Scenario))
+        what = "has no" if scenario is None else f"has {type(scenario).__name__}, not a Scenario, as"
+        raise ScenarioError(
+            f"scenario {name!r}: module {module_name!r} {what} {attribute!r}; its Scenario objects: "
+            f"{', '.join(found) or 'none'}"
+        )
+    return scenario

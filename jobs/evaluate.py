@@ -25,7 +25,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from envs.scenarios import SCENARIOS, get_scenario, scenario_metrics
+from envs.scenarios import SCENARIOS, ScenarioError, get_scenario, scenario_metrics
 from jobs.run_config import CONFIG_ARTIFACT, read_config
 from stlmarl.stl import load_spec
 
@@ -167,7 +167,9 @@ def main(argv: list[str] | None = None) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--run-id", help="an MLflow run made by jobs.train")
     source.add_argument("--checkpoint", type=Path, help="an algorithm checkpoint directory")
-    parser.add_argument("--scenario", choices=sorted(SCENARIOS), help="with --checkpoint")
+    parser.add_argument(
+        "--scenario", help=f"with --checkpoint: {', '.join(sorted(SCENARIOS))} or module:attribute (your own)"
+    )
     parser.add_argument("--shield", choices=["on", "off"], default="on", help="with --checkpoint")
     parser.add_argument("--spec", metavar="PATH", help="with --checkpoint: the STL spec file it was trained on")
     parser.add_argument("--episodes", type=int, default=10)
@@ -178,6 +180,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.checkpoint is not None:
         if args.scenario is None:
             parser.error("--checkpoint needs --scenario")
+        try:
+            get_scenario(args.scenario)
+        except ScenarioError as exc:
+            parser.error(f"--scenario: {exc}")
         check_checkpoint(parser, args.checkpoint, trust=args.trust_checkpoint)
         env_config = {"spec": args.spec} if args.spec else {}
         evaluations = run_evaluations(

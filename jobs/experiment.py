@@ -7,7 +7,7 @@ How to check one (it prints the trainings, one line each, and runs none of them)
 The file (``experiments/*.yaml``; every key but ``scenario``, ``methods`` and ``seeds`` optional)::
 
     name: traffic_jam            # the sweep's name; default: the file's stem
-    scenario: traffic_jam        # a name in envs.scenarios.SCENARIOS
+    scenario: traffic_jam        # a name in envs.scenarios.SCENARIOS, or module:attribute (your own)
     spec: my_spec.yaml           # a user's STL spec file (relative to this file); default: the scenario's
     methods: [stl_guided, mappo, maa2c, mappo_noshield]   # paper names or cells (stlmarl.methods)
     seeds: [0, 1, 2]
@@ -34,7 +34,7 @@ from typing import Any
 
 import yaml
 
-from envs.scenarios import SCENARIOS, get_scenario
+from envs.scenarios import ScenarioError, get_scenario
 from jobs.run_config import TrainConfig
 from stlmarl.methods import ALGORITHMS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
@@ -170,8 +170,10 @@ class _Checker:
         if "name" in top:
             fields["name"] = self.string(top["name"][1], "name")
         scenario = fields["scenario"] = self.string(top["scenario"][1], "scenario")
-        if scenario not in SCENARIOS:
-            self.fail(top["scenario"][1], "scenario", f"unknown {scenario!r}; known: {', '.join(sorted(SCENARIOS))}")
+        try:
+            get_scenario(scenario)
+        except ScenarioError as exc:
+            self.fail(top["scenario"][1], "scenario", str(exc))
         if "spec" in top and self.value(top["spec"][1]) is not None:
             fields["spec"] = self.spec_file(top["spec"][1])
         fields["methods"] = self.methods(top["methods"][1])

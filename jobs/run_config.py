@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from envs.scenarios import SCENARIOS, get_scenario
+from envs.scenarios import ScenarioError, get_scenario
 from stlmarl.methods import ALGORITHMS, REWARDS, Method
 from stlmarl.rllib import MODELS
 from stlmarl.rllib.settings import SAMPLERS
@@ -35,7 +35,7 @@ class TrainConfig:
     count when not at their defaults.
     """
 
-    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS
+    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS, or module:attribute (a user's Scenario)
     algorithm: str = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
     reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
     shield: bool = True  # mask the actions the STL safety shield does not certify
@@ -58,8 +58,15 @@ class TrainConfig:
     maddpg: dict = field(default_factory=dict)  # stlmarl.rllib.settings.MADDPGSettings fields (maddpg)
 
     def validate(self) -> None:
-        if self.scenario not in SCENARIOS:
-            raise ValueError(f"scenario: unknown {self.scenario!r}; known: {sorted(SCENARIOS)}")
+        try:
+            scenario = get_scenario(self.scenario)
+        except ScenarioError as exc:
+            raise ValueError(f"scenario: {exc}") from None
+        if self.shield and not scenario.shieldable:
+            raise ValueError(
+                f"shield: scenario {self.scenario!r} cannot be shielded (its env has no snapshot() and "
+                "scenario_model(): envs.scenarios); train a method without the shield, e.g. mappo_noshield"
+            )
         if self.algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
         if self.model not in MODELS:

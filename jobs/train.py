@@ -60,7 +60,12 @@ if TYPE_CHECKING:
 def parse_args(argv: list[str] | None = None) -> TrainConfig:
     parser = argparse.ArgumentParser(prog="python -m jobs.train", description=__doc__.split("\n\n")[0])
     defaults, ppo = TrainConfig, PPOSettings  # one place for every default: the dataclasses
-    parser.add_argument("--scenario", default=defaults.scenario, choices=sorted(SCENARIOS))
+    parser.add_argument(
+        "--scenario",
+        default=defaults.scenario,
+        help=f"a built-in scenario ({', '.join(sorted(SCENARIOS))}) or your own as module:attribute, a "
+        "Scenario object in a module importable from the working directory (default: %(default)s)",
+    )
     parser.add_argument(
         "--method",
         default=Method(defaults.algorithm, defaults.reward, defaults.shield).name,
@@ -267,7 +272,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
     run_name = (
         resume.run_name
         if resume
-        else f"{config.scenario}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+        else f"{scenario.name}__{config.method}__{config.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
     )
     out_dir = Path(config.output) / run_name
     tags = {
@@ -281,7 +286,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         "model": config.model,
         **(tags or {}),
     }
-    experiment = config.experiment or config.scenario
+    experiment = config.experiment or scenario.name
     with start_run(experiment, run_name, params=resolved, tags=tags, uri=uri, run_id=resume and resume.run_id) as run:
         print(f"MLflow run {run.run_id} in {uri} (experiment {experiment})", flush=True)
         run.outbox.directory = out_dir  # should the store be away at the end: its file beside the checkpoints

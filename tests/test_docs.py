@@ -14,6 +14,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC_TUTORIAL = ROOT / "docs" / "tutorials" / "write-your-own-spec.md"
+SCENARIO_TUTORIAL = ROOT / "docs" / "tutorials" / "add-your-own-scenario.md"
 
 
 def blocks(page: Path) -> list[tuple[str, str, str]]:
@@ -36,10 +37,10 @@ def test_the_docs_site_builds_strictly(tmp_path):
     assert "What defines this run as an experiment" in api  # TrainConfig.identity's docstring, rendered
 
 
-def _tutorial_files(tmp_path: Path) -> list[tuple[str, str]]:
+def _tutorial_files(tmp_path: Path, page: Path = SPEC_TUTORIAL) -> list[tuple[str, str]]:
     """Write the tutorial's titled blocks (its files) into ``tmp_path``; return its other blocks."""
     rest = []
-    for language, title, text in blocks(SPEC_TUTORIAL):
+    for language, title, text in blocks(page):
         if title:
             (tmp_path / title).write_text(text)
         else:
@@ -64,6 +65,28 @@ def test_the_spec_tutorial_trains_as_written(tmp_path):
     result = run([sys.executable, *args[1:]], tmp_path, 900)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
     assert "evaluation (greedy): stl_return" in result.stdout
+
+
+def test_the_scenario_tutorial_checks_its_scenario_as_written(tmp_path):
+    (python,) = [text for language, text in _tutorial_files(tmp_path, SCENARIO_TUTORIAL) if language == "python"]
+    result = run([sys.executable, "-c", python], tmp_path, 300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "Passed Parallel API test" in result.stdout
+    assert "random policy: {'stl_return': " in result.stdout
+
+
+@pytest.mark.slow
+def test_the_scenario_tutorial_trains_as_written(tmp_path):
+    """From a folder of its own, as the page says: the env runners import the user's module."""
+    (command,) = [text.strip() for language, text in _tutorial_files(tmp_path, SCENARIO_TUTORIAL) if language == "bash"]
+    args = command.replace("~/stlmarl", str(ROOT)).split()
+    assert args[0] == f"PYTHONPATH={ROOT}"
+    assert args[1:4] == [f"{ROOT}/.venv/bin/python", "-m", "jobs.train"]
+    result = run([sys.executable, *args[2:]], tmp_path, 900)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "arrival rate" in result.stdout  # the scenario's declared metric, in the progress line
+    assert "evaluation (greedy): stl_return" in result.stdout
+    assert (tmp_path / "mlflow.db").is_file()
 
 
 def test_the_readmes_spec_example_loads_and_reads_only_its_scenarios_signals():

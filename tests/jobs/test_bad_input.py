@@ -26,7 +26,10 @@ NO_ANSWER = "MLFLOW_TRACKING_URI http://127.0.0.1:9: not a store that answers"
 
 #: (module, arguments, what the error line must say[, the environment]); {tmp} is the test's folder
 CORPUS = [
-    ("train", ["--scenario", "nope"], "invalid choice: 'nope' (choose from 'simple_coordination2'"),
+    ("train", ["--scenario", "nope"], "scenario: unknown scenario 'nope'; known: simple_coordination2, simple_spread2"),
+    ("train", ["--scenario", "no_such_module:SCENARIO"], "cannot import module 'no_such_module' (No module named"),
+    ("train", ["--scenario", "envs.scenarios:ARRIVALS"], "has tuple, not a Scenario, as 'ARRIVALS'; its Scenario"),
+    ("train", ["--scenario", "envs.scenarios:NOPE"], "'envs.scenarios' has no 'NOPE'; its Scenario objects: none"),
     ("train", ["--method", "nope"], "method: unknown 'nope'; known: ['maa2c', 'maddpg', 'mappo'"),
     ("train", ["--method", "mappo", "--shield", "off"], "--shield is gone: --method names the method"),
     ("train", ["--method", "mappo-hand-shield"], "or a cell <algorithm>-<reward>-<shield|noshield> with algorithm in"),
@@ -56,7 +59,7 @@ CORPUS = [
     ("evaluate", ["--run-id", "0123456789abcdef"], "--run-id 0123456789abcdef: Run with id=0123456789abcdef not found"),
     ("evaluate", ["--checkpoint", "{tmp}"], "--checkpoint needs --scenario"),
     ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "traffic_jam"], "is not an algorithm checkpoint"),
-    ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "mars"], "invalid choice: 'mars'"),
+    ("evaluate", ["--checkpoint", "{tmp}", "--scenario", "mars"], "--scenario: unknown scenario 'mars'; known:"),
     ("evaluate", [], "one of the arguments --run-id --checkpoint is required"),
     ("train", ["--env-config", "bogus=1"], "env_config: traffic_jam config: unknown key(s) ['bogus']; known keys: ['"),
     ("train", ["--env-config", "n_agents=0"], "env_config: traffic_jam config 'n_agents': must be >= 1, got 0"),
