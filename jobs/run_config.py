@@ -94,6 +94,12 @@ class TrainConfig:
         return Path(self.spec) if self.spec else get_scenario(self.scenario).spec_path
 
     @property
+    def mlflow_experiment(self) -> str:
+        """The MLflow experiment the run logs to: ``experiment``, else the scenario's name (for
+        a user's ``module:attribute`` scenario, its ``Scenario.name``)."""
+        return self.experiment or get_scenario(self.scenario).name
+
+    @property
     def envs(self) -> int:
         """The sub-envs this run samples: ``envs_per_runner`` on each env runner, or on the
         driver when it has none."""

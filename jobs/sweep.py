@@ -149,11 +149,11 @@ def sweep(experiment: Experiment, *, uri: str | None = None, reports: str | Path
     out = Path(reports).resolve() / experiment.name  # resolved now: Ray may change the cwd meanwhile
     out.mkdir(parents=True, exist_ok=True)
     client = prepare_store(uri)
-    mlflow_experiment = experiment.train.get("experiment") or experiment.scenario  # the cells' (jobs.train's)
+    cells = {cell_id(c): _absolute_output(c) for c in experiment.cells()}
+    mlflow_experiment = next(iter(cells.values())).mlflow_experiment  # the cells' (jobs.train's)
     for orphan in reap(client, [mlflow_experiment]):  # runs whose driver died (this sweep's resume below)
         print(f"marked FAILED: {orphan}", flush=True)
     parent = parent_run(client, mlflow_experiment, experiment.name)
-    cells = {cell_id(c): _absolute_output(c) for c in experiment.cells()}
     existing = child_runs(client, mlflow_experiment, parent)
     done = {cid: existing[cid][0] for cid in cells if cid in existing and existing[cid][1] == "FINISHED"}
     print(f"sweep {experiment.name}: {len(cells)} cells, {len(done)} finished before (parent run {parent})", flush=True)

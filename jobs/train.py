@@ -286,7 +286,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         "model": config.model,
         **(tags or {}),
     }
-    experiment = config.experiment or scenario.name
+    experiment = config.mlflow_experiment
     with start_run(experiment, run_name, params=resolved, tags=tags, uri=uri, run_id=resume and resume.run_id) as run:
         print(f"MLflow run {run.run_id} in {uri} (experiment {experiment})", flush=True)
         run.outbox.directory = out_dir  # should the store be away at the end: its file beside the checkpoints
