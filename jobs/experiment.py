@@ -36,9 +36,10 @@ import yaml
 
 from envs.scenarios import ScenarioError, get_scenario
 from jobs.run_config import TrainConfig
+from stlmarl.checks import InputError, check_field
 from stlmarl.methods import ALGORITHMS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
-from stlmarl.rllib.settings import MADDPGSettings, SettingsError, check_field
+from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
 
 KEYS = ("name", "scenario", "spec", "methods", "seeds", "env_steps", "eval_episodes", "train", "ppo", "maddpg")
@@ -249,7 +250,7 @@ class _Checker:
 
     def overrides(self, pair: tuple | None, key: str, cls: type, exclude: tuple[str, ...] = ()) -> dict:
         """``train:`` / ``ppo:`` / ``maddpg:``: each key a field of ``cls`` (less ``exclude``), of
-        its type and within its bounds (:func:`stlmarl.rllib.settings.check_field`)."""
+        its type and within its bounds (:func:`stlmarl.checks.check_field`)."""
         if pair is None or self.value(pair[1]) is None:
             return {}
         allowed = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
@@ -259,7 +260,7 @@ class _Checker:
                 self.fail(knode, f"{key}.{name}", f"not a setting here; allowed: {', '.join(allowed)}")
             try:
                 out[name] = check_field(cls, name, self.value(vnode), key)
-            except SettingsError as exc:
+            except InputError as exc:
                 self.fail(vnode, exc.key, exc.message)
         return out
 

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
+from pydantic.dataclasses import dataclass
 
 from envs.scenarios import ScenarioError, get_scenario
+from stlmarl.checks import STRICT, Name, NonNegativeInt, PositiveInt, check
 from stlmarl.methods import ALGORITHMS, REWARDS, Method
 from stlmarl.rllib import MODELS
 from stlmarl.rllib.settings import SAMPLERS
@@ -25,9 +27,13 @@ from stlmarl.rllib.settings import SAMPLERS
 CONFIG_ARTIFACT = "config.yaml"
 
 
-@dataclass
+@dataclass(config=STRICT)
 class TrainConfig:
     """One training run. Env steps count joint steps (all agents of one step are one).
+
+    Each field's type and bounds are checked when one is made (a schema of
+    :mod:`stlmarl.checks`: :func:`checked` names the bad key); :meth:`validate` checks the
+    fields against each other and against the scenario.
 
     Its fields are of three kinds for a sweep's cell identity (:meth:`identity`): those that
     define the experiment (:data:`DEFINING`), those that say where a run logs and how often it
@@ -35,21 +41,21 @@ class TrainConfig:
     count when not at their defaults.
     """
 
-    scenario: str = "traffic_jam"  # a name in envs.scenarios.SCENARIOS, or module:attribute (a user's Scenario)
-    algorithm: str = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
-    reward: str = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
+    scenario: Name = "traffic_jam"  # a name in envs.scenarios.SCENARIOS, or module:attribute (a user's Scenario)
+    algorithm: Literal[tuple(ALGORITHMS)] = "mappo"  # mappo, maa2c or maddpg (stlmarl.methods.ALGORITHMS)
+    reward: Literal[REWARDS] = "stl"  # stl: train on the STL reward; baseline: on the env's hand reward
     shield: bool = True  # mask the actions the STL safety shield does not certify
     seed: int = 0
-    env_steps: int | None = None  # stop once this many env steps were sampled; None: the scenario's budget
-    env_runners: int = 2  # Ray actors sampling in parallel (1 CPU each)
-    envs_per_runner: int = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
+    env_steps: PositiveInt | None = None  # stop once this many env steps were sampled; None: the scenario's budget
+    env_runners: NonNegativeInt = 2  # Ray actors sampling in parallel (1 CPU each)
+    envs_per_runner: PositiveInt = 8  # masked in one batched shield pass per runner step (bench.shield_overhead)
     shared_policy: bool = True  # one module for all agents (else one per agent)
-    model: str = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
+    model: Literal[tuple(MODELS)] = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
     # batched: all sub-envs of a runner as one batch (stlmarl.rllib.batched_runner); rllib: RLlib's
     # own env runner. MADDPG and the gru model always sample with rllib (see sampler_used)
-    sampler: str = "batched"
-    checkpoint_every: int = 10  # iterations; 0: only at the end
-    eval_episodes: int = 20  # greedy (and as many sampled) episodes on held-out seeds after training; 0: none
+    sampler: Literal[SAMPLERS] = "batched"
+    checkpoint_every: NonNegativeInt = 10  # iterations; 0: only at the end
+    eval_episodes: NonNegativeInt = 20  # greedy (and as many sampled) held-out episodes after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
     experiment: str = ""  # MLflow experiment; default: the scenario name
     spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
@@ -58,6 +64,7 @@ class TrainConfig:
     maddpg: dict = field(default_factory=dict)  # stlmarl.rllib.settings.MADDPGSettings fields (maddpg)
 
     def validate(self) -> None:
+        """Check the fields against each other and the scenario: ``ValueError`` names the key."""
         try:
             scenario = get_scenario(self.scenario)
         except ScenarioError as exc:
@@ -67,24 +74,9 @@ class TrainConfig:
                 f"shield: scenario {self.scenario!r} cannot be shielded (its env has no snapshot() and "
                 "scenario_model(): envs.scenarios); train a method without the shield, e.g. mappo_noshield"
             )
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {self.algorithm!r}")
-        if self.model not in MODELS:
-            raise ValueError(f"model: one of {sorted(MODELS)}, got {self.model!r}")
         if ALGORITHMS[self.algorithm].settings != "ppo" and self.model != "mlp":
             raise ValueError(f"model: {self.algorithm}'s actor and critic are MLPs, not {self.model!r}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward: one of {list(REWARDS)}, got {self.reward!r}")
-        if self.sampler not in SAMPLERS:
-            raise ValueError(f"sampler: one of {list(SAMPLERS)}, got {self.sampler!r}")
-        least = {"env_steps": 1, "env_runners": 0, "envs_per_runner": 1, "checkpoint_every": 0, "eval_episodes": 0}
-        for key, smallest in least.items():
-            value = getattr(self, key)
-            if value is None and key == "env_steps":
-                continue
-            if value < smallest:
-                raise ValueError(f"{key}: must be {'positive' if smallest else '>= 0'}, got {value}")
-        self.algorithm_settings()  # its type and bounds (stlmarl.rllib.settings: SettingsError names the key)
+        self.algorithm_settings()  # its type and bounds (stlmarl.checks.InputError names the key)
         if self.spec and not Path(self.spec).is_file():
             raise ValueError(f"spec: no file {self.spec!r}")
 
@@ -171,6 +163,14 @@ DEFINING = (
 OPERATIONAL = ("output", "experiment", "checkpoint_every")
 
 
+def checked(**values: Any) -> TrainConfig:
+    """A :class:`TrainConfig` of ``values``, its fields' types and bounds checked
+    (:class:`~stlmarl.checks.InputError` names the first bad key), then :meth:`~TrainConfig.validate`."""
+    config = check(TrainConfig, values)
+    config.validate()
+    return config
+
+
 def write_config(resolved: dict[str, Any], path: Path) -> Path:
     """Save a run's resolved configuration (``TrainConfig``'s fields with every setting
     filled in, and what the run derived: ``spec_file``, ``agents``) as YAML at ``path``."""
@@ -185,7 +185,7 @@ def read_config(data: dict[str, Any] | str | Path) -> TrainConfig:
     if not isinstance(data, dict):
         data = yaml.safe_load(Path(data).read_text())
     names = {f.name for f in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{key: value for key, value in data.items() if key in names})
+    return check(TrainConfig, {key: value for key, value in data.items() if key in names}, "config")
 
 
 def dumps_identity(config: TrainConfig) -> str:

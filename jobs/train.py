@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING
 import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
-from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, write_config
+from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, checked, write_config
 from stlmarl.methods import ALGORITHMS, METHODS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
 from stlmarl.rllib.settings import SAMPLERS, MADDPGSettings
@@ -156,32 +156,31 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
             "lr": ppo.lr if args.lr is None else args.lr,
         }
         maddpg_flags = {}
-    config = TrainConfig(
-        scenario=args.scenario,
-        algorithm=algorithm,
-        reward=base.reward,
-        shield=base.shield,
-        seed=args.seed,
-        env_steps=args.env_steps,
-        env_runners=args.env_runners,
-        envs_per_runner=args.envs_per_runner,
-        shared_policy=not args.per_agent_policies,
-        model=args.model,
-        sampler=args.sampler,
-        checkpoint_every=args.checkpoint_every,
-        eval_episodes=args.eval_episodes,
-        output=args.output,
-        experiment=args.experiment,
-        spec=args.spec,
-        env_config=env_config,
-        ppo=ppo_flags,
-        maddpg={k: v for k, v in maddpg_flags.items() if v is not None},
-    )
+    values = {
+        "scenario": args.scenario,
+        "algorithm": algorithm,
+        "reward": base.reward,
+        "shield": base.shield,
+        "seed": args.seed,
+        "env_steps": args.env_steps,
+        "env_runners": args.env_runners,
+        "envs_per_runner": args.envs_per_runner,
+        "shared_policy": not args.per_agent_policies,
+        "model": args.model,
+        "sampler": args.sampler,
+        "checkpoint_every": args.checkpoint_every,
+        "eval_episodes": args.eval_episodes,
+        "output": args.output,
+        "experiment": args.experiment,
+        "spec": args.spec,
+        "env_config": env_config,
+        "ppo": ppo_flags,
+        "maddpg": {k: v for k, v in maddpg_flags.items() if v is not None},
+    }
     try:
-        config.validate()
+        return checked(**values)
     except ValueError as exc:
         parser.error(str(exc))
-    return config
 
 
 class BadInputError(ValueError):

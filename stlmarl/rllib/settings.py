@@ -8,12 +8,13 @@ and :mod:`~stlmarl.rllib.mappo` build on them.
 from __future__ import annotations
 
 import math
-import typing
 from dataclasses import field, fields
 from typing import Annotated, Any, Literal
 
-from pydantic import ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import Field
 from pydantic.dataclasses import dataclass
+
+from stlmarl.checks import STRICT, Fraction, NonNegative, Positive, PositiveInt, check
 
 #: the env runners a training can sample with: ``batched`` (:mod:`stlmarl.rllib.batched_runner`,
 #: the built-in scenarios' default; stateless modules) or ``rllib`` (RLlib's own env runner and the
@@ -27,19 +28,12 @@ MODELS: dict[str, dict[str, Any]] = {
 }
 
 
-#: a number > 0, >= 0, in (0, 1]
-Positive = Annotated[float, Field(gt=0)]
-PositiveInt = Annotated[int, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
-Fraction = Annotated[float, Field(gt=0, le=1)]
-
-
-@dataclass(config=ConfigDict(strict=True))
+@dataclass(config=STRICT)
 class PPOSettings:
     """PPO (and A2C) hyper-parameters; batch sizes count env steps (all agents of one step are
     one). MAA2C ignores ``minibatch_size``, ``num_epochs`` and the clips: one step on the whole
     batch, nothing clipped but the gradient norm. Types and bounds are checked when one is made
-    (pydantic, strict: an int for a float, not a bool for an int): :func:`check_settings`."""
+    (pydantic, strict: an int for a float, not a bool for an int): :func:`stlmarl.checks.check`."""
 
     train_batch_size: PositiveInt = 1024  # env steps per training iteration (over all env runners)
     minibatch_size: PositiveInt = 256
@@ -60,7 +54,7 @@ class PPOSettings:
     model: dict[str, Any] = field(default_factory=dict)  # MaskedActorCritic model_config
 
 
-@dataclass(config=ConfigDict(strict=True))
+@dataclass(config=STRICT)
 class MADDPGSettings:
     """MADDPG hyper-parameters (:class:`~stlmarl.rllib.maddpg.MADDPGConfig`, whose defaults are
     these): the paper's table (actor and critic lr 1e-3, discount 0.95, batch 1024, buffer 1e6,
@@ -91,71 +85,15 @@ class MADDPGSettings:
         return values
 
 
-class SettingsError(ValueError):
-    """A setting of the wrong type or out of bounds: ``key`` names it (``<group>.<field>``)."""
-
-    def __init__(self, key: str, message: str):
-        super().__init__(f"{key}: {message}")
-        self.key, self.message = key, message
-
-
-def check_settings(cls: type, values: dict[str, Any], group: str) -> Any:
-    """``cls(**values)``, or :class:`SettingsError` naming the first bad field as
-    ``<group>.<field>`` with what it must be (an unknown field: the allowed ones)."""
-    allowed = [f.name for f in fields(cls)]
-    unknown = [key for key in values if key not in allowed]
-    if unknown:
-        raise SettingsError(f"{group}.{unknown[0]}", f"not a setting; allowed: {', '.join(allowed)}")
-    try:
-        return cls(**values)
-    except ValidationError as exc:
-        raise _settings_error(exc, group) from None
-
-
-def check_field(cls: type, name: str, value: Any, group: str) -> Any:
-    """``value`` for field ``name`` of the dataclass ``cls`` (a settings class, or any other such
-    as ``TrainConfig``), checked against the field's type and bounds as :func:`check_settings`
-    checks them (strict: an int for a float, never a bool for an int); :class:`SettingsError`
-    names it as ``<group>.<name>``."""
-    hint = typing.get_type_hints(cls, include_extras=True)[name]
-    try:
-        return TypeAdapter(hint, config=ConfigDict(strict=True)).validate_python(value)
-    except ValidationError as exc:
-        raise _settings_error(exc, group, (name, value)) from None
-
-
-def _settings_error(exc: ValidationError, group: str, field_value: tuple[str, Any] | None = None) -> SettingsError:
-    """pydantic's first error as :class:`SettingsError` ``<group>.<field>: <rule>, got <value>``;
-    ``field_value``: the field and the value checked alone (else both come from the error)."""
-    error = exc.errors()[0]
-    if field_value is None:
-        field_value = (str(error["loc"][0]) if error["loc"] else "?", error["input"])
-    name, value = field_value
-    return SettingsError(f"{group}.{name}", f"{_phrase(error)}, got {value!r}")
-
-
-def _phrase(error: dict) -> str:
-    """pydantic's error as a short rule: ``must be int``, ``must be > 0``."""
-    kind, context = error["type"], error.get("ctx") or {}
-    bounds = {"greater_than": "> {gt}", "greater_than_equal": ">= {ge}", "less_than_equal": "<= {le}"}
-    if kind in bounds:
-        return "must be " + bounds[kind].format(**{k: f"{v:g}" for k, v in context.items()})
-    names = {"int": "int", "float": "float", "bool": "bool", "dict": "a mapping", "literal": "one of"}
-    for prefix, name in names.items():
-        if kind.startswith(prefix):
-            return f"must be {name}" + (f" {context.get('expected', '')}" if prefix == "literal" else "")
-    return error["msg"]
-
-
 #: each settings group (``stlmarl.methods.Algorithm.settings``) and its settings class
 SETTINGS: dict[str, type] = {"ppo": PPOSettings, "maddpg": MADDPGSettings}
 
 
 def algorithm_settings(group: str, values: dict[str, Any], model: dict[str, Any] | None = None) -> Any:
     """The settings object of ``group`` from a run's ``values`` (its ``ppo`` or ``maddpg``
-    field), checked (:func:`check_settings`); ``model`` (PPO's: the module's model config)
-    replaces ``values["model"]``."""
+    field), checked (:func:`stlmarl.checks.check`: :class:`~stlmarl.checks.InputError` names the
+    key); ``model`` (PPO's: the module's model config) replaces ``values["model"]``."""
     values = {key: value for key, value in values.items() if key != "model" or model is None}
     if model is not None:
         values["model"] = model
-    return check_settings(SETTINGS[group], values, group)
+    return check(SETTINGS[group], values, group)

@@ -13,8 +13,9 @@ from mlflow import MlflowClient
 import jobs.train as train_job
 from jobs import evaluate as evaluate_job
 from jobs.resume import resumable
-from jobs.run_config import TrainConfig
+from jobs.run_config import TrainConfig, checked
 from jobs.train import parse_args, train
+from stlmarl.checks import InputError
 from stlmarl.tracking.provenance import provenance_tags
 
 
@@ -56,8 +57,10 @@ def test_bad_flags_name_the_key(capsys):
     assert "env_steps" in capsys.readouterr().err
     with pytest.raises(ValueError, match="scenario"):
         TrainConfig(scenario="carla").validate()
-    with pytest.raises(ValueError, match=r"sampler: one of \['batched', 'rllib'\], got 'fast'"):
-        TrainConfig(sampler="fast").validate()
+    with pytest.raises(InputError, match=r"sampler: must be one of 'batched' or 'rllib', got 'fast'"):
+        checked(sampler="fast")
+    with pytest.raises(ValueError, match="sampler"):  # a TrainConfig is checked whoever makes it
+        TrainConfig(sampler="fast")
 
 
 def test_the_sampler_used_is_rllibs_where_the_batched_one_cannot_run():
@@ -132,8 +135,8 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
 
 def test_maa2c_trains_and_is_tagged(ray_session, store, tmp_path):
     assert parse_args(["--method", "maa2c-stl-shield"]).method == "maa2c-stl-shield"
-    with pytest.raises(ValueError, match=r"algorithm: one of \['maa2c', 'maddpg', 'mappo'\]"):
-        TrainConfig(algorithm="a3c").validate()
+    with pytest.raises(InputError, match=r"algorithm: must be one of 'mappo', 'maa2c' or 'maddpg', got 'a3c'"):
+        checked(algorithm="a3c")
     run_id = train(tiny(tmp_path, method_args("maa2c"), eval_episodes=0, checkpoint_every=0))
     run = MlflowClient(store).get_run(run_id)
     assert run.info.status == "FINISHED"
@@ -172,8 +175,8 @@ def test_a_gru_policy_trains_evaluates_and_is_tagged(ray_session, store, tmp_pat
     with pytest.raises(SystemExit):
         parse_args(["--model", "lstm"])
     assert "--model" in capsys.readouterr().err
-    with pytest.raises(ValueError, match=r"model: one of \['gru', 'mlp'\]"):
-        TrainConfig(model="lstm").validate()
+    with pytest.raises(InputError, match=r"model: must be one of 'mlp' or 'gru', got 'lstm'"):
+        checked(model="lstm")
     run_id = train(tiny(tmp_path, model="gru", checkpoint_every=0))
     run = MlflowClient(store).get_run(run_id)
     assert run.info.status == "FINISHED"

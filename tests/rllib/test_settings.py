@@ -7,9 +7,10 @@ import re
 
 import pytest
 
+from stlmarl.checks import InputError, check, check_field
 from stlmarl.rllib.algorithms import maddpg_config
 from stlmarl.rllib.maddpg import MADDPGConfig
-from stlmarl.rllib.settings import MADDPGSettings, PPOSettings, SettingsError, check_field, check_settings
+from stlmarl.rllib.settings import MADDPGSettings, PPOSettings
 
 
 def test_maddpgs_defaults_are_its_settings_and_every_setting_reaches_the_config():
@@ -42,18 +43,18 @@ def test_maddpgs_defaults_are_its_settings_and_every_setting_reaches_the_config(
         (PPOSettings, {"rollout_fragment_length": "auto"}, None),
         (PPOSettings, {"lr": 1}, None),  # an int is a float
         (MADDPGSettings, {"learning_starts": -1}, "ppo.learning_starts: must be >= 0, got -1"),
-        (MADDPGSettings, {"polyak": 0.1}, "ppo.polyak: not a setting; allowed: actor_lr"),
+        (MADDPGSettings, {"polyak": 0.1}, "ppo.polyak: unknown key; allowed: actor_lr"),
     ],
 )
 def test_a_bad_setting_is_named_with_its_rule(cls, values, message):
     if message is None:
-        check_settings(cls, values, "ppo")
+        check(cls, values, "ppo")
         return
-    with pytest.raises(SettingsError, match=re.escape(message)):
-        check_settings(cls, values, "ppo")
+    with pytest.raises(InputError, match=re.escape(message)):
+        check(cls, values, "ppo")
 
 
 def test_one_field_is_checked_as_the_whole_settings_check_it():
     assert check_field(PPOSettings, "lr", 1, "ppo") == 1.0
-    with pytest.raises(SettingsError, match=re.escape("ppo.clip_param: must be > 0, got -0.2")):
+    with pytest.raises(InputError, match=re.escape("ppo.clip_param: must be > 0, got -0.2")):
         check_field(PPOSettings, "clip_param", -0.2, "ppo")
