@@ -33,40 +33,38 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal, NoReturn
 
 import numpy as np
-import yaml
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pdataclass
+
+from stlmarl.checks import (
+    STRICT,
+    Finite,
+    Fraction,
+    InputError,
+    Name,
+    PositiveFinite,
+    YamlFile,
+    check,
+    field_names,
+    key_path,
+)
 
 from .errors import STLError, STLSyntaxError
 from .formula import Formula, parse
 from .parser import check_constants
 
 ROLES = ("task", "safety")
-_SPEC_KEYS = {
-    "name",
-    "description",
-    "window",
-    "bias",
-    "clip",
-    "team_share",
-    "credit",
-    "constants",
-    "signals",
-    "formulas",
-    "shield",
-}
-_SHIELD_KEYS = {"gamma", "cut_in_margin"}
-_FORMULA_KEYS = {"name", "formula", "weight", "role", "clip", "paid", "description"}
 #: when a formula's robustness is paid: at every step over the window; once, at the agent's last step;
 #: or that last value as it accrues, step by step
 PAID = ("every_step", "at_end", "progress")
 #: how an agent is credited for the task formulas: its own rows' payment, or its difference reward
 CREDITS = ("own", "difference")
-_REQUIRED_FORMULA_KEYS = ("name", "formula", "weight", "role")
 
 
 @dataclass(frozen=True)
@@ -159,170 +157,122 @@ class Spec:
 # ----------------------------------------------------------------------------- loading
 
 
-def _number(value: object, where: str, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(float(value)):
-        raise STLError(f"{where} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise STLError(f"{where} must be positive, got {value!r}")
-    return float(value)
+@pdataclass(config=STRICT)
+class SpecFile:
+    """What a spec file holds, each key's type, bounds and default (the schema
+    :func:`load_spec` checks; ``docs/spec-reference.md`` says what each key means)."""
+
+    name: Name
+    window: Annotated[int, Field(ge=1)]  # steps
+    formulas: Annotated[list, Field(min_length=1)]  # of FormulaEntry
+    description: str = ""
+    bias: Finite = 0.0
+    clip: PositiveFinite | None = None  # every formula's, unless it sets its own
+    team_share: Annotated[float, Field(ge=0, le=1)] = 0.0
+    credit: Literal[CREDITS] = "own"
+    constants: dict | None = None
+    signals: dict | list | None = None  # name -> description (or a list of names)
+    shield: dict | None = None  # ShieldSettings
 
 
-def _formula_lines(text: str) -> list[int | None]:
-    """File line (1-based) of each ``formulas[i].formula`` value, for error messages."""
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
-        return []
-    if not isinstance(root, yaml.MappingNode):
-        return []
-    for key, value in root.value:
-        if key.value == "formulas" and isinstance(value, yaml.SequenceNode):
-            lines: list[int | None] = []
-            for item in value.value:
-                found = None
-                if isinstance(item, yaml.MappingNode):
-                    for k, v in item.value:
-                        if k.value == "formula":
-                            found = v.start_mark.line + 1
-                lines.append(found)
-            return lines
-    return []
+@pdataclass(config=STRICT)
+class FormulaEntry:
+    """One entry of a spec file's ``formulas``."""
+
+    name: Name
+    formula: str
+    weight: Finite
+    role: Literal[ROLES]
+    clip: PositiveFinite | None = None
+    paid: Literal[PAID] = "every_step"
+    description: str = ""
+
+
+@pdataclass(config=STRICT)
+class ShieldSettings:
+    """A spec file's ``shield:`` section (:mod:`stlmarl.shield`)."""
+
+    gamma: Fraction | None = None  # the CBF decay rate, in (0, 1]
+    cut_in_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None  # [m]
 
 
 def load_spec(path_or_mapping: str | Path | Mapping) -> Spec:
-    """Load a spec from a YAML file path or an already-parsed mapping; errors name the key."""
-    lines: list[int | None] = []
+    """Load a spec from a YAML file path or an already-parsed mapping, checked: a bad key is an
+    :class:`STLError` that names it (``formulas[2].weight``) and, in a file, its line and column;
+    a formula's syntax error is located in the file and in the formula's text."""
     if isinstance(path_or_mapping, Mapping):
-        data, source = path_or_mapping, "<mapping>"
+        data, file, source = path_or_mapping, None, "<mapping>"
     elif isinstance(path_or_mapping, (str, Path)):
-        path = Path(path_or_mapping)
-        source = str(path)
+        source = str(path_or_mapping)
         try:
-            text = path.read_text()
-        except OSError as exc:
-            raise STLError(f"cannot read spec file {source}: {exc.strerror}") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise STLError(f"{source}: not valid YAML: {exc}") from None
-        lines = _formula_lines(text)
+            file = YamlFile.read(path_or_mapping)
+        except InputError as exc:
+            reason = exc.message.replace("cannot read it", f"cannot read spec file {source}")
+            raise STLError(reason if reason != exc.message else str(exc)) from None
+        data = file.data
     else:
         raise STLError(f"load_spec takes a path or a mapping, got {type(path_or_mapping).__name__}")
-    return _build_spec(data, source, lines)
-
-
-def _build_spec(data: object, source: str, lines: list[int | None]) -> Spec:
     if not isinstance(data, Mapping):
-        raise STLError(f"{source}: a spec is a mapping with keys {sorted(_SPEC_KEYS)}")
-    unknown = sorted(set(data) - _SPEC_KEYS)
-    if unknown:
-        raise STLError(f"{source}: unknown key(s) {unknown}; allowed: {sorted(_SPEC_KEYS)}")
-    for key in ("name", "window", "formulas"):
-        if key not in data:
-            raise STLError(f"{source}: missing required key {key!r}")
-    name = data["name"]
-    if not isinstance(name, str) or not name:
-        raise STLError(f"{source}: 'name' must be a non-empty string")
-    window = data["window"]
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise STLError(f"{source}: 'window' must be an integer >= 1 (steps), got {window!r}")
-    bias = _number(data.get("bias", 0.0), f"{source}: 'bias'")
-    team_share = _number(data.get("team_share", 0.0), f"{source}: 'team_share'")
-    if not 0.0 <= team_share <= 1.0:
-        raise STLError(f"{source}: 'team_share' must be in [0, 1], got {team_share!r}")
-    credit = data.get("credit", "own")
-    if credit not in CREDITS:
-        raise STLError(f"{source}: 'credit' must be one of {list(CREDITS)}, got {credit!r}")
-    if credit == "difference" and team_share:
-        raise STLError(f"{source}: 'credit: difference' replaces sharing; set 'team_share' to 0 or drop it")
-    default_clip = math.inf if data.get("clip") is None else _number(data["clip"], f"{source}: 'clip'", positive=True)
+        raise STLError(f"{source}: a spec is a mapping with keys {', '.join(field_names(SpecFile))}")
     try:
-        constants = check_constants(data.get("constants") or {})
+        return _build_spec(data, source, file)
+    except InputError as exc:
+        raise STLError(str(exc) if exc.where else f"{source}: {exc}") from None
+
+
+def _build_spec(data: Mapping, source: str, file: YamlFile | None) -> Spec:
+    def fail(path: tuple[str | int, ...], message: str) -> NoReturn:
+        raise InputError(key_path(*path), message, file.where(path) if file else "")
+
+    top = check(SpecFile, data, source=file)
+    if top.credit == "difference" and top.team_share:
+        fail(("credit",), "'credit: difference' replaces sharing; set 'team_share' to 0 or drop it")
+    try:
+        constants = check_constants(top.constants or {})
     except STLError as exc:
-        raise STLError(f"{source}: 'constants': {exc}") from None
-    signals = data.get("signals") or {}
+        fail(("constants",), str(exc))
+    signals = top.signals or {}
     if isinstance(signals, list):
         signals = {str(n): "" for n in signals}
-    if not isinstance(signals, Mapping):
-        raise STLError(f"{source}: 'signals' must map each signal name to its description")
     clashes = sorted(set(signals) & set(constants))
     if clashes:
-        raise STLError(f"{source}: {clashes} declared both as signals and as constants")
-    shield = data.get("shield") or {}
-    if not isinstance(shield, Mapping) or set(shield) - _SHIELD_KEYS:
-        raise STLError(f"{source}: 'shield' must be a mapping with keys {sorted(_SHIELD_KEYS)}, got {shield!r}")
-    settings = {}
-    if "gamma" in shield:
-        gamma = _number(shield["gamma"], f"{source}: 'shield.gamma'", positive=True)
-        if gamma > 1:
-            raise STLError(f"{source}: 'shield.gamma' must be in (0, 1], got {gamma!r}")
-        settings["gamma"] = gamma
-    if "cut_in_margin" in shield:
-        margin = _number(shield["cut_in_margin"], f"{source}: 'shield.cut_in_margin'")
-        if margin < 0:
-            raise STLError(f"{source}: 'shield.cut_in_margin' must be >= 0, got {margin!r}")
-        settings["cut_in_margin"] = margin
-    shield = settings
-    entries = data["formulas"]
-    if not isinstance(entries, list) or not entries:
-        raise STLError(f"{source}: 'formulas' must be a non-empty list")
-
+        fail(("signals",), f"{clashes} declared both as signals and as constants")
+    shield = check(ShieldSettings, top.shield or {}, "shield", source=file, at=("shield",))
     formulas: list[SpecFormula] = []
-    for index, entry in enumerate(entries):
-        where = f"{source}: formulas[{index}]"
-        if not isinstance(entry, Mapping):
-            raise STLError(f"{where} must be a mapping with keys {sorted(_FORMULA_KEYS)}")
-        unknown = sorted(set(entry) - _FORMULA_KEYS)
-        if unknown:
-            raise STLError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(_FORMULA_KEYS)}")
-        for key in _REQUIRED_FORMULA_KEYS:
-            if key not in entry:
-                raise STLError(f"{where}: missing required key {key!r}")
-        fname = entry["name"]
-        if not isinstance(fname, str) or not fname:
-            raise STLError(f"{where}: 'name' must be a non-empty string")
-        where = f"{where} {fname!r}"
-        if any(f.name == fname for f in formulas):
-            raise STLError(f"{where}: duplicate formula name")
-        if entry["role"] not in ROLES:
-            raise STLError(f"{where}: 'role' must be one of {list(ROLES)}, got {entry['role']!r}")
-        weight = _number(entry["weight"], f"{where}: 'weight'")
-        clip = default_clip if entry.get("clip") is None else _number(entry["clip"], f"{where}: 'clip'", positive=True)
-        text = entry["formula"]
-        if not isinstance(text, str):
-            raise STLError(f"{where}: 'formula' must be a string")
-        line = lines[index] if index < len(lines) else None
+    for index, entry in enumerate(top.formulas):
+        at = ("formulas", index)
+        item = check(FormulaEntry, entry, key_path(*at), source=file, at=at)
+        if any(f.name == item.name for f in formulas):
+            fail((*at, "name"), f"duplicate formula name {item.name!r}")
         try:
-            formula = parse(text, constants)
+            formula = parse(item.formula, constants)
         except STLSyntaxError as exc:
-            at = f" (formula starts at file line {line})" if line else ""
-            raise exc.with_source(f"{where}{at}") from None
+            line = file.node((*at, "formula")).start_mark.line + 1 if file else None
+            at_line = f" (formula starts at file line {line})" if line else ""
+            raise exc.with_source(f"{source}: formulas[{index}] {item.name!r}{at_line}") from None
         undeclared = sorted(formula.signals - set(signals)) if signals else []
         if undeclared:
-            raise STLError(
-                f"{where} reads undeclared signal(s) {undeclared}; the spec declares: {', '.join(sorted(signals))}"
+            fail(
+                (*at, "formula"),
+                f"{item.name!r} reads undeclared signal(s) {undeclared}; "
+                f"the spec declares: {', '.join(sorted(signals))}",
             )
-        paid = entry.get("paid", "every_step")
-        if paid not in PAID:
-            raise STLError(f"{where}: 'paid' must be one of {list(PAID)}, got {paid!r}")
-        if paid != "every_step" and entry["role"] == "safety":
-            raise STLError(f"{where}: a safety formula is paid every_step (the shield keeps it at every step)")
-        formulas.append(
-            SpecFormula(fname, formula, weight, entry["role"], clip, str(entry.get("description", "")), paid)
-        )
-
-    if credit == "difference" and not any(f.role == "task" for f in formulas):
-        raise STLError(f"{source}: 'credit: difference' credits the task formulas, and the spec has none")
+        if item.paid != "every_step" and item.role == "safety":
+            fail((*at, "paid"), f"{item.name!r}: a safety formula is paid every_step (the shield keeps it always)")
+        clip = item.clip if item.clip is not None else (top.clip if top.clip is not None else math.inf)
+        formulas.append(SpecFormula(item.name, formula, item.weight, item.role, clip, item.description, item.paid))
+    if top.credit == "difference" and not any(f.role == "task" for f in formulas):
+        fail(("credit",), "'credit: difference' credits the task formulas, and the spec has none")
     return Spec(
-        name=name,
-        window=window,
+        name=top.name,
+        window=top.window,
         formulas=tuple(formulas),
-        bias=bias,
+        bias=top.bias,
         constants=constants,
-        signals={str(k): str(v) for k, v in signals.items()},
-        description=str(data.get("description", "")),
+        signals={str(k): "" if v is None else str(v) for k, v in signals.items()},
+        description=top.description,
         source=source,
-        shield=dict(shield),
-        team_share=team_share,
-        credit=credit,
+        shield={k: v for k, v in dataclasses.asdict(shield).items() if v is not None},
+        team_share=top.team_share,
+        credit=top.credit,
     )

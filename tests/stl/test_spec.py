@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import textwrap
 
 import numpy as np
@@ -84,39 +85,48 @@ def _with(**changes):
 @pytest.mark.parametrize(
     ("data", "fragment"),
     [
-        (_with(windw=3), r"unknown key\(s\) \['windw'\]"),
-        ({k: v for k, v in TOY.items() if k != "window"}, "missing required key 'window'"),
-        (_with(window=0), "'window' must be an integer >= 1"),
-        (_with(window=2.5), "'window' must be an integer >= 1"),
-        (_with(bias=float("nan")), "'bias' must be a finite number"),
-        (_with(clip=-1), "'clip' must be positive"),
-        (_with(team_share=1.5), r"'team_share' must be in \[0, 1\], got 1.5"),
-        (_with(team_share="all"), "'team_share' must be a finite number"),
-        (_with(credit="team"), r"'credit' must be one of \['own', 'difference'\], got 'team'"),
-        (_with(credit="difference", team_share=0.5), "'credit: difference' replaces sharing"),
+        (_with(windw=3), "windw: unknown key; allowed: name, window, formulas, description, bias, clip, team_"),
+        ({k: v for k, v in TOY.items() if k != "window"}, "window: missing (required)"),
+        (_with(window=0), "window: must be >= 1, got 0"),
+        (_with(window=2.5), "window: must be int, got 2.5"),
+        (_with(bias=float("nan")), "bias: must be a finite number, got nan"),
+        (_with(clip=-1), "clip: must be > 0, got -1"),
+        (_with(team_share=1.5), "team_share: must be <= 1, got 1.5"),
+        (_with(team_share="all"), "team_share: must be float, got 'all'"),
+        (_with(credit="team"), "credit: must be one of 'own' or 'difference', got 'team'"),
+        (_with(credit="difference", team_share=0.5), "credit: 'credit: difference' replaces sharing"),
         (
             _with(credit="difference", formulas=TOY["formulas"][:1]),
-            "'credit: difference' credits the task formulas, and the spec has none",
+            "credit: 'credit: difference' credits the task formulas, and the spec has none",
         ),
-        (_with(constants={"c": float("inf")}), "constant 'c' must be finite"),
-        (_with(formulas=[]), "'formulas' must be a non-empty list"),
-        (_with(f0_role="safe"), r"formulas\[0\] 'safe': 'role' must be one of \['task', 'safety'\]"),
-        (_with(f0_weight="heavy"), r"formulas\[0\] 'safe': 'weight' must be a finite number"),
-        (_with(f0_colour="red"), r"formulas\[0\]: unknown key\(s\) \['colour'\]"),
+        (_with(constants={"c": float("inf")}), "constants: constant 'c' must be finite, got inf"),
+        (_with(constants=[1]), "constants: must be a mapping, got [1]"),
+        (_with(formulas=[]), "formulas: must not be empty, got []"),
+        (_with(formulas="x"), "formulas: must be a list, got 'x'"),
+        (_with(f0_role="safe"), "formulas[0].role: must be one of 'task' or 'safety', got 'safe'"),
+        (_with(f0_weight="heavy"), "formulas[0].weight: must be float, got 'heavy'"),
+        (_with(f0_weight=True), "formulas[0].weight: must be float, got True"),
+        (
+            _with(f0_colour="red"),
+            "formulas[0].colour: unknown key; allowed: name, formula, weight, role, clip, paid",
+        ),
         (
             _with(f0_paid="sometimes"),
-            r"formulas\[0\] 'safe': 'paid' must be one of \['every_step', 'at_end', 'progress'\]",
+            "formulas[0].paid: must be one of 'every_step', 'at_end' or 'progress', got 'sometimes'",
         ),
-        (_with(f0_paid="at_end"), r"formulas\[0\] 'safe': a safety formula is paid every_step"),
-        (_with(f0_name="goal"), "duplicate formula name"),
-        (_with(f0_formula="always (speed >= c)"), r"undeclared signal\(s\) \['speed'\]; the spec declares: x, y"),
-        (_with(signals={"x": "", "c": ""}), "both as signals and as constants"),
-        ({k: v for k, v in TOY.items() if k != "name"}, "missing required key 'name'"),
+        (_with(f0_paid="at_end"), "formulas[0].paid: 'safe': a safety formula is paid every_step"),
+        (_with(f0_name="goal"), "formulas[1].name: duplicate formula name 'goal'"),
+        (
+            _with(f0_formula="always (speed >= c)"),
+            "formulas[0].formula: 'safe' reads undeclared signal(s) ['speed']; the spec declares: x, y",
+        ),
+        (_with(signals={"x": "", "c": ""}), "signals: ['c'] declared both as signals and as constants"),
+        ({k: v for k, v in TOY.items() if k != "name"}, "name: missing (required)"),
         ([1, 2], "takes a path or a mapping, got list"),
     ],
 )
 def test_bad_specs_name_the_key(data, fragment):
-    with pytest.raises(STLError, match=fragment):
+    with pytest.raises(STLError, match=re.escape(fragment)):
         load_spec(data)
 
 
@@ -148,6 +158,32 @@ def test_formula_errors_in_files_are_located(tmp_path):
     assert (info.value.line, info.value.column) == (1, 13)
 
 
+def test_every_bad_key_in_a_file_is_located_at_its_line_and_column(tmp_path):
+    text = textwrap.dedent(
+        """\
+        name: bad
+        window: 5
+        signals: {x: ""}
+        shield: {gamma: 2.0}
+        formulas:
+          - name: ok
+            role: task
+            weight: heavy
+            formula: x >= 0
+        """
+    )
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(STLError, match=re.escape(f"{path}:4:17: shield.gamma: must be <= 1, got 2.0")):
+        load_spec(path)
+    path.write_text(text.replace("gamma: 2.0", "gamma: 0.5"))
+    with pytest.raises(STLError, match=re.escape(f"{path}:8:13: formulas[0].weight: must be float, got 'heavy'")):
+        load_spec(path)
+    path.write_text(text.replace("gamma: 2.0", "gamma: 0.5").replace("weight: heavy", "weight: 1\n    colour: red"))
+    with pytest.raises(STLError, match=re.escape(f"{path}:9:5: formulas[0].colour: unknown key; allowed: name")):
+        load_spec(path)
+
+
 def test_unreadable_files(tmp_path):
     with pytest.raises(STLError, match="cannot read spec file"):
         load_spec(tmp_path / "missing.yaml")
@@ -167,15 +203,15 @@ def test_a_yaml_file_that_is_not_a_mapping(tmp_path):
 @pytest.mark.parametrize(
     ("shield", "fragment"),
     [
-        ({"gamma": 0.0}, "must be positive"),
-        ({"gamma": 1.5}, r"in \(0, 1\]"),
-        ({"gama": 0.5}, r"keys \['cut_in_margin', 'gamma'\]"),
-        ({"cut_in_margin": -1.0}, r"'shield.cut_in_margin' must be >= 0"),
-        ({"cut_in_margin": "wide"}, "shield.cut_in_margin"),
+        ({"gamma": 0.0}, "shield.gamma: must be > 0, got 0.0"),
+        ({"gamma": 1.5}, "shield.gamma: must be <= 1, got 1.5"),
+        ({"gama": 0.5}, "shield.gama: unknown key; allowed: gamma, cut_in_margin"),
+        ({"cut_in_margin": -1.0}, "shield.cut_in_margin: must be >= 0, got -1.0"),
+        ({"cut_in_margin": "wide"}, "shield.cut_in_margin: must be float, got 'wide'"),
     ],
 )
 def test_bad_shield_settings(shield, fragment):
-    with pytest.raises(STLError, match=fragment):
+    with pytest.raises(STLError, match=re.escape(fragment)):
         load_spec(_with(shield=shield))
 
 
