@@ -30,20 +30,29 @@ import dataclasses
 import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated
 
-import yaml
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pdataclass
 
 from envs.scenarios import ScenarioError, get_scenario
 from jobs.run_config import TrainConfig
-from stlmarl.checks import InputError, check_field
+from stlmarl.checks import (
+    STRICT,
+    InputError,
+    Name,
+    NonNegativeInt,
+    PositiveInt,
+    YamlFile,
+    check,
+    check_field,
+    key_path,
+)
 from stlmarl.methods import ALGORITHMS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
 from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
 
-KEYS = ("name", "scenario", "spec", "methods", "seeds", "env_steps", "eval_episodes", "train", "ppo", "maddpg")
-REQUIRED = ("scenario", "methods", "seeds")
 #: TrainConfig fields an experiment sets itself (a ``train:`` override of them is an error)
 OWN_FIELDS = (
     "scenario",
@@ -59,12 +68,25 @@ OWN_FIELDS = (
 )
 
 
-class ExperimentError(ValueError):
+class ExperimentError(InputError):
     """A bad experiment file: ``where`` is ``file:line:column`` (1-based) of the key at fault."""
 
-    def __init__(self, where: str, key: str, message: str):
-        super().__init__(f"{where}: {key}: {message}")
-        self.where, self.key = where, key
+
+@pdataclass(config=STRICT, kw_only=True)
+class ExperimentFile:
+    """What an experiment file holds (the schema :func:`load_experiment` checks; the module's
+    doc says what each key means)."""
+
+    name: Name | None = None
+    scenario: Name
+    spec: Name | None = None
+    methods: Annotated[list[Name], Field(min_length=1)]
+    seeds: Annotated[list[NonNegativeInt], Field(min_length=1)]
+    env_steps: PositiveInt | None = None
+    eval_episodes: NonNegativeInt | None = None
+    train: dict | None = None
+    ppo: dict | None = None
+    maddpg: dict | None = None
 
 
 #: how a sweep lays out each training unless the file's ``train:`` sets ``env_runners`` or
@@ -118,151 +140,82 @@ class Experiment:
 
 
 def load_experiment(path: str | Path) -> Experiment:
-    """Parse and check the experiment file ``path`` (:class:`ExperimentError` names the key)."""
+    """Parse and check the experiment file ``path`` (:class:`ExperimentError` names the key and
+    where it is)."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ExperimentError(str(path), "file", f"cannot read it: {exc.strerror}") from None
+        return _load(YamlFile.read(path))
+    except InputError as exc:
+        raise ExperimentError(exc.key, exc.message, exc.where or str(path)) from None
+
+
+def _load(file: YamlFile) -> Experiment:
+    def fail(at: tuple[str | int, ...], message: str, *, key: bool = False) -> typing.NoReturn:
+        raise InputError(key_path(*at), message, file.where(at, key=key))
+
+    top = check(ExperimentFile, file.data if file.data is not None else {}, source=file)
     try:
-        root = yaml.compose(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
-        raise ExperimentError(where, "file", f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
-    return _Checker(path, root).experiment()
-
-
-class _Checker:
-    """Walks the composed YAML, so that every error can name its key's line and column."""
-
-    def __init__(self, path: Path, root: yaml.Node | None):
-        self.path, self.root = path, root
-
-    def fail(self, node: yaml.Node | None, key: str, message: str) -> typing.NoReturn:
-        where = f"{self.path}:{node.start_mark.line + 1}:{node.start_mark.column + 1}" if node else str(self.path)
-        raise ExperimentError(where, key, message)
-
-    def mapping(self, node: yaml.Node | None, key: str) -> dict[str, tuple[yaml.Node, yaml.Node]]:
-        """``{key: (key node, value node)}`` of a YAML mapping."""
-        if not isinstance(node, yaml.MappingNode):
-            self.fail(node, key, "must be a mapping")
-        out = {}
-        for k, v in node.value:
-            if not isinstance(k, yaml.ScalarNode) or k.tag != "tag:yaml.org,2002:str":
-                self.fail(k, key, f"keys are names, got {k.value!r}")
-            if k.value in out:
-                self.fail(k, f"{key}.{k.value}" if key != "file" else k.value, "given twice")
-            out[k.value] = (k, v)
-        return out
-
-    def value(self, node: yaml.Node) -> Any:
-        return yaml.safe_load(yaml.serialize(node))
-
-    def experiment(self) -> Experiment:
-        top = self.mapping(self.root, "file")
-        for key, (knode, _) in top.items():
-            if key not in KEYS:
-                self.fail(knode, key, f"unknown key; allowed: {', '.join(KEYS)}")
-        for key in REQUIRED:
-            if key not in top:
-                self.fail(self.root, key, "missing (required: " + ", ".join(REQUIRED) + ")")
-        fields: dict[str, Any] = {"name": self.path.stem}
-        if "name" in top:
-            fields["name"] = self.string(top["name"][1], "name")
-        scenario = fields["scenario"] = self.string(top["scenario"][1], "scenario")
+        get_scenario(top.scenario)
+    except ScenarioError as exc:
+        fail(("scenario",), str(exc))
+    spec = ""
+    if top.spec is not None:
+        spec_path = Path(top.spec) if Path(top.spec).is_absolute() else file.path.parent / top.spec
         try:
-            get_scenario(scenario)
-        except ScenarioError as exc:
-            self.fail(top["scenario"][1], "scenario", str(exc))
-        if "spec" in top and self.value(top["spec"][1]) is not None:
-            fields["spec"] = self.spec_file(top["spec"][1])
-        fields["methods"] = self.methods(top["methods"][1])
-        fields["seeds"] = self.seeds(top["seeds"][1])
-        for key, least in (("env_steps", 1), ("eval_episodes", 0)):
-            if key in top and self.value(top[key][1]) is not None:
-                fields[key] = self.integer(top[key][1], key, least)
-        fields["train"] = self.overrides(top.get("train"), "train", TrainConfig, exclude=OWN_FIELDS)
-        fields["ppo"] = self.overrides(top.get("ppo"), "ppo", PPOSettings)
-        fields["maddpg"] = self.overrides(top.get("maddpg"), "maddpg", MADDPGSettings)
-        experiment = Experiment(**fields)
-        one_per_method: dict[str, TrainConfig] = {}
-        for cell in experiment.cells():
-            one_per_method.setdefault(cell.method, cell)
-        for config in one_per_method.values():  # the overrides' values, as TrainConfig checks them
-            try:
-                config.validate()
-            except ValueError as exc:
-                key = str(exc).split(":")[0]
-                group, _, name = key.rpartition(".")
-                group = group or "train"
-                node = None
-                if name in fields.get(group, {}):
-                    node = self.mapping(top[group][1], group)[name][1]
-                self.fail(node, f"{group}.{name}", str(exc).split(": ", 1)[-1])
-        return experiment
-
-    def string(self, node: yaml.Node, key: str) -> str:
-        value = self.value(node)
-        if not isinstance(value, str) or not value:
-            self.fail(node, key, f"must be a non-empty string, got {value!r}")
-        return value
-
-    def integer(self, node: yaml.Node, key: str, least: int) -> int:
-        value = self.value(node)
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            self.fail(node, key, f"must be an integer >= {least}, got {value!r}")
-        return value
-
-    def spec_file(self, node: yaml.Node) -> str:
-        spec = Path(self.string(node, "spec"))
-        spec = spec if spec.is_absolute() else self.path.parent / spec
-        try:
-            load_spec(spec)
+            load_spec(spec_path)
         except STLError as exc:
-            self.fail(node, "spec", str(exc))
-        return str(spec)
-
-    def methods(self, node: yaml.Node) -> tuple[Method, ...]:
-        if not isinstance(node, yaml.SequenceNode) or not node.value:
-            self.fail(node, "methods", "must be a non-empty list of method names")
-        methods: list[Method] = []
-        for i, item in enumerate(node.value):
-            name = self.string(item, f"methods[{i}]")
-            try:
-                method = resolve_method(name)
-            except ValueError as exc:
-                self.fail(item, f"methods[{i}]", str(exc).removeprefix("method: "))
-            if method in methods:
-                first = node.value[methods.index(method)].value
-                self.fail(item, f"methods[{i}]", f"{name!r} is the cell {method.cell}, already listed as {first!r}")
-            methods.append(method)
-        return tuple(methods)
-
-    def seeds(self, node: yaml.Node) -> tuple[int, ...]:
-        if not isinstance(node, yaml.SequenceNode) or not node.value:
-            self.fail(node, "seeds", "must be a non-empty list of integers")
-        seeds = [self.integer(item, f"seeds[{i}]", 0) for i, item in enumerate(node.value)]
-        for i, seed in enumerate(seeds):
-            if seed in seeds[:i]:
-                self.fail(node.value[i], f"seeds[{i}]", f"{seed} is listed twice")
-        return tuple(seeds)
-
-    def overrides(self, pair: tuple | None, key: str, cls: type, exclude: tuple[str, ...] = ()) -> dict:
-        """``train:`` / ``ppo:`` / ``maddpg:``: each key a field of ``cls`` (less ``exclude``), of
-        its type and within its bounds (:func:`stlmarl.checks.check_field`)."""
-        if pair is None or self.value(pair[1]) is None:
-            return {}
+            fail(("spec",), str(exc))
+        spec = str(spec_path)
+    methods: list[Method] = []
+    for i, name in enumerate(top.methods):
+        try:
+            method = resolve_method(name)
+        except ValueError as exc:
+            fail(("methods", i), str(exc).removeprefix("method: "))
+        if method in methods:
+            fail(
+                ("methods", i),
+                f"{name!r} is the cell {method.cell}, already listed as {top.methods[methods.index(method)]!r}",
+            )
+        methods.append(method)
+    for i, seed in enumerate(top.seeds):
+        if seed in top.seeds[:i]:
+            fail(("seeds", i), f"{seed} is listed twice")
+    overrides = {}
+    for group, cls, exclude in (
+        ("train", TrainConfig, OWN_FIELDS),
+        ("ppo", PPOSettings, ()),
+        ("maddpg", MADDPGSettings, ()),
+    ):
         allowed = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
-        out = {}
-        for name, (knode, vnode) in self.mapping(pair[1], key).items():
+        overrides[group] = {}
+        for name, value in (getattr(top, group) or {}).items():
             if name not in allowed:
-                self.fail(knode, f"{key}.{name}", f"not a setting here; allowed: {', '.join(allowed)}")
-            try:
-                out[name] = check_field(cls, name, self.value(vnode), key)
-            except InputError as exc:
-                self.fail(vnode, exc.key, exc.message)
-        return out
+                fail((group, name), f"not a setting here; allowed: {', '.join(allowed)}", key=True)
+            overrides[group][name] = check_field(cls, name, value, group, source=file, at=(group,))
+    experiment = Experiment(
+        name=top.name or file.path.stem,
+        scenario=top.scenario,
+        methods=tuple(methods),
+        seeds=tuple(top.seeds),
+        spec=spec,
+        env_steps=top.env_steps,
+        eval_episodes=TrainConfig.eval_episodes if top.eval_episodes is None else top.eval_episodes,
+        **overrides,
+    )
+    one_per_method: dict[str, TrainConfig] = {}
+    for cell in experiment.cells():
+        one_per_method.setdefault(cell.method, cell)
+    for config in one_per_method.values():  # the overrides' values, as TrainConfig checks them
+        try:
+            config.validate()
+        except ValueError as exc:
+            key, _, message = str(exc).partition(": ")
+            group, _, name = key.rpartition(".")
+            group = group or "train"
+            at = (group, name) if name in overrides.get(group, {}) else ()
+            raise InputError(f"{group}.{name}", message, file.where(at) if at else str(file.path)) from None
+    return experiment
 
 
 def load_or_exit(parser: argparse.ArgumentParser, path: Path) -> Experiment:

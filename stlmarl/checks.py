@@ -87,7 +87,7 @@ def check(
         error = exc.errors()[0]
         loc = tuple(error["loc"])
         got = "" if error["type"] == "missing" else f", got {error['input']!r}"
-        raise InputError(key_path(group, *loc), _phrase(error) + got, _where(source, (*at, *loc[:1]))) from None
+        raise InputError(key_path(group, *loc), _phrase(error) + got, _where(source, (*at, *loc))) from None
 
 
 def check_field(schema: type, name: str, value: Any, group: str = "", **located: Any) -> Any:
@@ -143,6 +143,24 @@ class YamlFile:
             mark = getattr(exc, "problem_mark", None)
             where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
             raise InputError("file", f"not valid YAML: {getattr(exc, 'problem', None) or exc}", where) from None
+        self._check_keys(self.root, ())
+
+    def _check_keys(self, node: yaml.Node | None, path: tuple[str | int, ...]) -> None:
+        """Every mapping key a name, none given twice (YAML would keep the last one silently)."""
+        if isinstance(node, yaml.SequenceNode):
+            for index, item in enumerate(node.value):
+                self._check_keys(item, (*path, index))
+        if not isinstance(node, yaml.MappingNode):
+            return
+        seen = set()
+        for key, value in node.value:
+            where = f"{self.path}:{key.start_mark.line + 1}:{key.start_mark.column + 1}"
+            if not isinstance(key, yaml.ScalarNode) or key.tag != "tag:yaml.org,2002:str":
+                raise InputError(key_path(*path) or "file", f"keys are names, got {key.value!r}", where)
+            if key.value in seen:
+                raise InputError(key_path(*path, key.value), "given twice", where)
+            seen.add(key.value)
+            self._check_keys(value, (*path, key.value))
 
     @classmethod
     def read(cls, path: str | Path) -> YamlFile:

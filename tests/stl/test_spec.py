@@ -182,6 +182,9 @@ def test_every_bad_key_in_a_file_is_located_at_its_line_and_column(tmp_path):
     path.write_text(text.replace("gamma: 2.0", "gamma: 0.5").replace("weight: heavy", "weight: 1\n    colour: red"))
     with pytest.raises(STLError, match=re.escape(f"{path}:9:5: formulas[0].colour: unknown key; allowed: name")):
         load_spec(path)
+    path.write_text(text.replace("gamma: 2.0", "gamma: 0.5") + "window: 6\n")  # YAML would keep the last
+    with pytest.raises(STLError, match=re.escape(f"{path}:10:1: window: given twice")):
+        load_spec(path)
 
 
 def test_unreadable_files(tmp_path):
