@@ -47,6 +47,10 @@ class InputError(ValueError):
         self.key, self.message, self.where = key, message, where
 
 
+class ConfigError(InputError):
+    """A bad env configuration (a scenario env's keywords): ``key`` is ``<env>.<key>``."""
+
+
 def key_path(*parts: str | int) -> str:
     """``("formulas", 2, "weight")`` -> ``formulas[2].weight``; empty parts are skipped."""
     out = ""
@@ -70,24 +74,27 @@ def check(
     *,
     source: YamlFile | None = None,
     at: tuple[str | int, ...] = (),
+    error: type[InputError] | None = None,
 ) -> Any:
-    """``schema(**values)`` checked, or :class:`InputError` for its first bad key (an unknown
-    one lists the allowed keys). ``group`` prefixes the keys' names (``ppo`` -> ``ppo.gamma``);
-    ``source`` and ``at`` (the path of ``values`` in the file) locate them."""
+    """``schema(**values)`` checked, or :class:`InputError` (``error``, a subclass, if given)
+    for its first bad key (an unknown one lists the allowed keys). ``group`` prefixes the keys'
+    names (``ppo`` -> ``ppo.gamma``); ``source`` and ``at`` (the path of ``values`` in the file)
+    locate them."""
+    error = error or InputError
     if not isinstance(values, Mapping):
-        raise InputError(group or "file", f"must be a mapping, got {values!r}", _where(source, at))
+        raise error(group or "file", f"must be a mapping, got {values!r}", _where(source, at))
     allowed = field_names(schema)
     unknown = [key for key in values if key not in allowed]
     if unknown:
         where = _where(source, (*at, unknown[0]), key=True)
-        raise InputError(key_path(group, unknown[0]), f"unknown key; allowed: {', '.join(allowed)}", where)
+        raise error(key_path(group, unknown[0]), f"unknown key; allowed: {', '.join(allowed)}", where)
     try:
         return schema(**values)
     except ValidationError as exc:
-        error = exc.errors()[0]
-        loc = tuple(error["loc"])
-        got = "" if error["type"] == "missing" else f", got {error['input']!r}"
-        raise InputError(key_path(group, *loc), _phrase(error) + got, _where(source, (*at, *loc))) from None
+        first = exc.errors()[0]
+        loc = tuple(part for part in first["loc"] if isinstance(part, int) or part.isidentifier())  # no union tags
+        got = "" if first["type"] == "missing" else f", got {first['input']!r}"
+        raise error(key_path(group, *loc), _phrase(first) + got, _where(source, (*at, *loc))) from None
 
 
 def check_field(schema: type, name: str, value: Any, group: str = "", **located: Any) -> Any:
@@ -117,7 +124,10 @@ def _phrase(error: Mapping[str, Any]) -> str:
     if kind == "finite_number":
         return "must be a finite number"
     if kind in {"too_short", "string_too_short"}:
-        return "must not be empty"
+        least = context.get("min_length", 1)
+        return "must not be empty" if least == 1 else f"must have {least} or more items"
+    if kind == "too_long":
+        return f"must have {context.get('max_length')} or fewer items"
     if kind == "literal_error":
         return f"must be one of {context.get('expected', '')}"
     names = {"int": "int", "float": "float", "bool": "bool", "dict": "a mapping", "list": "a list", "string": "str"}

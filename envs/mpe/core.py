@@ -11,15 +11,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from gymnasium.utils import EzPickle
 from mpe2._mpe_utils.core import Agent, Landmark, World
 from mpe2._mpe_utils.scenario import BaseScenario
 from mpe2._mpe_utils.simple_env import SimpleEnv
+from pydantic import Field
+from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from envs.specs import spec_path
+from stlmarl.checks import STRICT, ConfigError, Finite, PositiveInt, check
 from stlmarl.stl import STLError, load_spec
 from stlmarl.stl.reward import COUNTERFACTUAL_KEY
 
@@ -317,6 +320,19 @@ def _spaced_points(np_random: np.random.Generator, count: int, spacing: float) -
 SPEC_CONSTANTS = ("eps_1", "eps_2", "D_safe")
 
 
+@pydantic_dataclass(config=STRICT)
+class MPEConfig:
+    """The two-stage MPE envs' numeric keywords, with mpe2's defaults (checked by
+    :class:`TwoStageEnv`: ``simple_spread2.N: must be > 0, got 0``)."""
+
+    N: PositiveInt = 3
+    local_ratio: Annotated[float, Field(ge=0, le=1)] = 0.5
+    max_cycles: PositiveInt = 25
+    c1: Finite = 1.0
+    c2: Finite = 0.1
+    collision_penalty: Finite = 1.0
+
+
 class TwoStageEnv(SimpleEnv, EzPickle):
     """mpe2's ``SimpleEnv`` with the scenario's infos after every reset and step, and the
     shield's view: :meth:`snapshot` and :meth:`scenario_model`. Discrete actions only. A
@@ -340,10 +356,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         dynamic_rescaling: bool = True,
         spec: str | Path | None = None,
     ) -> None:
-        if not 0.0 <= local_ratio <= 1.0:
-            raise ValueError(f"local_ratio is a proportion in [0, 1], got {local_ratio}")
-        if max_cycles < 1:
-            raise ValueError(f"max_cycles must be at least 1, got {max_cycles}")
+        values = {"N": N, "local_ratio": local_ratio, "max_cycles": max_cycles, "c1": c1, "c2": c2}
+        check(MPEConfig, {**values, "collision_penalty": collision_penalty}, self.spec, error=ConfigError)
         EzPickle.__init__(
             self,
             N=N,

@@ -10,6 +10,7 @@ from pettingzoo.utils.conversions import aec_to_parallel_wrapper
 
 from envs.shielded import ShieldedParallelEnv
 from envs.specs import spec_path
+from stlmarl.checks import ConfigError, key_path
 
 from .compiled import CompiledParallelEnv
 from .core import TwoStageEnv
@@ -51,9 +52,9 @@ def parallel_wrapper_fn(env_fn, default_spec: str):
     ):
         unknown = sorted(set(kwargs) - set(own))
         if unknown:
-            raise TypeError(f"{default_spec} config: unknown key(s) {unknown}; known keys: {known}")
+            raise ConfigError(key_path(default_spec, unknown[0]), f"unknown key; allowed: {', '.join(known)}")
         if backend not in BACKENDS:
-            raise ValueError(f"{default_spec} config: backend must be one of {list(BACKENDS)}, got {backend!r}")
+            raise ConfigError(key_path(default_spec, "backend"), f"must be one of {list(BACKENDS)}, got {backend!r}")
         if backend == "compiled":
             env = CompiledParallelEnv(env_fn(spec=spec, **kwargs).unwrapped)
         else:

@@ -80,7 +80,9 @@ def test_the_compiled_env_keeps_pettingzoos_api_and_seeds():
 
 
 def test_bad_backend_and_bad_actions_are_named():
-    with pytest.raises(ValueError, match=r"backend must be one of \['compiled', 'mpe2'\], got 'gpu'"):
+    with pytest.raises(
+        ValueError, match=r"simple_coordination2\.backend: must be one of \['compiled', 'mpe2'\], got 'gpu'"
+    ):
         simple_coordination2.parallel_env(backend="gpu")
     env = simple_coordination2.parallel_env()
     env.reset(seed=0)

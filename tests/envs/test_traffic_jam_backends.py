@@ -222,9 +222,9 @@ def test_rendered_frames_are_the_same():
 
 
 def test_unknown_backend_is_a_config_error():
-    with pytest.raises(traffic_jam.ConfigError, match=r"'backend'.*compiled"):
+    with pytest.raises(traffic_jam.ConfigError, match=r"traffic_jam\.backend: must be one of 'compiled' or 'highway'"):
         traffic_jam.parallel_env(backend="carla")
-    with pytest.raises(traffic_jam.ConfigError, match="'show_trajectories'"):
+    with pytest.raises(traffic_jam.ConfigError, match=r"traffic_jam\.show_trajectories: highway-env records"):
         traffic_jam.parallel_env(show_trajectories=True)
     assert traffic_jam.parallel_env(backend="highway", show_trajectories=True).core.engine is None
 
