@@ -42,6 +42,10 @@ class EpisodeMetric:
     column: str
     flag: str | None = None
 
+    def logged(self, prefix: str = "train") -> str:
+        """Its name in a run's metrics: ``train/<name>``, ``eval/<name>``, ``eval_stochastic/<name>``."""
+        return f"{prefix}/{self.name}"
+
 
 #: Traffic-jam's: the share of agents that reach their destinations
 ARRIVALS = (EpisodeMetric("arrival_rate", "arrival rate (arrivals / agents)", "arrival rate"),)

@@ -74,7 +74,7 @@ CURVES = ("train/stl_return", "train/safety_rate")
 
 def curve_metrics(scenario: str) -> tuple[str, ...]:
     """The metrics ``scenario``'s learning curves draw: the STL return, its own, the safety rate."""
-    return (CURVES[0], *(f"train/{m.name}" for m in scenario_metrics(scenario)), *CURVES[1:])
+    return (CURVES[0], *(m.logged() for m in scenario_metrics(scenario)), *CURVES[1:])
 
 
 @dataclass
@@ -199,13 +199,11 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     groups = group(scores, "cell")
     n_agents = max((sum(k.startswith("eval/stl_return/") for k in s.metrics) for s in scores), default=0)
     per_agent = scenario in PER_AGENT and n_agents > 0
-    progress = [(m.name, m.column) for m in scenario_metrics(scenario)]
+    progress = scenario_metrics(scenario)
     paper = PAPER.get(scenario, {})
     header = ["method", "env steps", "seeds"]
     header += [f"return agent {i + 1}" for i in range(n_agents)] if per_agent else ["return (all agents)"]
-    header += (
-        ["sampled: return (all agents)", "safety rate"] + [column for _, column in progress] + ["shield interventions"]
-    )
+    header += ["sampled: return (all agents)", "safety rate"] + [m.column for m in progress] + ["shield interventions"]
     header += ["paper: return", "paper: safety rate"]
     rows = []
     for (method, budget), runs in groups.items():
@@ -220,8 +218,7 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
             row += [_mean_std(metric("eval/stl_return"))]
         row += [_mean_std(metric("eval_stochastic/stl_return"))]
         row += [_percent_mean_std(metric("eval/safety_rate"))]
-        for name, _ in progress:
-            row += [_percent_mean_std(metric(f"eval/{name}"))]
+        row += [_percent_mean_std(metric(m.logged("eval"))) for m in progress]
         row += [_mean_std(metric("eval/shield/interventions"))]
         theirs = paper.get(method, {})
         ret = theirs.get("return")

@@ -47,7 +47,7 @@ def resumable(run_id: str, client=None) -> tuple[TrainConfig, Resume]:
     checkpoints = sorted(out_dir.glob("checkpoint_[0-9]*"))
     checkpoint = checkpoints[-1] if checkpoints else None
     points: dict[int, dict] = {}
-    own = [f"train/{metric.name}" for metric in scenario_metrics(config.scenario)]
+    own = [metric.logged() for metric in scenario_metrics(config.scenario)]
     for key in (*CURVES, *own, "time/env_steps_per_s"):
         for point in client.get_metric_history(run_id, key):
             points.setdefault(point.step, {})[key] = point.value

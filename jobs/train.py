@@ -384,7 +384,7 @@ def headline(scenario) -> tuple[str, str] | None:
     if not scenario.metrics:
         return None
     metric = scenario.metrics[-1]
-    return f"train/{metric.name}", metric.label
+    return metric.logged(), metric.label
 
 
 def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: float, *, scenario=None) -> str:
@@ -392,7 +392,7 @@ def _progress(iteration: int, steps: int, total: int, metrics: dict, elapsed: fl
         value = metrics.get(key, math.nan)
         return format(value, fmt) if math.isfinite(value) else "-"
 
-    own = "  ".join(f"{m.column} {show(f'train/{m.name}', '.0%')}" for m in (scenario.metrics if scenario else ()))
+    own = "  ".join(f"{m.column} {show(m.logged(), '.0%')}" for m in (scenario.metrics if scenario else ()))
     return (
         f"iter {iteration:4d}  env steps {steps:7d}/{total}  stl_return {show('train/stl_return')}  "
         f"safety {show('train/safety_rate', '.2f')}  {own}  "

@@ -285,7 +285,10 @@ def test_a_bad_spec_fails_located_before_any_worker_starts(store, tmp_path, monk
         train(tiny(tmp_path, scenario="simple_coordination2", spec=str(malformed)))
     undeclared = tmp_path / "undeclared.yaml"
     undeclared.write_text(good.replace("(dist_first <= eps_1)", "(dist_frist <= eps_1)"))
-    with pytest.raises(train_job.STLError, match=r"undeclared.yaml: .*'visit_first' reads undeclared .*'dist_frist'"):
+    with pytest.raises(
+        train_job.STLError,
+        match=r"undeclared.yaml:\d+:\d+: formulas\[0\]\.formula: 'visit_first' reads undeclared .*'dist_frist'",
+    ):
         train(tiny(tmp_path, scenario="simple_coordination2", spec=str(undeclared)))
     unknown = tmp_path / "unknown.yaml"  # declared, but not a signal of this env
     unknown.write_text(good.replace("dist_first", "dist_frist"))
