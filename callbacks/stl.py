@@ -9,7 +9,7 @@ mode ``baseline`` leaves the env's hand-engineered reward. Both log the STL retu
 
 Per finished episode it logs (mean over the iteration's episodes): ``stl_return``,
 ``stl_return/<agent>``, ``safety_rate``, ``collisions``, ``arrivals``, ``mean_wait``,
-``satisfaction/<formula>``, the scenario's own metrics (``flags``: ``envs.scenarios.Scenario``)
+``step_satisfaction/<formula>``, the scenario's own metrics (``flags``: ``envs.scenarios.Scenario``)
 and, from the shield connector, ``shield/interventions``, ``shield/fallbacks`` and
 ``shield/removed``: every key of :meth:`stlmarl.metrics.EpisodeScore.summary`, under
 :data:`stlmarl.metrics.EPISODE_METRICS` (RLlib reports them under

@@ -7,9 +7,10 @@
 >>> get_scenario("my_corridor:SCENARIO")         # a user's: a Scenario in an importable module
 
 A scenario env is a PettingZoo ``ParallelEnv`` with ``state()`` (the critic's global state) and
-infos carrying ``stl_signals`` (name -> value, per agent and step). A shieldable one also has
-``snapshot()`` and ``scenario_model()`` (the :class:`stlmarl.shield.ScenarioModel` that predicts
-from a snapshot).
+infos carrying ``stl_signals`` (name -> value, per agent and step); optionally ``horizon`` (on
+the env or its ``unwrapped``), the env steps of a whole episode
+(:func:`stlmarl.metrics.episode_horizon`). A shieldable one also has ``snapshot()`` and
+``scenario_model()`` (the :class:`stlmarl.shield.ScenarioModel` that predicts from a snapshot).
 """
 
 from __future__ import annotations

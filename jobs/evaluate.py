@@ -122,7 +122,15 @@ def evaluate_run_checkpoint(run: TrackedRun, checkpoint: Path, config: Any, *, s
 
 
 #: the evaluation metrics every scenario's summary line shows; a scenario's own follow them
-SUMMARY_KEYS = ("stl_return", "safety_rate", "collisions", "shield/interventions")
+SUMMARY_KEYS = (
+    "stl_return_horizon",
+    "stl_return",
+    "safety_rate",
+    "task_satisfaction",
+    "safety_satisfaction",
+    "collisions",
+    "shield/interventions",
+)
 
 
 def _summary(metrics: dict[str, float], scenario: str) -> str:

@@ -10,12 +10,15 @@ seed trained twice counts once (the latest run). Rows are (method, budget in env
 differ in other settings belong in different experiments (or sweeps). Written
 to ``reports/<name>/`` (``--out``):
 
-- ``table.md`` / ``table.csv``: the paper's layout for the scenario (Traffic-jam: mean episode
-  return per agent and safety rate; Expansion: the agents' total; MPE: the total), mean +- std
-  over seeds, with the paper's own numbers beside ours (its STL reward has another scale and bias:
-  compare orderings, not values), the sampled evaluation's return (``eval_stochastic/...``, the
-  policy as it acted in training), arrivals or coverage and shield interventions;
-- ``intervals.csv``: per method the interquartile mean (IQM) of the STL return over seeds with a
+- ``table.md`` / ``table.csv``: the paper's layout for the scenario (Traffic-jam: the STL return
+  over the horizon per agent and the safety rate; Expansion: the agents' total; MPE: the total),
+  mean +- std over seeds, with the paper's own numbers beside ours (its STL reward has another
+  scale and bias: compare orderings, not values), the per-episode STL return, the sampled
+  evaluation's horizon return (``eval_stochastic/...``, the policy as it acted in training), the
+  shares of agents that satisfy every task and every safety formula over their whole episodes,
+  arrivals or coverage and shield interventions;
+- ``intervals.csv``: per method the interquartile mean (IQM) of the STL return over the horizon
+  (:func:`headline`: on which a crash never pays, :mod:`stlmarl.metrics`) over seeds with a
   95% bootstrap interval, and the probability that the STL-guided method improves on each baseline
   (``P(X > Y)``, ties half) with its interval: a baseline's reference is the STL-reward,
   shielded method on its own algorithm where the runs have it (``maddpg``: ``stl_maddpg``, as
@@ -70,6 +73,8 @@ PER_AGENT = ("traffic_jam",)  # scenarios whose table shows each agent's return
 #: the training metrics of every scenario drawn in the learning curves; a scenario's own
 #: (envs.scenarios.Scenario.metrics) come between them, as its table's columns do
 CURVES = ("train/stl_return", "train/safety_rate")
+#: the metric comparisons rank runs by (:func:`headline`)
+HEADLINE = "eval/stl_return_horizon"
 
 
 def curve_metrics(scenario: str) -> tuple[str, ...]:
@@ -202,8 +207,11 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
     progress = scenario_metrics(scenario)
     paper = PAPER.get(scenario, {})
     header = ["method", "env steps", "seeds"]
-    header += [f"return agent {i + 1}" for i in range(n_agents)] if per_agent else ["return (all agents)"]
-    header += ["sampled: return (all agents)", "safety rate"] + [m.column for m in progress] + ["shield interventions"]
+    header += (
+        [f"horizon return agent {i + 1}" for i in range(n_agents)] if per_agent else ["horizon return (all agents)"]
+    )
+    header += ["per-episode return (all agents)", "sampled: horizon return (all agents)", "safety rate"]
+    header += ["task satisfied", "safety satisfied", *(m.column for m in progress), "shield interventions"]
     header += ["paper: return", "paper: safety rate"]
     rows = []
     for (method, budget), runs in groups.items():
@@ -213,11 +221,12 @@ def table_rows(scenario: str, scores: Sequence[RunScore]) -> tuple[list[str], li
 
         row = [method, _budget(budget), ", ".join(str(r.seed) for r in runs)]
         if per_agent:
-            row += [_mean_std(metric(f"eval/stl_return/agent_{i}")) for i in range(n_agents)]
+            row += [_mean_std(metric(f"{HEADLINE}/agent_{i}")) for i in range(n_agents)]
         else:
-            row += [_mean_std(metric("eval/stl_return"))]
-        row += [_mean_std(metric("eval_stochastic/stl_return"))]
+            row += [_mean_std(metric(HEADLINE))]
+        row += [_mean_std(metric("eval/stl_return")), _mean_std(metric("eval_stochastic/stl_return_horizon"))]
         row += [_percent_mean_std(metric("eval/safety_rate"))]
+        row += [_percent_mean_std(metric(f"eval/{role}_satisfaction")) for role in ("task", "safety")]
         row += [_percent_mean_std(metric(m.logged("eval"))) for m in progress]
         row += [_mean_std(metric("eval/shield/interventions"))]
         theirs = paper.get(method, {})
@@ -239,16 +248,23 @@ def reference_method(method: str, present: Sequence[str]) -> str | None:
     return None if reference == method else reference
 
 
+def headline(run: RunScore) -> float:
+    """A run's score for comparisons: its greedy STL return over the whole horizon
+    (``eval/stl_return_horizon``, on which a crash never pays: :mod:`stlmarl.metrics`); a run
+    logged before that metric existed: its per-episode STL return."""
+    return run.metrics[HEADLINE] if HEADLINE in run.metrics else run.metrics["eval/stl_return"]
+
+
 def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]]]:
-    """IQM of the STL return per method, and P(reference > baseline) (:func:`reference_method`),
-    with 95% intervals."""
-    groups = {c: np.array([r.metrics["eval/stl_return"] for r in runs]) for c, runs in group(scores, "cell").items()}
+    """IQM of the horizon STL return per method (:func:`headline`), and P(reference > baseline)
+    (:func:`reference_method`), with 95% intervals."""
+    groups = {c: np.array([headline(r) for r in runs]) for c, runs in group(scores, "cell").items()}
     header = ["statistic", "method", "env steps", "baseline", "estimate", "ci_low", "ci_high", "seeds"]
     rows = []
     for (method, budget), values in groups.items():
         point, low, high = interval(iqm, values)
         estimate = [f"{point:.3f}", f"{low:.3f}", f"{high:.3f}"]
-        rows.append(["IQM STL return", method, _budget(budget), "", *estimate, str(len(values))])
+        rows.append(["IQM horizon STL return", method, _budget(budget), "", *estimate, str(len(values))])
     for (method, budget), values in groups.items():
         name = reference_method(method, [m for m, b in groups if b == budget])  # the same budget
         reference = groups.get((name, budget))

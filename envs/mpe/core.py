@@ -409,6 +409,11 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         self._scene_of: Frame | None = None  # the frame whose scene _scene_cache holds
         self._scene_cache: tuple = ()
 
+    @property
+    def horizon(self) -> int:
+        """Env steps of a whole episode (``max_cycles``; :func:`stlmarl.metrics.episode_horizon`)."""
+        return self.max_cycles
+
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
         super().reset(seed=seed, options=options)
         self._write_infos()

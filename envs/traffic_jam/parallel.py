@@ -39,6 +39,11 @@ class TrafficJamParallelEnv(ParallelEnv):
         self._observation_spaces = dict(zip(self.possible_agents, self.core.observation_space, strict=True))
         self._action_spaces = dict(zip(self.possible_agents, self.core.action_space, strict=True))
 
+    @property
+    def horizon(self) -> int:
+        """Env steps of a whole episode (``duration``; :func:`stlmarl.metrics.episode_horizon`)."""
+        return int(self.core.config["duration"])
+
     def observation_space(self, agent: str) -> spaces.Box:
         return self._observation_spaces[agent]  # the same object every call, as PettingZoo requires
 

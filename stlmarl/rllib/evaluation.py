@@ -19,7 +19,7 @@ from pettingzoo import ParallelEnv
 from ray.rllib.core.columns import Columns
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModule
 
-from stlmarl.metrics import EpisodeScore
+from stlmarl.metrics import EpisodeScore, episode_horizon
 from stlmarl.shield import Shield
 from stlmarl.stl import Spec
 
@@ -190,7 +190,16 @@ def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_
     for k, env in zip(batch, envs, strict=True):
         obs, infos = env.reset(seed=seed_base + k)
         observations.append(obs)
-        scores.append(EpisodeScore(spec, env.possible_agents, record_robustness=k == record_episode, flags=flags))
+        scores.append(
+            EpisodeScore(
+                spec,
+                env.possible_agents,
+                record_robustness=k == record_episode,
+                flags=flags,
+                horizon=episode_horizon(env.env),  # stl_return_horizon (None: the env does not say)
+                record_trace=True,  # satisfaction/<formula> over each agent's whole episode
+            )
+        )
         scores[-1].start(infos)
     if hasattr(policy, "reset"):
         policy.reset()

@@ -53,7 +53,7 @@ def test_rewards_and_stl_return(ray_session, reward):
     assert metrics["stl_return"] == pytest.approx(stl_return)
     assert metrics["stl_return/agent_0"] == pytest.approx(sum(expected["agent_0"]))
     assert metrics["safety_rate"] == 1.0  # shield on
-    for key in ("collisions", "arrivals", "mean_wait", "shield/interventions", "satisfaction/safe_distance"):
+    for key in ("collisions", "arrivals", "mean_wait", "shield/interventions", "step_satisfaction/safe_distance"):
         assert key in metrics, key
     assert isinstance(episode.custom_data[SCORE_KEY], EpisodeScore)
 

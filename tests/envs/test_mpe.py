@@ -211,12 +211,12 @@ def test_second_stage_counts_only_after_the_first(name):
     score.start({"agent_0": infos[0]})
     for info in infos[1:]:
         score.step({"agent_0": info})
-    assert score.summary()["satisfaction/first_before_second"] == 0.0  # the window holds step 0
+    assert score.summary()["step_satisfaction/first_before_second"] == 0.0  # the window holds step 0
     clean = EpisodeScore(spec, ["agent_0"])
     clean.start({"agent_0": infos[1]})
     for info in infos[2:]:
         clean.step({"agent_0": info})
-    assert clean.summary()["satisfaction/first_before_second"] == 1.0
+    assert clean.summary()["step_satisfaction/first_before_second"] == 1.0
 
 
 def observation_parts(name: str, obs: np.ndarray, n: int) -> dict[str, np.ndarray]:

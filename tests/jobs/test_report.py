@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -23,11 +24,16 @@ def log_run(
     tags = {"method": method, "seed": str(seed), "sweep": sweep, **tags}
     run_id = client.create_run(experiment_id, tags=tags).info.run_id
     client.log_param(run_id, "env_steps", str(env_steps))
-    metrics = {"eval/stl_return": total, "eval/safety_rate": safety, "eval/arrival_rate": 0.5}
-    metrics["eval_stochastic/stl_return"] = total - 1.0  # the sampled evaluation: 1 below the greedy one
+    # the headline is the horizon return; the per-episode one is 100 above it, so that a table or an
+    # estimate that read the wrong one would show it
+    metrics = {"eval/stl_return_horizon": total, "eval/stl_return": total + 100.0, "eval/safety_rate": safety}
+    metrics |= {"eval/arrival_rate": 0.5, "eval/task_satisfaction": 0.75, "eval/safety_satisfaction": safety}
+    metrics["eval_stochastic/stl_return_horizon"] = total - 1.0  # the sampled evaluation: 1 below the greedy one
+    metrics["eval_stochastic/stl_return"] = total + 99.0
     if tags.get("scenario") == "simple_spread2":
         metrics |= {"eval/visited_first": 0.9, "eval/covered_second": 0.4}
-    metrics |= {f"eval/stl_return/agent_{i}": total * (i + 1) / 6 for i in range(3)}  # 1/6, 2/6, 3/6
+    metrics |= {f"eval/stl_return_horizon/agent_{i}": total * (i + 1) / 6 for i in range(3)}  # 1/6, 2/6, 3/6
+    metrics |= {f"eval/stl_return/agent_{i}": 100.0 + total * (i + 1) / 6 for i in range(3)}
     metrics["eval/shield/interventions"] = 10.0 * seed
     for key, value in metrics.items():
         client.log_metric(run_id, key, value, step=1000)
@@ -60,7 +66,7 @@ def test_scores_keep_the_latest_finished_run_of_each_method_and_seed(store):
     scores, duplicates = report.load_scores(store, "traffic_jam", sweep="s1")
     assert duplicates == 1
     traffic_jam = [s for s in scores if s.scenario == "traffic_jam" and s.env_steps == 1000]
-    assert {(s.method, s.seed): s.metrics["eval/stl_return"] for s in traffic_jam} == STL
+    assert {(s.method, s.seed): s.metrics["eval/stl_return_horizon"] for s in traffic_jam} == STL
     others = [(s.scenario, s.method, s.env_steps) for s in scores if s not in traffic_jam]
     assert others == [
         ("simple_spread2", "maddpg", 1000),
@@ -80,19 +86,27 @@ def test_the_table_against_a_hand_computation(store, tmp_path):
         table = list(csv.DictReader(f))
     spreads = {row["method"]: row for row in table if row["scenario"] == "simple_spread2"}
     spread = spreads["stl_maddpg"]
-    assert (spread["return (all agents)"], spread["covered second"]) == ("-4.0 ± 0.0", "40.0% ± 0.0%")
-    assert spread["sampled: return (all agents)"] == "-5.0 ± 0.0"
+    assert (spread["horizon return (all agents)"], spread["covered second"]) == ("-4.0 ± 0.0", "40.0% ± 0.0%")
+    assert spread["per-episode return (all agents)"] == "96.0 ± 0.0"
+    assert spread["sampled: horizon return (all agents)"] == "-5.0 ± 0.0"
+    assert (spread["task satisfied"], spread["safety satisfied"]) == ("75.0% ± 0.0%", "100.0% ± 0.0%")
     assert spreads["maddpg"]["paper: return"] == "-128.4"
     assert (spread["visited first"], spread["arrival rate"]) == ("90.0% ± 0.0%", "")  # MPE: its stages
     assert spread["paper: return"] == "-120.5"
     rows = {row["method"]: row for row in table if row["scenario"] == "traffic_jam" and row["env steps"] == "1,000"}
     (longer,) = [row for row in table if row["env steps"] == "2,000"]
-    assert (longer["method"], longer["seeds"], longer["return agent 1"]) == ("mappo", "0", f"{40 / 6:.1f} ± 0.0")
+    assert (longer["method"], longer["seeds"], longer["horizon return agent 1"]) == (
+        "mappo",
+        "0",
+        f"{40 / 6:.1f} ± 0.0",
+    )
     mappo = rows["mappo"]
     assert mappo["seeds"] == "0, 1, 2"
-    assert mappo["sampled: return (all agents)"] == f"{np.mean([0.0, 1.0, 7.0]):.1f} ± {np.std([0, 1, 7], ddof=1):.1f}"
+    assert (
+        mappo["sampled: horizon return (all agents)"] == f"{np.mean([0, 1, 7]):.1f} ± {np.std([0, 1, 7], ddof=1):.1f}"
+    )
     agent_3 = np.array([1.0, 2.0, 8.0]) * 3 / 6  # the per-agent returns, agent 3
-    assert mappo["return agent 3"] == f"{agent_3.mean():.1f} ± {agent_3.std(ddof=1):.1f}"  # 1.8 ± 1.6
+    assert mappo["horizon return agent 3"] == f"{agent_3.mean():.1f} ± {agent_3.std(ddof=1):.1f}"  # 1.8 ± 1.6
     assert mappo["safety rate"] == f"{200 / 3:.1f}% ± {np.std([100, 100, 0], ddof=1):.1f}%"
     assert mappo["arrival rate"] == "50.0% ± 0.0%"
     assert mappo["shield interventions"] == "10.0 ± 10.0"
@@ -109,7 +123,7 @@ def test_interval_estimates_against_a_hand_computation(store, tmp_path):
     assert not [r for r in rows if r["env steps"] == "2,000" and r["statistic"].startswith("P(")]  # no reference there
     everything = rows
     rows = [r for r in rows if r["scenario"] == "traffic_jam" and r["env steps"] == "1,000"]
-    iqm = {r["method"]: r for r in rows if r["statistic"] == "IQM STL return"}
+    iqm = {r["method"]: r for r in rows if r["statistic"] == "IQM horizon STL return"}
     # stl_guided 5, 6, 7, 30: the middle half is 6 and 7; mappo 1, 2, 8: nothing trimmed (3 runs)
     assert float(iqm["stl_guided"]["estimate"]) == pytest.approx(6.5)
     assert float(iqm["mappo"]["estimate"]) == pytest.approx(11 / 3, abs=1e-3)
@@ -128,6 +142,11 @@ def test_interval_estimates_against_a_hand_computation(store, tmp_path):
         low, estimate, high = float(row["ci_low"]), float(row["estimate"]), float(row["ci_high"])
         assert low <= estimate <= high, row
         assert low < high, row  # the seeds differ: a real interval
+
+
+def test_a_run_logged_before_the_horizon_return_is_scored_by_its_per_episode_return():
+    old, new = SimpleNamespace(metrics={"eval/stl_return": -3.0}), SimpleNamespace(metrics={report.HEADLINE: -9.0})
+    assert (report.headline(old), report.headline(new)) == (-3.0, -9.0)
 
 
 def test_estimators_equal_rliables_definitions():
@@ -149,7 +168,7 @@ def test_an_unknown_experiment_lists_the_known_ones(store, tmp_path):
 def test_the_cli_writes_the_report(store, tmp_path, capsys):
     report.main(["--experiment", "traffic_jam", "--sweep", "s1", "--out", str(tmp_path / "r")])
     out = capsys.readouterr().out
-    assert "| method | env steps | seeds | return agent 1 |" in out
+    assert "| method | env steps | seeds | horizon return agent 1 |" in out
     assert "## simple_spread2" in out
     assert (tmp_path / "r" / "learning_curves_traffic_jam.png").stat().st_size > 10_000
 

@@ -94,8 +94,16 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
         "train/arrival_rate",
         "train/shield/fallback_share",
         "eval/stl_return",
+        "eval/stl_return_horizon",  # on which a crash never pays (stlmarl.metrics)
+        "eval/stl_return_horizon/agent_2",
+        "eval/satisfaction/safe_distance",  # over each agent's whole episode
+        "eval/task_satisfaction",
+        "eval/safety_satisfaction",
+        "eval/step_satisfaction/safe_distance",
         "eval/arrival_rate",
         "eval_stochastic/stl_return",
+        "eval_stochastic/stl_return_horizon",
+        "train/step_satisfaction/safe_distance",
         "time/build_s",  # the phases, for jobs.reproduce's estimate
         "time/loop_s",
         "time/evaluation_s",

@@ -75,7 +75,7 @@ def test_summary_counts_crashes_arrivals_and_returns():
     for agent in agents:
         assert summary[f"stl_return/{agent}"] == pytest.approx(total[agent])
     for f in SPEC.formulas:
-        assert 0.0 <= summary[f"satisfaction/{f.name}"] <= 1.0
+        assert 0.0 <= summary[f"step_satisfaction/{f.name}"] <= 1.0
 
 
 def test_copies_share_the_spec_and_pickles_leave_it_behind():
@@ -206,7 +206,7 @@ def test_a_formula_paid_at_end_or_as_progress_adds_its_value_at_each_agents_last
     assert 0 < np.mean(satisfied) < 1, satisfied  # so that shares of ends and of steps differ
     assert scores["at_end"].ended.all()
     for name in ("at_end", "progress"):  # satisfaction: of the ends for at_end, of the steps otherwise
-        share = scores[name].summary()["satisfaction/stop_before_narrow_road"]
+        share = scores[name].summary()["step_satisfaction/stop_before_narrow_road"]
         assert (share == pytest.approx(np.mean(satisfied))) == (name == "at_end")
     with pytest.raises(STLError, match="ends at a step it has no info for"):
         scores["at_end"].push({"agent_0": {"stl_signals": history["agent_0"][-1]}}, ["agent_1"])

@@ -25,7 +25,7 @@ def test_episode_metrics_of_an_iteration_without_episodes_are_absent_but_a_nan_l
 def test_every_episode_metric_the_callback_logs_is_kept_and_nothing_else_of_the_runners():
     result = {
         ENV_RUNNER_RESULTS: {
-            EPISODE_METRICS: {"stl_return": -3.0, "satisfaction/reach": 0.5, "a_metric_added_later": 2.0},
+            EPISODE_METRICS: {"stl_return": -3.0, "step_satisfaction/reach": 0.5, "a_metric_added_later": 2.0},
             "num_env_steps_sampled": 256,  # RLlib's own counters: not episode metrics
             "stl_return": 99.0,  # outside the namespace: not ours
         }
@@ -33,6 +33,6 @@ def test_every_episode_metric_the_callback_logs_is_kept_and_nothing_else_of_the_
     metrics = flat_metrics(result)
     assert {k: v for k, v in metrics.items() if k.startswith("train/")} == {
         "train/stl_return": -3.0,
-        "train/satisfaction/reach": 0.5,
+        "train/step_satisfaction/reach": 0.5,
         "train/a_metric_added_later": 2.0,
     }
