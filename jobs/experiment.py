@@ -17,6 +17,9 @@ The file (``experiments/*.yaml``; every key but ``scenario``, ``methods`` and ``
                                  # (env_runners / envs_per_runner: instead of CELL_LAYOUT)
     ppo: {lr: 0.0003}            # overrides of stlmarl.rllib.PPOSettings (mappo, maa2c cells)
     maddpg: {tau: 0.02}          # overrides of stlmarl.rllib.settings.MADDPGSettings (maddpg cells)
+    variants:                    # named variants of a method, each reported as a method of its own
+      stl_bias0: {method: stl_guided, spec: specs/traffic_jam_bias0.yaml}  # spec: relative to this file
+      stl_low_lr: {method: stl_guided, ppo: {lr: 0.0001}}                 # ppo / maddpg: over the above
 
 A bad file fails with :class:`ExperimentError`: the file, line and column of the offending key and
 what is allowed there. One training is one :class:`jobs.run_config.TrainConfig` (:meth:`Experiment.cells`):
@@ -48,7 +51,7 @@ from stlmarl.checks import (
     check_field,
     key_path,
 )
-from stlmarl.methods import ALGORITHMS, Method, resolve_method
+from stlmarl.methods import ALGORITHMS, METHODS, Method, resolve_method
 from stlmarl.rllib import PPOSettings
 from stlmarl.rllib.settings import MADDPGSettings
 from stlmarl.stl import STLError, load_spec
@@ -65,6 +68,7 @@ OWN_FIELDS = (
     "spec",
     "ppo",
     "maddpg",
+    "variant",
 )
 
 
@@ -84,9 +88,32 @@ class ExperimentFile:
     seeds: Annotated[list[NonNegativeInt], Field(min_length=1)]
     env_steps: PositiveInt | None = None
     eval_episodes: NonNegativeInt | None = None
+    variants: dict | None = None  # name -> VariantEntry
     train: dict | None = None
     ppo: dict | None = None
     maddpg: dict | None = None
+
+
+@pdataclass(config=STRICT, kw_only=True)
+class VariantEntry:
+    """One of an experiment file's ``variants``: a method with its own spec file or settings,
+    reported as a method of its own (its name)."""
+
+    method: Name
+    spec: Name | None = None  # relative to the experiment file; default: the experiment's
+    ppo: dict | None = None  # over the experiment's ppo
+    maddpg: dict | None = None
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named variant of a method (:class:`VariantEntry`, checked)."""
+
+    name: str
+    method: Method
+    spec: str = ""  # "" = the experiment's
+    ppo: dict = dataclasses.field(default_factory=dict)
+    maddpg: dict = dataclasses.field(default_factory=dict)
 
 
 #: how a sweep lays out each training unless the file's ``train:`` sets ``env_runners`` or
@@ -114,29 +141,32 @@ class Experiment:
     train: dict = dataclasses.field(default_factory=dict)
     ppo: dict = dataclasses.field(default_factory=dict)  # PPOSettings fields, for mappo and maa2c cells
     maddpg: dict = dataclasses.field(default_factory=dict)  # MADDPGSettings fields, for maddpg cells
+    variants: tuple[Variant, ...] = ()
 
     def cells(self) -> list[TrainConfig]:
-        """One training per (method, seed), methods outermost; laid out as :data:`CELL_LAYOUT`
-        unless ``train`` sets the layout."""
+        """One training per (method, seed), methods outermost, then per (variant, seed); laid
+        out as :data:`CELL_LAYOUT` unless ``train`` sets the layout."""
+        plain = [Variant("", method) for method in self.methods]
+        return [self._cell(variant, seed) for variant in (*plain, *self.variants) for seed in self.seeds]
+
+    def _cell(self, variant: Variant, seed: int) -> TrainConfig:
         layout = {} if self.train.keys() & CELL_LAYOUT.keys() else CELL_LAYOUT
-        return [
-            TrainConfig(
-                **layout,
-                **self.train,
-                scenario=self.scenario,
-                algorithm=method.algorithm,
-                reward=method.reward,
-                shield=method.shield,
-                seed=seed,
-                env_steps=self.env_steps or get_scenario(self.scenario).env_steps,
-                eval_episodes=self.eval_episodes,
-                spec=self.spec,
-                ppo=dict(self.ppo) if ALGORITHMS[method.algorithm].settings == "ppo" else {},
-                maddpg=dict(self.maddpg) if ALGORITHMS[method.algorithm].settings == "maddpg" else {},
-            )
-            for method in self.methods
-            for seed in self.seeds
-        ]
+        method, group = variant.method, ALGORITHMS[variant.method.algorithm].settings
+        return TrainConfig(
+            **layout,
+            **self.train,
+            scenario=self.scenario,
+            algorithm=method.algorithm,
+            reward=method.reward,
+            shield=method.shield,
+            seed=seed,
+            env_steps=self.env_steps or get_scenario(self.scenario).env_steps,
+            eval_episodes=self.eval_episodes,
+            spec=variant.spec or self.spec,
+            ppo={**self.ppo, **variant.ppo} if group == "ppo" else {},
+            maddpg={**self.maddpg, **variant.maddpg} if group == "maddpg" else {},
+            variant=variant.name,
+        )
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -158,14 +188,18 @@ def _load(file: YamlFile) -> Experiment:
         get_scenario(top.scenario)
     except ScenarioError as exc:
         fail(("scenario",), str(exc))
-    spec = ""
-    if top.spec is not None:
-        spec_path = Path(top.spec) if Path(top.spec).is_absolute() else file.path.parent / top.spec
+
+    def spec_file(name: str | None, at: tuple[str | int, ...]) -> str:
+        if name is None:
+            return ""
+        path = Path(name) if Path(name).is_absolute() else file.path.parent / name
         try:
-            load_spec(spec_path)
+            load_spec(path)
         except STLError as exc:
-            fail(("spec",), str(exc))
-        spec = str(spec_path)
+            fail(at, str(exc))
+        return str(path)
+
+    spec = spec_file(top.spec, ("spec",))
     methods: list[Method] = []
     for i, name in enumerate(top.methods):
         try:
@@ -181,18 +215,34 @@ def _load(file: YamlFile) -> Experiment:
     for i, seed in enumerate(top.seeds):
         if seed in top.seeds[:i]:
             fail(("seeds", i), f"{seed} is listed twice")
-    overrides = {}
-    for group, cls, exclude in (
-        ("train", TrainConfig, OWN_FIELDS),
-        ("ppo", PPOSettings, ()),
-        ("maddpg", MADDPGSettings, ()),
-    ):
+
+    def settings(values: dict | None, cls: type, at: tuple[str, ...], exclude: tuple[str, ...] = ()) -> dict:
         allowed = [f.name for f in dataclasses.fields(cls) if f.name not in exclude]
-        overrides[group] = {}
-        for name, value in (getattr(top, group) or {}).items():
+        out = {}
+        for name, value in (values or {}).items():
             if name not in allowed:
-                fail((group, name), f"not a setting here; allowed: {', '.join(allowed)}", key=True)
-            overrides[group][name] = check_field(cls, name, value, group, source=file, at=(group,))
+                fail((*at, name), f"not a setting here; allowed: {', '.join(allowed)}", key=True)
+            out[name] = check_field(cls, name, value, key_path(*at), source=file, at=at)
+        return out
+
+    overrides = {
+        "train": settings(top.train, TrainConfig, ("train",), OWN_FIELDS),
+        "ppo": settings(top.ppo, PPOSettings, ("ppo",)),
+        "maddpg": settings(top.maddpg, MADDPGSettings, ("maddpg",)),
+    }
+    variants = []
+    for name, entry in (top.variants or {}).items():
+        at = ("variants", name)
+        item = check(VariantEntry, entry if entry is not None else {}, key_path(*at), source=file, at=at)
+        if name in METHODS or name in {m.name for m in methods}:
+            fail(at, f"{name!r} is a method's name; a variant needs a name of its own", key=True)
+        try:
+            method = resolve_method(item.method)
+        except ValueError as exc:
+            fail((*at, "method"), str(exc).removeprefix("method: "))
+        ppo = settings(item.ppo, PPOSettings, (*at, "ppo"))
+        maddpg = settings(item.maddpg, MADDPGSettings, (*at, "maddpg"))
+        variants.append(Variant(name, method, spec_file(item.spec, (*at, "spec")), ppo, maddpg))
     experiment = Experiment(
         name=top.name or file.path.stem,
         scenario=top.scenario,
@@ -201,9 +251,10 @@ def _load(file: YamlFile) -> Experiment:
         spec=spec,
         env_steps=top.env_steps,
         eval_episodes=TrainConfig.eval_episodes if top.eval_episodes is None else top.eval_episodes,
+        variants=tuple(variants),
         **overrides,
     )
-    one_per_method: dict[str, TrainConfig] = {}
+    one_per_method: dict[str, TrainConfig] = {}  # each variant is a method of its own here
     for cell in experiment.cells():
         one_per_method.setdefault(cell.method, cell)
     for config in one_per_method.values():  # the overrides' values, as TrainConfig checks them
@@ -232,7 +283,9 @@ def main(argv: list[str] | None = None) -> None:
     experiment = load_or_exit(parser, parser.parse_args(argv).file)
     cells = experiment.cells()
     print(
-        f"{experiment.name}: {experiment.scenario}, {len(experiment.methods)} methods x {len(experiment.seeds)} seeds"
+        f"{experiment.name}: {experiment.scenario}, {len(experiment.methods)} methods"
+        + (f" and {len(experiment.variants)} variants" if experiment.variants else "")
+        + f" x {len(experiment.seeds)} seeds"
     )
     for config in cells:
         print(f"  {config.method:<26} seed {config.seed}  {config.env_steps:>9,} env steps")

@@ -98,6 +98,7 @@ class RunScore:
     run_id: str
     metrics: dict[str, float]
     curves: dict[str, np.ndarray] = field(default_factory=dict)  # metric -> [points, 2] (env steps, value)
+    spec_digest: str = ""  # the spec it was scored on (jobs.run_config.spec_digest; "": not tagged)
 
 
 def load_scores(client: MlflowClient, experiment: str, sweep: str | None = None) -> tuple[list[RunScore], int]:
@@ -120,7 +121,7 @@ def load_scores(client: MlflowClient, experiment: str, sweep: str | None = None)
         if key in latest:
             duplicates += 1
             continue
-        latest[key] = RunScore(*key, run.info.run_id, dict(run.data.metrics))
+        latest[key] = RunScore(*key, run.info.run_id, dict(run.data.metrics), spec_digest=tags.get("spec_digest", ""))
     for score in latest.values():
         for name in curve_metrics(score.scenario):
             points = client.get_metric_history(score.run_id, name)
@@ -257,8 +258,11 @@ def headline(run: RunScore) -> float:
 
 def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]]]:
     """IQM of the horizon STL return per method (:func:`headline`), and P(reference > baseline)
-    (:func:`reference_method`), with 95% intervals."""
-    groups = {c: np.array([headline(r) for r in runs]) for c, runs in group(scores, "cell").items()}
+    (:func:`reference_method`), with 95% intervals; no P() between runs scored on different specs
+    (an experiment file's variant with a spec of its own: its STL return is on its own terms)."""
+    cells = group(scores, "cell")
+    groups = {c: np.array([headline(r) for r in runs]) for c, runs in cells.items()}
+    specs = {c: {r.spec_digest for r in runs} for c, runs in cells.items()}
     header = ["statistic", "method", "env steps", "baseline", "estimate", "ci_low", "ci_high", "seeds"]
     rows = []
     for (method, budget), values in groups.items():
@@ -268,7 +272,7 @@ def interval_rows(scores: Sequence[RunScore]) -> tuple[list[str], list[list[str]
     for (method, budget), values in groups.items():
         name = reference_method(method, [m for m, b in groups if b == budget])  # the same budget
         reference = groups.get((name, budget))
-        if reference is not None:
+        if reference is not None and specs[(name, budget)] == specs[(method, budget)]:  # scored on the same terms
             point, low, high = interval(probability_of_improvement, reference, values)
             seeds = f"{len(reference)} vs {len(values)}"
             estimate = [f"{point:.3f}", f"{low:.3f}", f"{high:.3f}"]

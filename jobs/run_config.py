@@ -9,6 +9,7 @@ file; a run saves its resolved form (every setting, as trained) as the ``config.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from dataclasses import field
 from pathlib import Path
@@ -58,6 +59,7 @@ class TrainConfig:
     eval_episodes: NonNegativeInt = 20  # greedy (and as many sampled) held-out episodes after training; 0: none
     output: str = "runs"  # checkpoints go to <output>/<run name>/
     experiment: str = ""  # MLflow experiment; default: the scenario name
+    variant: str = ""  # an experiment file's name for a variant of the method (its own row in reports)
     spec: str = ""  # a user's STL spec file (reward, shield, the env's constants); default: the scenario's
     env_config: dict = field(default_factory=dict)  # keywords of the scenario's env
     ppo: dict = field(default_factory=dict)  # stlmarl.rllib.PPOSettings fields (mappo, maa2c)
@@ -130,9 +132,9 @@ class TrainConfig:
 
     @property
     def method(self) -> str:
-        """The paper's name of this cell (``stl_guided``, ``mappo``, ...), else the cell's name
-        (:mod:`stlmarl.methods`)."""
-        return Method(self.algorithm, self.reward, self.shield).name
+        """The run's method as reports name it: its ``variant`` if it is one, else the paper's
+        name of its cell (``stl_guided``, ``mappo``, ...), else the cell's name (:mod:`stlmarl.methods`)."""
+        return self.variant or Method(self.algorithm, self.reward, self.shield).name
 
     def identity(self) -> dict[str, Any]:
         """What defines this run as an experiment, for a sweep's cell identity
@@ -186,6 +188,14 @@ def read_config(data: dict[str, Any] | str | Path) -> TrainConfig:
         data = yaml.safe_load(Path(data).read_text())
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     return check(TrainConfig, {key: value for key, value in data.items() if key in names}, "config")
+
+
+def spec_digest(path: str | Path) -> str:
+    """A short hash of a spec file's parsed content (its formulas, weights and constants, not its
+    comments or path): runs whose digests differ are scored on different terms. Tagged on every
+    run as ``spec_digest``."""
+    content = json.dumps(yaml.safe_load(Path(path).read_text()), sort_keys=True, default=str)
+    return hashlib.sha256(content.encode()).hexdigest()[:12]
 
 
 def dumps_identity(config: TrainConfig) -> str:

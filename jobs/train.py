@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING
 import yaml
 
 from envs.scenarios import SCENARIOS, get_scenario
-from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, checked, write_config
+from jobs.run_config import CONFIG_ARTIFACT, TrainConfig, checked, spec_digest, write_config
 from stlmarl.methods import ALGORITHMS, METHODS, Method, resolve_method
 from stlmarl.rllib import MODELS, PPOSettings
 from stlmarl.rllib.settings import SAMPLERS, MADDPGSettings
@@ -278,6 +278,7 @@ def train(config: TrainConfig, resume: Resume | None = None, *, tags: dict[str, 
         **(provenance_tags() if resume is None else {}),  # the code and packages it was started from
         "scenario": config.scenario,
         "method": config.method,
+        "spec_digest": spec_digest(spec_file),  # runs scored on the same terms share it (jobs.report)
         "algorithm": config.algorithm,
         "reward": config.reward,
         "shield": "on" if config.shield else "off",

@@ -17,8 +17,9 @@ SHIPPED = sorted((ROOT / "experiments").glob("*.yaml"))
 def test_every_shipped_experiment_loads(path):
     experiment = load_experiment(path)
     cells = experiment.cells()
-    assert len(cells) == len(experiment.methods) * len(experiment.seeds)
-    assert {c.method for c in cells} <= set(METHODS)  # the paper's methods, by name
+    assert len(cells) == (len(experiment.methods) + len(experiment.variants)) * len(experiment.seeds)
+    # the paper's methods by name, and the file's named variants
+    assert {c.method for c in cells} <= set(METHODS) | {v.name for v in experiment.variants}
     for config in cells:
         config.validate()
         assert config.scenario == experiment.scenario

@@ -149,6 +149,18 @@ def test_a_run_logged_before_the_horizon_return_is_scored_by_its_per_episode_ret
     assert (report.headline(old), report.headline(new)) == (-3.0, -9.0)
 
 
+def test_runs_scored_on_different_specs_get_no_improvement_probability():
+    def run(method, seed, value, digest):
+        metrics = {"eval/stl_return": value, report.HEADLINE: value}
+        return report.RunScore("traffic_jam", method, 1000, seed, f"{method}{seed}", metrics, spec_digest=digest)
+
+    same = [run("stl_guided", s, 1.0 + s, "a") for s in (0, 1)] + [run("stl_bias0", s, 5.0 + s, "a") for s in (0, 1)]
+    other = same[:2] + [run("stl_bias0", s, 5.0 + s, "b") for s in (0, 1)]
+    statistics = lambda scores: [row[0] for row in report.interval_rows(scores)[1]]  # noqa: E731
+    assert "P(stl_guided > baseline)" in statistics(same)
+    assert statistics(other) == ["IQM horizon STL return"] * 2  # each on its own terms: no comparison
+
+
 def test_estimators_equal_rliables_definitions():
     x = np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0])
     middle = np.sort(x)[2:6]  # the 25%-trimmed mean of 8 runs keeps the middle four
@@ -184,6 +196,7 @@ def test_the_cli_writes_the_report(store, tmp_path, capsys):
         ("stl_guided", ["stl_guided", "mappo"], None),  # a reference is no baseline
         ("stl_maddpg", ["stl_maddpg", "stl_guided"], None),
         ("somebody_elses", ["stl_guided"], "stl_guided"),
+        ("stl_bias0", ["stl_guided", "mappo", "stl_bias0"], "stl_guided"),  # an experiment file's variant
     ],
 )
 def test_each_baseline_is_compared_with_the_stl_method_on_its_own_algorithm(method, present, reference):

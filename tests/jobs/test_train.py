@@ -11,9 +11,10 @@ import torch
 from mlflow import MlflowClient
 
 import jobs.train as train_job
+from envs.scenarios import get_scenario
 from jobs import evaluate as evaluate_job
 from jobs.resume import resumable
-from jobs.run_config import TrainConfig, checked
+from jobs.run_config import TrainConfig, checked, spec_digest
 from jobs.train import parse_args, train
 from stlmarl.checks import InputError
 from stlmarl.tracking.provenance import provenance_tags
@@ -125,6 +126,7 @@ def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatc
     assert tags["version.torch"] == torch.__version__
     assert tags["git.dirty"] in {"true", "false"}
     assert [a.path for a in client.list_artifacts(run_id, "spec")] == ["spec/traffic_jam.yaml"]
+    assert tags["spec_digest"] == spec_digest(get_scenario("traffic_jam").spec_path)  # the terms it was scored on
 
     evaluate_job.main(["--run-id", run_id, "--episodes", "1"])  # evaluation of a finished run, by id
     assert len(client.get_metric_history(run_id, "eval/stl_return")) == 2
