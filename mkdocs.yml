@@ -41,6 +41,7 @@ nav:
   - Training: training.md
   - Sweeps, reports and reproduction: sweeps.md
   - Results: results.md
+  - Why the STL reward learns slower: ablations.md
   - The platform and a cluster: platform.md
   - Development: development.md
   - History:
