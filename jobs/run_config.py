@@ -152,7 +152,7 @@ class TrainConfig:
             default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
             if values[f.name] != default:
                 out[f.name] = values[f.name]
-        out["spec"] = yaml.safe_load(self.spec_file.read_text())
+        out["spec"] = spec_content(self.spec_file)
         return out
 
 
@@ -190,11 +190,15 @@ def read_config(data: dict[str, Any] | str | Path) -> TrainConfig:
     return check(TrainConfig, {key: value for key, value in data.items() if key in names}, "config")
 
 
+def spec_content(path: str | Path) -> Any:
+    """A spec file's parsed YAML: what it says, whatever its path or comments."""
+    return yaml.safe_load(Path(path).read_text())
+
+
 def spec_digest(path: str | Path) -> str:
-    """A short hash of a spec file's parsed content (its formulas, weights and constants, not its
-    comments or path): runs whose digests differ are scored on different terms. Tagged on every
-    run as ``spec_digest``."""
-    content = json.dumps(yaml.safe_load(Path(path).read_text()), sort_keys=True, default=str)
+    """A short hash of :func:`spec_content` (its formulas, weights and constants): runs whose
+    digests differ are scored on different terms. Tagged on every run as ``spec_digest``."""
+    content = json.dumps(spec_content(path), sort_keys=True, default=str)
     return hashlib.sha256(content.encode()).hexdigest()[:12]
 
 

@@ -9,8 +9,8 @@ says what it must be and what it got, and, for a value read from a YAML file
 (:class:`YamlFile`), where: ``file:line:column`` (1-based). What a schema cannot say (one key
 against another, a name that must resolve) the loader checks after it, raising the same error.
 
->>> check(PPOSettings, {"gamma": 1.5}, "ppo")
-InputError: ppo.gamma: must be <= 1, got 1.5
+For instance ``check(PPOSettings, {"gamma": 1.5}, "ppo")`` raises ``InputError("ppo.gamma:
+must be <= 1, got 1.5")``.
 """
 
 from __future__ import annotations
@@ -146,14 +146,21 @@ class YamlFile:
 
     def __init__(self, path: Path, text: str):
         self.path, self.text = path, text
-        try:
-            self.root = yaml.compose(text)
-            self.data = yaml.safe_load(text)
+        loader = yaml.SafeLoader(text)
+        try:  # one parse: the node tree, and the data constructed from it
+            self.root = loader.get_single_node()
+            self.data = loader.construct_document(self.root) if self.root is not None else None
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
-            where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else str(path)
+            where = self._at(mark) if mark else str(path)
             raise InputError("file", f"not valid YAML: {getattr(exc, 'problem', None) or exc}", where) from None
+        finally:
+            loader.dispose()
         self._check_keys(self.root, ())
+
+    def _at(self, mark: yaml.Mark) -> str:
+        """``file:line:column`` (1-based) of a position in the file."""
+        return f"{self.path}:{mark.line + 1}:{mark.column + 1}"
 
     def _check_keys(self, node: yaml.Node | None, path: tuple[str | int, ...]) -> None:
         """Every mapping key a name, none given twice (YAML would keep the last one silently)."""
@@ -164,21 +171,23 @@ class YamlFile:
             return
         seen = set()
         for key, value in node.value:
-            where = f"{self.path}:{key.start_mark.line + 1}:{key.start_mark.column + 1}"
             if not isinstance(key, yaml.ScalarNode) or key.tag != "tag:yaml.org,2002:str":
-                raise InputError(key_path(*path) or "file", f"keys are names, got {key.value!r}", where)
+                raise InputError(
+                    key_path(*path) or "file", f"keys are names, got {key.value!r}", self._at(key.start_mark)
+                )
             if key.value in seen:
-                raise InputError(key_path(*path, key.value), "given twice", where)
+                raise InputError(key_path(*path, key.value), "given twice", self._at(key.start_mark))
             seen.add(key.value)
             self._check_keys(value, (*path, key.value))
 
     @classmethod
-    def read(cls, path: str | Path) -> YamlFile:
+    def read(cls, path: str | Path, kind: str = "file") -> YamlFile:
+        """The file at ``path``; ``kind`` names it in the error if it cannot be read (``spec file``)."""
         path = Path(path)
         try:
             return cls(path, path.read_text())
         except OSError as exc:
-            raise InputError("file", f"cannot read it: {exc.strerror}", str(path)) from None
+            raise InputError("file", f"cannot read {kind}: {exc.strerror}", str(path)) from None
 
     def node(self, path: tuple[str | int, ...], *, key: bool = False) -> yaml.Node | None:
         node = self.root
@@ -198,9 +207,7 @@ class YamlFile:
 
     def where(self, path: tuple[str | int, ...] = (), *, key: bool = False) -> str:
         node = self.node(path, key=key)
-        if node is None:
-            return str(self.path)
-        return f"{self.path}:{node.start_mark.line + 1}:{node.start_mark.column + 1}"
+        return str(self.path) if node is None else self._at(node.start_mark)
 
 
 def _where(source: YamlFile | None, path: tuple[str | int, ...], *, key: bool = False) -> str:

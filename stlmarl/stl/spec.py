@@ -205,10 +205,9 @@ def load_spec(path_or_mapping: str | Path | Mapping) -> Spec:
     elif isinstance(path_or_mapping, (str, Path)):
         source = str(path_or_mapping)
         try:
-            file = YamlFile.read(path_or_mapping)
+            file = YamlFile.read(path_or_mapping, "spec file")
         except InputError as exc:
-            reason = exc.message.replace("cannot read it", f"cannot read spec file {source}")
-            raise STLError(reason if reason != exc.message else str(exc)) from None
+            raise STLError(str(exc)) from None
         data = file.data
     else:
         raise STLError(f"load_spec takes a path or a mapping, got {type(path_or_mapping).__name__}")
