@@ -19,9 +19,10 @@ Then the same question without the first relaxation, exactly for Discrete(5)
 plan inside the inscribed 16-gon (they can do it) and the share not ruled out by the
 circumscribed one (no more can). Then for the team at once (:func:`envs.mpe.planner.team_bound`):
 the most agents of each episode that joint controls bring through both stages while every pair
-stays ``D_safe`` apart after every step, which the shield's coast gap implies (so this bounds every
-shielded policy). The expert (``envs.mpe.expert``) runs the same episodes, with and without the
-shield, for comparison.
+stays ``D_safe`` apart after every step, which the shield's barrier implies, whichever its backup
+(so this bounds every shielded policy). The expert (``envs.mpe.expert``) runs the same episodes,
+with and without the shield (the spec's backup, braking), for comparison; ``bench.shield_safety``
+compares the backups.
 
 Dynamics (mpe2's, exact): ``p' = p + v dt``, ``v' = (1 - d) v + sensitivity u dt / m`` from rest,
 so every position is linear in the controls and each question is one linear feasibility problem

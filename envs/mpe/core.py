@@ -26,7 +26,7 @@ from stlmarl.checks import STRICT, ConfigError, Finite, PositiveInt, check
 from stlmarl.stl import STLError, load_spec
 from stlmarl.stl.reward import COUNTERFACTUAL_KEY
 
-from .model import MPEModel, nearest_agent_distance
+from .model import DEFAULT_BACKUP, GAP_SIGNALS, MPEModel, nearest_agent_distance
 
 AGENT_SIZE = 0.15  # mpe2's simple_spread agents; two touch below 0.3 between centres
 LANDMARK_SIZE = 0.05
@@ -285,6 +285,22 @@ class TwoStageScenario(BaseScenario):
         return infos
 
 
+def backup_of(spec, source) -> str:
+    """The spec's ``shield.backup`` (default ``brake``), checked against the gap signal its
+    formulas read: each backup's barrier is its own signal (:data:`.model.GAP_SIGNALS`)."""
+    backup = spec.shield.get("backup", DEFAULT_BACKUP)
+    for other, signal in GAP_SIGNALS.items():
+        readers = [f.name for f in spec.formulas if other != backup and signal in f.formula.signals]
+        if readers:
+            raise STLError(
+                f"{source}: shield.backup is {backup!r}"
+                + (" (the default)" if "backup" not in spec.shield else "")
+                + f", whose barrier signal is {GAP_SIGNALS[backup]!r}; formula(s) {', '.join(readers)} read "
+                f"{signal!r}, the {other!r} backup's: read {GAP_SIGNALS[backup]!r} or set shield.backup: {other}"
+            )
+    return backup
+
+
 def current_goals(first: np.ndarray, second: np.ndarray, visited_first: np.ndarray) -> np.ndarray:
     """``[N, 2]``: each landmark pair's current goal, stage-1 landmark ``i`` until it has been
     visited, then stage-2 landmark ``i`` (world positions; the goal the baseline reward measures)."""
@@ -371,7 +387,9 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             spec=spec,
         )
         spec_file = spec or spec_path(self.spec)
-        constants = load_spec(spec_file).constants
+        loaded = load_spec(spec_file)
+        constants = loaded.constants
+        backup = backup_of(loaded, spec_file)
         missing = [name for name in SPEC_CONSTANTS if name not in constants]
         if missing:
             raise STLError(
@@ -405,6 +423,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             mass=self.world.agents[0].mass,
             contact_force=self.world.contact_force,
             contact_margin=self.world.contact_margin,
+            backup=backup,
         )
         self._scene_of: Frame | None = None  # the frame whose scene _scene_cache holds
         self._scene_cache: tuple = ()
@@ -424,8 +443,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
 
     def stl_signals(self) -> dict[str, np.ndarray]:
         """The spec's signals now, ``[N]`` each: the scenario's stage-1 and stage-2 distances,
-        ``visited_first`` (0/1), ``coast_gap`` and ``dist_nearest_agent`` (:mod:`.model`), and the
-        scenario's :meth:`~TwoStageScenario.agent_signals`."""
+        ``visited_first`` (0/1), the shield's backup's gap (``brake_gap`` or ``coast_gap``) and
+        ``dist_nearest_agent`` (:mod:`.model`), and the scenario's :meth:`~TwoStageScenario.agent_signals`."""
         frame = self.world.frame
         first, second = self.scenario.SIGNALS
         gaps, _ = self._scene()
@@ -433,7 +452,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
             first: frame.first,
             second: frame.second,
             "visited_first": frame.visited_first.astype(float),
-            "coast_gap": gaps.min(axis=1),
+            self._model.gap_signal: gaps.min(axis=1),
             "dist_nearest_agent": nearest_agent_distance(frame.position),
             **frame.agent_signals,
         }
@@ -447,7 +466,7 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         return self._scene()[1]
 
     def _scene(self):
-        """The current frame's capsule gaps and snapshot (:meth:`MPEModel.scene`), computed once
+        """The current frame's backup gaps and snapshot (:meth:`MPEModel.scene`), computed once
         per frame: the infos and the shield read the same step's scene."""
         frame = self.world.frame
         if self._scene_of is not frame:

@@ -23,7 +23,8 @@ Reward (the paper's baseline): the team's `-c1 sum_i |p_i - goal_i| + c2 sum_i |
 its goal), mixed with each agent's `-collision_penalty` per agent touching it by `local_ratio`
 as mpe2 mixes them.
 
-Infos per agent: `stl_signals` (`dist_first`, `dist_second`, `visited_first`, `coast_gap`,
+Infos per agent: `stl_signals` (`dist_first`, `dist_second`, `visited_first`, the shield
+backup's gap `brake_gap` (`coast_gap` with the spec's `shield.backup: coast`),
 `dist_nearest_agent`), `collision`, `crashed`, `visited_first`, `covered_second`.
 
 ### Arguments

@@ -30,7 +30,8 @@ Reward (the paper's baseline): the team's `-c1 sum_i min_j |p_j - goal_i| + c2 s
 the one not the goal), mixed with each agent's `-collision_penalty` per agent touching it by
 `local_ratio` as mpe2's simple_spread mixes them.
 
-Infos per agent: `stl_signals` (`cover_first`, `cover_second`, `visited_first`, `coast_gap`,
+Infos per agent: `stl_signals` (`cover_first`, `cover_second`, `visited_first`, the shield
+backup's gap `brake_gap` (`coast_gap` with the spec's `shield.backup: coast`),
 `dist_nearest_agent`, and the agent's own `nearest_first`, `nearest_second`: its distance to the
 nearest stage-1 landmark and to the nearest open stage-2 one, whose stage-1 partner is visited,
 3 if none), `collision`, `crashed`, `visited_first`, `covered_second`, and (N >= 2)

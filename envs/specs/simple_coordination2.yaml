@@ -9,6 +9,7 @@ window: 25
 bias: 0.0
 shield:
   gamma: 1.0
+  backup: brake     # what an agent can always fall back on: brake (to rest, fastest) or coast (envs.mpe.model)
 constants:
   H: 24             # the paper's T over a 25-step episode
   eps_1: 0.1        # "visited" radius, first stage [world units]
@@ -21,7 +22,7 @@ signals:
   dist_second: distance from agent i to its second-stage landmark
   visited_first: 1 once agent i's first-stage landmark has been visited in this episode, else 0
   dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
-  coast_gap: the least distance between agent i's coasting capsule and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
+  brake_gap: the least distance between the hull of agent i's braking path and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
 formulas:
   - name: visit_first
     role: task
@@ -52,5 +53,5 @@ formulas:
     role: safety
     weight: 0.2
     clip: 1.0
-    formula: always[0, H] (coast_gap >= D_safe)
-    description: "agent i's coasting capsule stays D_safe from every other agent's (the shield's barrier)"
+    formula: always[0, H] (brake_gap >= D_safe)
+    description: "agent i's braking path stays D_safe from every other agent's (the shield's barrier; with shield.backup coast: coast_gap, the coasting capsules')"

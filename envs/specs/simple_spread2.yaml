@@ -10,6 +10,7 @@ bias: 0.0
 credit: difference
 shield:
   gamma: 1.0
+  backup: brake     # what an agent can always fall back on: brake (to rest, fastest) or coast (envs.mpe.model)
 constants:
   H: 24
   eps_1: 0.1
@@ -24,7 +25,7 @@ signals:
   nearest_first: distance from agent i to its nearest first-stage landmark (at most 3)
   nearest_second: distance from agent i to its nearest second-stage landmark whose first-stage partner has been visited (3 if none; at most 3)
   dist_nearest_agent: distance from agent i to the nearest other agent (+inf if alone)
-  coast_gap: the least distance between agent i's coasting capsule and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
+  brake_gap: the least distance between the hull of agent i's braking path and another agent's, +inf if alone (envs.mpe.model; never more than dist_nearest_agent)
 formulas:
   - name: visit_first
     role: task
@@ -73,5 +74,5 @@ formulas:
     role: safety
     weight: 0.2
     clip: 1.0
-    formula: always[0, H] (coast_gap >= D_safe)
-    description: "agent i's coasting capsule stays D_safe from every other agent's (the shield's barrier)"
+    formula: always[0, H] (brake_gap >= D_safe)
+    description: "agent i's braking path stays D_safe from every other agent's (the shield's barrier; with shield.backup coast: coast_gap, the coasting capsules')"

@@ -143,6 +143,12 @@ class Shield:
         self.gamma = float(gamma)
         #: [barrier units] the least value a lane change may leave a barrier at that had no leader
         self.cut_in_margin = float(spec.shield.get("cut_in_margin", 0.0))
+        backup, backs_up = spec.shield.get("backup"), getattr(model, "backup", "brake")
+        if backup is not None and backup != backs_up:
+            raise STLError(
+                f"spec {spec.name!r} asks for shield.backup {backup!r}; the scenario's model falls back on "
+                f"{backs_up!r}" + ("" if hasattr(model, "backup") else " only")
+            )
         self.correction = bool(correction)
         self.band, self.fd_step = float(band), float(fd_step)
         self.qp_margin, self.qp_iterations = float(qp_margin), int(qp_iterations)

@@ -9,7 +9,7 @@ A spec file::
     team_share: 0.0       # optional, in [0, 1]: the share of the team's mean in each agent's reward
     credit: own           # optional: own (default) or difference (difference rewards: stlmarl.stl.reward)
     constants: {eps_1: 2.0, H: 24}
-    shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin
+    shield: {gamma: 0.5, cut_in_margin: 5.0}  # optional: the shield's CBF decay rate, lane-change margin, backup
     signals:              # every signal the formulas may read, with its meaning and unit
       gap_front: bumper-to-bumper distance to the vehicle ahead [m], +inf if none
     formulas:
@@ -96,8 +96,9 @@ class Spec:
     signals: Mapping[str, str] = field(default_factory=dict)
     description: str = ""
     source: str = "<mapping>"
-    #: shield settings: ``gamma`` in (0, 1], the CBF decay rate (see :mod:`stlmarl.shield`)
-    shield: Mapping[str, float] = field(default_factory=dict)
+    #: shield settings (:class:`ShieldSettings`, the keys given): ``gamma`` in (0, 1], the CBF
+    #: decay rate, ``cut_in_margin`` and ``backup`` (see :mod:`stlmarl.shield`)
+    shield: Mapping[str, float | str] = field(default_factory=dict)
     #: in [0, 1]: the team's mean reward's share in each agent's training reward (:func:`stlmarl.stl.reward.team_mix`)
     team_share: float = 0.0
     #: one of CREDITS: ``difference`` trains each agent on its difference reward
@@ -194,6 +195,9 @@ class ShieldSettings:
 
     gamma: Fraction | None = None  # the CBF decay rate, in (0, 1]
     cut_in_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None  # [m]
+    # what an agent can always fall back on: brake (the default) or, for MPE particles, coast
+    # (envs.mpe.model: the barrier signal is then coast_gap instead of brake_gap)
+    backup: Literal["brake", "coast"] | None = None
 
 
 def load_spec(path_or_mapping: str | Path | Mapping) -> Spec:

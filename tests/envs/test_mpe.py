@@ -377,7 +377,7 @@ def stage_robustness(name: str, d_second: list[float], visited: list[int]) -> di
         first: np.ones(steps),
         second: np.array(d_second),
         "visited_first": np.array(visited, dtype=float),
-        "coast_gap": np.ones(steps),
+        "brake_gap": np.ones(steps),
     }
     if name == "simple_spread2":  # the agent rows: its own nearest landmarks, as far as the rest
         signals |= {"nearest_first": np.ones(steps), "nearest_second": np.ones(steps)}

@@ -46,7 +46,11 @@ CORPUS = [
     ("train", ["--lr", "-0.1"], "ppo.lr: must be > 0, got -0.1"),
     ("train", ["--spec", "{tmp}/missing.yaml"], "spec: no file '{tmp}/missing.yaml'"),
     ("train", [*SPREAD, "{tmp}/bad.yaml"], f"file line {FORMULA_LINE}): line 1, column 34: unexpected ')'"),
-    ("train", [*SPREAD, "{tmp}/unknown.yaml"], "undeclared signal(s) ['cover_frist']; the spec declares: coast_gap"),
+    (
+        "train",
+        [*SPREAD, "{tmp}/unknown.yaml"],
+        "undeclared signal(s) ['cover_frist']; the spec declares: brake_gap, cover_first",
+    ),
     (
         "train",
         ["--scenario", "simple_coordination2", "--spec", "{tmp}/difference.yaml"],

@@ -139,7 +139,7 @@ def test_arrival_rate_fallback_share_and_the_robustness_history():
 
 def test_end_of_episode_flags_are_reported_as_shares_of_agents():
     spec = dataclasses.replace(load_spec(spec_path("simple_spread2")), credit="own")  # rows scored alone
-    signals = {"cover_first": 1.0, "cover_second": 1.0, "visited_first": 0.0, "coast_gap": 1.0}
+    signals = {"cover_first": 1.0, "cover_second": 1.0, "visited_first": 0.0, "brake_gap": 1.0}
     signals |= {"nearest_first": 1.0, "nearest_second": 1.0}
     flags = get_scenario("simple_spread2").flags  # the scenario's own metrics, declared once
     assert flags == ("visited_first", "covered_second")
