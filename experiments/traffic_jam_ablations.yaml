@@ -1,7 +1,8 @@
 # Why the STL reward learns about ten times slower than the hand reward on Traffic-jam with the
 # shield (issue 40): the paper's method and the hand reward beside named variants of the STL
-# reward, each changing one thing, 3 seeds each at the 300,000-step budget. The paper's method
-# stays stl_guided exactly as the paper writes it; each variant is reported as a method of its own.
+# reward, each changing one thing (the last: two of them together), 3 seeds each at the 300,000-step
+# budget. The paper's method stays stl_guided exactly as the paper writes it; each variant is
+# reported as a method of its own.
 # Not tried: RLlib's reward or value normalization (RLlib 2.61's PPO on the new API stack has
 # neither: no reward-normalizing connector, no PopArt), so the scale is varied by the spec instead.
 name: traffic_jam_ablations
@@ -21,3 +22,5 @@ variants:
   stl_scaled_tenth: {method: stl_guided, spec: specs/traffic_jam_scaled_tenth.yaml}
   # the critic's loss weighted a tenth as much (PPO's vf_loss_coeff 0.05 instead of 0.5)
   stl_low_vf_coeff: {method: stl_guided, ppo: {vf_loss_coeff: 0.05}}
+  # two changes together, the two that each made it about three times faster: without phi_i3, a tenth
+  stl_tenth_no_stop: {method: stl_guided, spec: specs/traffic_jam_tenth_no_stop.yaml}

@@ -117,6 +117,19 @@ class ModulePolicy:
         return out
 
 
+def critic_values(modules: MultiRLModule, agent: str, observations: Sequence[dict[str, np.ndarray]]) -> np.ndarray:
+    """The critic's values ``[len(observations)]`` (float64) of ``agent``'s module (the shared one
+    if there is one) on a sequence of its observation dicts; MLP modules only (a recurrent
+    critic's values depend on its state)."""
+    module = modules[SHARED_POLICY if SHARED_POLICY in modules else agent]
+    if module.is_stateful():
+        raise ValueError("critic_values takes MLP modules; a recurrent critic needs its state")
+    keys = [k for k in observations[0] if k != ACTION_MASK]
+    batch = {k: torch.as_tensor(np.stack([o[k] for o in observations])) for k in keys}
+    with torch.no_grad():
+        return module.compute_values({Columns.OBS: batch}).double().numpy()
+
+
 def greedy_actions(modules: MultiRLModule, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
     """The most likely allowed action of each agent (a recurrent module: at an episode's first step)."""
     return ModulePolicy(modules)(observations)

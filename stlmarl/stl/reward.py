@@ -141,6 +141,34 @@ def payment(
     return reward, previous_potential
 
 
+#: the key of the bias in :func:`payment_terms`
+BIAS_TERM = "bias"
+
+
+def payment_terms(spec: Spec, robustness: Robustness) -> dict[str, np.ndarray]:
+    """One agent's payments over its episode, term by term: ``robustness`` holds each formula's
+    window robustness at each of the agent's ``T`` steps (``[T]``, step 0 its first rewarded
+    step, ``T - 1`` its last); returns formula name -> ``[T]`` what it paid each step (paid
+    ``every_step``: ``c_j * clip(rho_j)``; ``at_end``: that at step ``T - 1`` only; ``progress``:
+    its change since the previous step, from 0), and :data:`BIAS_TERM` -> ``[T]`` the bias. Their
+    sum is what :func:`score` and :func:`payment` pay the agent each step, its own reward before
+    the team mix or difference credit."""
+    steps = {np.shape(rho) for rho in robustness.values()}
+    if len(steps) != 1 or len(next(iter(steps))) != 1:
+        raise STLError(f"payment_terms needs one [T] robustness array per formula, got shapes {sorted(steps)}")
+    (length,) = steps.pop()
+    terms = {BIAS_TERM: np.full(length, spec.bias, dtype=np.float64)}
+    for f in spec.formulas:
+        paid = f.weight * f.clipped(np.asarray(robustness[f.name], dtype=np.float64))
+        if f.paid == "every_step":
+            terms[f.name] = paid
+        elif f.paid == "at_end":
+            terms[f.name] = np.where(np.arange(length) == length - 1, paid, 0.0)
+        else:  # progress: the change of its potential, from 0 before the first step
+            terms[f.name] = np.diff(paid, prepend=0.0)
+    return terms
+
+
 def team_mix(spec: Spec, reward: np.ndarray, present: np.ndarray) -> np.ndarray:
     """The training reward ``[n]`` of one step: each present agent's own ``reward`` ``[n]`` mixed
     with the mean over the ``present`` ones (bool ``[n]``) by ``spec.team_share``."""

@@ -1,5 +1,5 @@
 """The Traffic-jam ablations (experiments/traffic_jam_ablations.yaml): each variant changes what
-its comment says and nothing else, and the sweep's cells are what the file names."""
+its comment says and nothing else (the last: two changes together), and the sweep's cells are what the file names."""
 
 from __future__ import annotations
 
@@ -49,6 +49,7 @@ def tenth() -> dict:
         ("stl_no_stop", lambda: _changed(stop_before_narrow_road=None)),
         ("stl_bias0", lambda: _changed(bias=0.0)),
         ("stl_scaled_tenth", lambda: _changed(bias=SHIPPED.bias / 10, **tenth())),
+        ("stl_tenth_no_stop", lambda: _changed(bias=SHIPPED.bias / 10, **{**tenth(), "stop_before_narrow_road": None})),
     ],
 )
 def test_each_variant_spec_changes_one_thing(variant, expected):
@@ -69,13 +70,13 @@ def test_the_ablation_cells_are_the_methods_and_the_variants_on_three_seeds():
     experiment = load_experiment(ABLATIONS)
     cells = experiment.cells()
     names = ["stl_guided", "mappo", "stl_reach_progress", "stl_no_stop", "stl_bias0", "stl_scaled_tenth"]
-    assert [c.method for c in cells[::3]] == [*names, "stl_low_vf_coeff"]
+    assert [c.method for c in cells[::3]] == [*names, "stl_low_vf_coeff", "stl_tenth_no_stop"]
     assert {c.seed for c in cells} == {0, 1, 2}
     assert {c.env_steps for c in cells} == {300_000}
     low_vf = [c for c in cells if c.method == "stl_low_vf_coeff"]
     assert all(c.ppo == {"vf_loss_coeff": 0.05} and c.spec == "" for c in low_vf)
     assert all((c.algorithm, c.reward, c.shield) == ("mappo", "stl", True) for c in cells if c.variant)
-    assert len({c.identity()["spec"].__repr__() + c.method for c in cells}) == 7  # each variant its own content
+    assert len({c.identity()["spec"].__repr__() + c.method for c in cells}) == 8  # each variant its own content
 
 
 BAD_VARIANTS = {

@@ -8,11 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from stlmarl.metrics import EpisodeScore
 from stlmarl.stl import STLError, load_spec
 from stlmarl.stl.reward import (
+    BIAS_TERM,
     SignalWindow,
     end_payment,
     every_step_payment,
+    payment_terms,
     potential,
     score,
     score_windows,
@@ -146,3 +149,45 @@ def test_task_spec_keeps_the_task_formulas_and_step_reward_is_the_reward_from_ro
     np.testing.assert_allclose(every_step_payment(task, robustness), window_reward(task, signals))
     # eventually (y <= 0): -min y
     np.testing.assert_allclose(window_reward(task, signals), -0.5 * np.array([1.0, -1.0]))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    paid=st.sampled_from(["every_step", "at_end", "progress"]),
+    lengths=st.tuples(st.integers(1, 7), st.integers(1, 7)),
+    seed=st.integers(0, 2**16),
+)
+def test_payment_terms_add_up_to_what_each_agent_is_paid_each_step(paid, lengths, seed):
+    """Split by formula over each agent's episode (agents ending at different steps), the terms
+    sum to the rewards EpisodeScore pays step by step."""
+    data = {**TOY, "formulas": [dict(f) for f in TOY["formulas"]]}
+    data["formulas"][1].update(paid=paid, weight=4.0, clip=3.0)
+    spec = load_spec(data)
+    agents = ["a", "b"]
+    rng = np.random.default_rng(seed)
+    score = EpisodeScore(spec, agents, record_robustness=True)
+
+    def infos(live):
+        return {a: {"stl_signals": {"x": rng.normal(1, 1), "y": rng.normal(0, 2)}} for a in live}
+
+    score.start(infos(agents))
+    paid_steps: dict[str, list[float]] = {a: [] for a in agents}
+    for t in range(max(lengths)):
+        live = [a for a, n in zip(agents, lengths, strict=True) if t < n]
+        ended = [a for a, n in zip(agents, lengths, strict=True) if t == n - 1]
+        for agent, reward in score.step(infos(live), ended).items():
+            paid_steps[agent].append(reward)
+    for i, agent in enumerate(agents):
+        rho = {name: np.array([h[name][i] for h in score.robustness_history]) for name in ("safe", "goal")}
+        rho = {name: r[~np.isnan(r)] for name, r in rho.items()}
+        terms = payment_terms(spec, rho)
+        assert set(terms) == {BIAS_TERM, "safe", "goal"}
+        np.testing.assert_allclose(sum(terms.values()), paid_steps[agent], rtol=1e-12, atol=1e-12)
+        assert terms["goal"].shape == (lengths[i],)
+        if paid == "at_end":
+            assert np.all(terms["goal"][:-1] == 0.0)
+
+
+def test_payment_terms_refuses_robustness_of_different_lengths():
+    with pytest.raises(STLError, match="one \\[T\\] robustness array per formula"):
+        payment_terms(load_spec(TOY), {"safe": np.zeros(3), "goal": np.zeros(4)})
