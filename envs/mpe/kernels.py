@@ -146,6 +146,17 @@ def braking_path(px, py, vx, vy, dt, keep, push, mass, out):
 
 
 @njit(cache=True)
+def _chain_push(out, m, least, px, py):
+    """One step of the monotone chain: drop the chain's last points (keeping ``least - 1``)
+    while they do not turn left toward ``p``, then append ``p``; returns the new length."""
+    while m >= least and _cross(out[m - 1, 0] - out[m - 2, 0], out[m - 1, 1] - out[m - 2, 1],
+                                px - out[m - 2, 0], py - out[m - 2, 1]) <= 0.0:  # fmt: skip
+        m -= 1
+    out[m, 0], out[m, 1] = px, py
+    return m + 1
+
+
+@njit(cache=True)
 def _hull(points, count, out):
     """The convex hull of ``points[:count]`` (Andrew's monotone chain) into ``out``,
     counter-clockwise; returns its number of vertices (1 for a point, 2 for a segment)."""
@@ -159,34 +170,10 @@ def _hull(points, count, out):
             j -= 1
     m = 0
     for i in range(count):  # lower hull
-        while (
-            m >= 2
-            and _cross(
-                out[m - 1, 0] - out[m - 2, 0],
-                out[m - 1, 1] - out[m - 2, 1],
-                pts[i, 0] - out[m - 2, 0],
-                pts[i, 1] - out[m - 2, 1],
-            )
-            <= 0.0
-        ):
-            m -= 1
-        out[m, 0], out[m, 1] = pts[i, 0], pts[i, 1]
-        m += 1
+        m = _chain_push(out, m, 2, pts[i, 0], pts[i, 1])
     lower = m + 1
     for i in range(count - 2, -1, -1):  # upper hull
-        while (
-            m >= lower
-            and _cross(
-                out[m - 1, 0] - out[m - 2, 0],
-                out[m - 1, 1] - out[m - 2, 1],
-                pts[i, 0] - out[m - 2, 0],
-                pts[i, 1] - out[m - 2, 1],
-            )
-            <= 0.0
-        ):
-            m -= 1
-        out[m, 0], out[m, 1] = pts[i, 0], pts[i, 1]
-        m += 1
+        m = _chain_push(out, m, lower, pts[i, 0], pts[i, 1])
     if m > 1:
         m -= 1  # the last point is the first
     if m == 2 and out[0, 0] == out[1, 0] and out[0, 1] == out[1, 1]:
