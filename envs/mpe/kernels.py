@@ -64,6 +64,26 @@ def segment_closest(a0x, a0y, a1x, a1y, b0x, b0y, b1x, b1y):
 
 
 @njit(cache=True)
+def _store_line(gaps, normals, offsets, i, j, d, cax, cay, cbx, cby, apart_x, apart_y):
+    """Pair ``(i, j)``'s gap ``d`` and the line through the midpoint of its closest points
+    ``ca``, ``cb`` (normal from ``ca`` to ``cb``; where the sets touch, along ``apart``, the
+    direction between the agents; the x axis where that vanishes too), both ways round."""
+    nx, ny = cbx - cax, cby - cay
+    if d <= 1e-12:
+        nx, ny = apart_x, apart_y
+    norm = math.hypot(nx, ny)
+    if norm > 1e-12:
+        nx, ny = nx / norm, ny / norm
+    else:
+        nx, ny = 1.0, 0.0
+    offset = nx * (cax + cbx) / 2 + ny * (cay + cby) / 2
+    gaps[i, j] = gaps[j, i] = d
+    normals[i, j, 0], normals[i, j, 1] = nx, ny
+    normals[j, i, 0], normals[j, i, 1] = -nx, -ny
+    offsets[i, j], offsets[j, i] = offset, -offset
+
+
+@njit(cache=True)
 def dividing_lines(position, velocity, coast):
     """Per pair of agents: the distance between their capsules ``[N, N]`` (+inf on the
     diagonal), the unit normal from ``i``'s closest point toward ``j``'s ``[N, N, 2]`` and the
@@ -80,19 +100,7 @@ def dividing_lines(position, velocity, coast):
             b0x, b0y = position[j, 0], position[j, 1]
             b1x, b1y = b0x + coast * velocity[j, 0], b0y + coast * velocity[j, 1]
             d, cax, cay, cbx, cby = segment_closest(a0x, a0y, a1x, a1y, b0x, b0y, b1x, b1y)
-            nx, ny = cbx - cax, cby - cay
-            if d <= 1e-12:
-                nx, ny = b0x - a0x, b0y - a0y
-            norm = math.hypot(nx, ny)
-            if norm > 1e-12:
-                nx, ny = nx / norm, ny / norm
-            else:
-                nx, ny = 1.0, 0.0
-            offset = nx * (cax + cbx) / 2 + ny * (cay + cby) / 2
-            gaps[i, j] = gaps[j, i] = d
-            normals[i, j, 0], normals[i, j, 1] = nx, ny
-            normals[j, i, 0], normals[j, i, 1] = -nx, -ny
-            offsets[i, j], offsets[j, i] = offset, -offset
+            _store_line(gaps, normals, offsets, i, j, d, cax, cay, cbx, cby, b0x - a0x, b0y - a0y)
     return gaps, normals, offsets
 
 
@@ -234,19 +242,8 @@ def braking_lines(position, velocity, dt, keep, push, mass):
     for i in range(n):
         for j in range(i + 1, n):
             d, cax, cay, cbx, cby = hull_closest(hulls[i], sizes[i], hulls[j], sizes[j])
-            nx, ny = cbx - cax, cby - cay
-            if d <= 1e-12:
-                nx, ny = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
-            norm = math.hypot(nx, ny)
-            if norm > 1e-12:
-                nx, ny = nx / norm, ny / norm
-            else:
-                nx, ny = 1.0, 0.0
-            offset = nx * (cax + cbx) / 2 + ny * (cay + cby) / 2
-            gaps[i, j] = gaps[j, i] = d
-            normals[i, j, 0], normals[i, j, 1] = nx, ny
-            normals[j, i, 0], normals[j, i, 1] = -nx, -ny
-            offsets[i, j], offsets[j, i] = offset, -offset
+            apart_x, apart_y = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+            _store_line(gaps, normals, offsets, i, j, d, cax, cay, cbx, cby, apart_x, apart_y)
     return gaps, normals, offsets
 
 
