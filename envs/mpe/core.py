@@ -23,7 +23,7 @@ from pydantic.dataclasses import dataclass as pydantic_dataclass
 
 from envs.specs import spec_path
 from stlmarl.checks import STRICT, ConfigError, Finite, PositiveInt, check
-from stlmarl.stl import STLError, load_spec
+from stlmarl.stl import Spec, STLError, load_spec
 from stlmarl.stl.reward import COUNTERFACTUAL_KEY
 
 from .model import DEFAULT_BACKUP, GAP_SIGNALS, MPEModel, nearest_agent_distance
@@ -285,13 +285,13 @@ class TwoStageScenario(BaseScenario):
         return infos
 
 
-def backup_of(spec, source) -> str:
+def backup_of(spec: Spec, source: str | Path) -> str:
     """The spec's ``shield.backup`` (default ``brake``), checked against the gap signal its
     formulas read: each backup's barrier is its own signal (:data:`.model.GAP_SIGNALS`)."""
     backup = spec.shield.get("backup", DEFAULT_BACKUP)
     for other, signal in GAP_SIGNALS.items():
-        readers = [f.name for f in spec.formulas if other != backup and signal in f.formula.signals]
-        if readers:
+        readers = [f.name for f in spec.formulas if signal in f.formula.signals]
+        if other != backup and readers:
             raise STLError(
                 f"{source}: shield.backup is {backup!r}"
                 + (" (the default)" if "backup" not in spec.shield else "")
