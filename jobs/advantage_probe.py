@@ -56,8 +56,7 @@ def record_episodes(checkpoint: str | Path, config: TrainConfig, *, episodes: in
     agent-episode: the training reward's terms (name -> ``[T]``) and the critic's ``[T + 1]``."""
     from stlmarl.metrics import EpisodeScore
     from stlmarl.rllib.env import ParallelEnvAdapter
-    from stlmarl.rllib.evaluation import ModulePolicy, critic_values, load_modules
-    from stlmarl.rllib.shield_connector import ACTION_MASK, agent_rows, env_masks
+    from stlmarl.rllib.evaluation import ModulePolicy, acting_observations, critic_values, load_modules
     from stlmarl.shield import Shield
 
     scenario, spec = get_scenario(config.scenario), load_spec(config.spec_file)
@@ -66,7 +65,7 @@ def record_episodes(checkpoint: str | Path, config: TrainConfig, *, episodes: in
     out = []
     for k in range(episodes):
         env = ParallelEnvAdapter(scenario.make_env(**config.env_kwargs))
-        shield = Shield(spec, env.env.scenario_model()) if config.shield else None
+        shields = [Shield(spec, env.env.scenario_model())] if config.shield else None
         observations, infos = env.reset(seed=seed_base + k)
         score = EpisodeScore(spec, env.possible_agents, record_robustness=True)
         score.start(infos)
@@ -76,11 +75,7 @@ def record_episodes(checkpoint: str | Path, config: TrainConfig, *, episodes: in
         terminated: dict[str, bool] = {}
         while env.agents:
             agents = list(env.agents)
-            acting = {a: observations[a] for a in agents}
-            if shield is not None:
-                mask, fell_back = env_masks([shield], [env.env])
-                masks, _, _ = agent_rows(mask[0], fell_back[0], env.possible_agents, agents)
-                acting = {a: {**o, ACTION_MASK: masks[a]} for a, o in acting.items()}
+            ((acting, _, _),) = acting_observations(shields, [env], [observations])
             for a in agents:
                 seen[a].append(observations[a])
             observations, rewards, terminations, truncations, infos = env.step(policy(acting))

@@ -221,18 +221,17 @@ def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_
         return agent if len(batch) == 1 else (index, agent)
 
     while live := [i for i, env in enumerate(envs) if env.agents]:
-        if shields is not None:
-            mask, fell_back = env_masks([shields[i] for i in live], [envs[i].env for i in live])
+        acting = acting_observations(
+            None if shields is None else [shields[i] for i in live],
+            [envs[i] for i in live],
+            [observations[i] for i in live],
+        )
         joint = {}
-        for row, i in enumerate(live):
-            env, agents = envs[i], list(envs[i].agents)
-            obs = {a: observations[i][a] for a in agents}
+        for (obs, removed, fallbacks), i in zip(acting, live, strict=True):
             if shields is not None:
-                masks, removed, fallbacks = agent_rows(mask[row], fell_back[row], env.possible_agents, agents)
-                obs = {a: {**o, ACTION_MASK: masks[a]} for a, o in obs.items()}
                 scores[i].record_shield(removed, fallbacks)
             if batch[i] == record_episode:
-                result.frames.append(env.render())
+                result.frames.append(envs[i].render())
             joint.update({key(i, a): o for a, o in obs.items()})
         actions = policy(joint)
         for i in live:
@@ -245,6 +244,24 @@ def _run_episodes(policy, make_env, spec, shield_spec, batch, seed_base, record_
             result.robustness, result.agents = score.robustness_history, list(env.possible_agents)
         env.close()
     result.episodes.extend(score.summary() for score in scores)
+
+
+def acting_observations(
+    shields: Sequence[Shield] | None, envs: Sequence[ParallelEnvAdapter], observations: Sequence[dict]
+) -> list[tuple[dict[str, dict], dict[str, int], dict[str, bool]]]:
+    """Per env (its shield, its latest observations): the live agents' observations as the policy
+    sees them, with the shield's ``action_mask`` from one batched pass over all the envs
+    (:func:`.shield_connector.env_masks`), and the actions it removed and its fallbacks per agent;
+    with ``shields`` None the observations as they are and empty tallies."""
+    if shields is None:
+        return [({a: obs[a] for a in env.agents}, {}, {}) for env, obs in zip(envs, observations, strict=True)]
+    mask, fell_back = env_masks(list(shields), [env.env for env in envs])
+    out = []
+    for row, (env, obs) in enumerate(zip(envs, observations, strict=True)):
+        agents = list(env.agents)
+        masks, removed, fallbacks = agent_rows(mask[row], fell_back[row], env.possible_agents, agents)
+        out.append(({a: {**obs[a], ACTION_MASK: masks[a]} for a in agents}, removed, fallbacks))
+    return out
 
 
 def episode_returns(
