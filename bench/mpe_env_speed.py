@@ -8,6 +8,12 @@ RLlib adapter reads it). Ours also compute every STL signal (the coast gaps incl
 infos each step, and have twice the landmarks; each on its compiled backend (the default,
 :mod:`envs.mpe.compiled`) and on mpe2's (the reference). Rounds alternate between the envs; the
 best round of each counts. Target: ours >= 0.8x stock on mpe2's backend.
+
+``(batch of B)``: B compiled envs stepped as one (:class:`envs.mpe.batched.MPEBatch`, the batched
+sampler's core; ``--batch``, default 16, as a sweep cell's env runner holds): env steps/s over
+all B, each env reset (seeded, its own) when its episode ends, with the same observations,
+``state()``, rewards, infos and shield scenes as the envs stepped one by one. Target (issue 38):
+>= 20x stock at N = 3.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import numpy as np
 from mpe2 import simple_spread_v4
 
 from envs.mpe import simple_coordination2, simple_spread2
+from envs.mpe.batched import MPEBatch
 
 
 def steps_per_second(env, seconds: float, seed: int = 0) -> float:
@@ -36,10 +43,38 @@ def steps_per_second(env, seconds: float, seed: int = 0) -> float:
     return steps / (time.perf_counter() - start)
 
 
+class BatchOf:
+    """``size`` compiled envs of one scenario as an :class:`MPEBatch`, for :func:`batch_steps_per_second`."""
+
+    def __init__(self, module, n: int, size: int):
+        self.envs = [module.parallel_env(N=n) for _ in range(size)]
+        for k, env in enumerate(self.envs):
+            env.reset(seed=k)
+        self.batch = MPEBatch(self.envs)
+        self.episodes = size
+
+
+def batch_steps_per_second(group: BatchOf, seconds: float, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    batch, steps = group.batch, 0
+    shape = batch.position.shape[:2]
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        out = batch.step(rng.integers(5, size=shape))
+        steps += len(batch)
+        for index in np.flatnonzero(out.truncated):
+            batch.end(index)
+            group.episodes += 1
+            batch.envs[index].reset(seed=group.episodes)
+            batch.load(index)
+    return steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="per env and round")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--batch", type=int, default=16, help="envs of the batched core")
     args = parser.parse_args()
     print(f"{'N':>2s} {'env':32s} {'steps/s':>9s} {'/ stock':>8s}")
     for n in (3, 4):
@@ -47,12 +82,17 @@ def main() -> None:
         for module in (simple_coordination2, simple_spread2):
             for backend in ("compiled", "mpe2"):
                 envs[f"{module.__name__.rsplit('.', 1)[1]} ({backend})"] = module.parallel_env(N=n, backend=backend)
+            envs[f"{module.__name__.rsplit('.', 1)[1]} (batch of {args.batch})"] = BatchOf(module, n, args.batch)
+
+        def rate(env, seconds):
+            return (batch_steps_per_second if isinstance(env, BatchOf) else steps_per_second)(env, seconds)
+
         for env in envs.values():  # compile (numba) and warm up outside the timing
-            steps_per_second(env, 0.2)
+            rate(env, 0.2)
         best = dict.fromkeys(envs, 0.0)
         for _ in range(args.rounds):
             for name, env in envs.items():
-                best[name] = max(best[name], steps_per_second(env, args.seconds))
+                best[name] = max(best[name], rate(env, args.seconds))
         for name, rate in best.items():
             print(f"{n:2d} {name:32s} {rate:9.0f} {rate / best['simple_spread_v4']:7.2f}x", flush=True)
 

@@ -122,6 +122,13 @@ class CompiledParallelEnv(ParallelEnv):
         self._physics = (float(agents[0].mass), world.dt, world.damping, world.contact_force, world.contact_margin)
         self._silent = np.zeros(world.dim_c)
 
+    @staticmethod
+    def batched(envs: list[CompiledParallelEnv]):
+        """``envs`` stepped as one batch (:class:`envs.mpe.batched.MPEBatch`)."""
+        from .batched import MPEBatch
+
+        return MPEBatch(envs)
+
     @property
     def unwrapped(self) -> TwoStageEnv:
         """The raw mpe2 env (its world, scenario and renderer), as mpe2's parallel env answers."""
@@ -158,13 +165,9 @@ class CompiledParallelEnv(ParallelEnv):
             agent.state.p_pos, agent.state.p_vel = position[i], velocity[i]
             agent.state.c = np.zeros(world.dim_c)
         raw.scenario.post_step(world)
-        team = 0.0 if raw.local_ratio is None else float(raw.scenario.global_reward(world))
-        rewards = {}
-        for agent in world.agents:
-            own = float(raw.scenario.reward(agent, world))
-            rewards[agent.name] = (
-                own if raw.local_ratio is None else team * (1 - raw.local_ratio) + own * raw.local_ratio
-            )
+        rewards = dict(
+            zip(self.possible_agents, raw.scenario.rewards(world.frame, raw.local_ratio).tolist(), strict=True)
+        )
         raw.steps += 1
         terminal = bool(raw.scenario.is_terminal(world))
         truncated = not terminal and raw.steps >= raw.max_cycles

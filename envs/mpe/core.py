@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple
 
 import numpy as np
 from gymnasium.utils import EzPickle
@@ -60,6 +60,17 @@ class Frame:
     counterfactual: dict[str, np.ndarray] | None = None
     #: the scenario's own per-agent signals, ``[N]`` each (:meth:`TwoStageScenario.agent_signals`)
     agent_signals: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class StageMemory(NamedTuple):
+    """What a scenario remembers of an episode so far, per agent (leading env axes allowed):
+    ``visited_first`` ``[..., N]`` (its stage-1 distance was <= eps at some step), ``collided``
+    ``[..., N]`` (touched another agent at some step), ``visited_without`` ``[..., N removed, N
+    rows]`` (row k's stage-1 landmark visited by an agent other than the removed one)."""
+
+    visited_first: np.ndarray
+    collided: np.ndarray
+    visited_without: np.ndarray
 
 
 class StagedWorld(World):
@@ -206,23 +217,35 @@ class TwoStageScenario(BaseScenario):
         (scenario-specific; needed when :meth:`counterfactual_distances` is not None)."""
         return {}
 
-    def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
-        """``[N, obs_dim]`` (scenario-specific)."""
+    def observations(self, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+        """``[..., N, obs_dim]`` from the frame and ``parts`` (positions, velocities, stage-1 and
+        stage-2 landmarks, ``[..., N, 2]`` each) (scenario-specific)."""
         raise NotImplementedError
 
     def refresh(self, world: StagedWorld) -> Frame:
         """Recompute ``world.frame`` from the entities' states and update the stage memory
         (call it after moving entities by hand)."""
-        parts = world.positions()
-        position, velocity, first_pos, second_pos = parts
-        first, second = self.stage_distances(position, first_pos, second_pos)
-        world.visited_first = world.visited_first | (first <= self.eps_first)
-        visited = world.visited_first
-        gaps = np.linalg.norm(position[:, None] - position[None, :], axis=-1)
         sizes = np.array([a.size for a in world.agents])
-        touching = (gaps < sizes[:, None] + sizes[None, :]) & ~np.eye(len(position), dtype=bool)
-        collisions = touching.sum(axis=1)
-        world.collided = world.collided | (collisions > 0)
+        memory = StageMemory(world.visited_first, world.collided, world.visited_without)
+        frame, memory = self.compute_frame(world.positions(), sizes, memory)
+        world.visited_first, world.collided, world.visited_without = memory
+        world.frame = frame
+        return frame
+
+    def compute_frame(
+        self, parts: tuple[np.ndarray, ...], sizes: np.ndarray, memory: StageMemory
+    ) -> tuple[Frame, StageMemory]:
+        """The frame of the scenes ``parts`` (agents' positions and velocities, stage-1 and
+        stage-2 landmarks, ``[..., N, 2]`` each: one env, or a batch of envs along leading axes;
+        ``sizes`` ``[N]``) after ``memory`` (the stage memory before them), and the memory after.
+        One definition for one env (:meth:`refresh`) and for a batch (:mod:`.batched`)."""
+        position, velocity, first_pos, second_pos = parts
+        n = position.shape[-2]
+        first, second = self.stage_distances(position, first_pos, second_pos)
+        visited = memory.visited_first | (first <= self.eps_first)
+        gaps = np.linalg.norm(position[..., :, None, :] - position[..., None, :, :], axis=-1)
+        touching = (gaps < sizes[:, None] + sizes[None, :]) & ~np.eye(n, dtype=bool)
+        collisions = touching.sum(axis=-1)
         frame = Frame(
             position=position,
             velocity=velocity,
@@ -235,21 +258,30 @@ class TwoStageScenario(BaseScenario):
             gaps=gaps,
             observations=np.zeros(0),
         )
-        frame.observations = self.observations(world, frame, parts).astype(np.float32)
+        frame.observations = self.observations(frame, parts).astype(np.float32)
         frame.agent_signals = self.agent_signals(frame, first_pos, second_pos)
+        visited_without = memory.visited_without
         without = self.counterfactual_distances(position, first_pos, second_pos)
         if without is not None:
             first_without, second_without = without
-            world.visited_without = world.visited_without | (first_without <= self.eps_first)
+            visited_without = visited_without | (first_without <= self.eps_first)
             names = self.SIGNALS
             frame.counterfactual = {
                 names[0]: first_without,
                 names[1]: second_without,
-                "visited_first": world.visited_without.astype(float),
+                "visited_first": visited_without.astype(float),
                 **self.counterfactual_agent_signals(frame.agent_signals),
             }
-        world.frame = frame
-        return frame
+        return frame, StageMemory(visited, memory.collided | (collisions > 0), visited_without)
+
+    def rewards(self, frame: Frame, local_ratio: float | None) -> np.ndarray:
+        """``[..., N]``: every agent's reward, the team's :meth:`global_reward` mixed with its own
+        :meth:`reward` by ``local_ratio`` as mpe2 mixes them (its own alone for None)."""
+        own = -self.collision_penalty * frame.collisions.astype(float)
+        if local_ratio is None:
+            return own
+        team = -self.c1 * frame.goal.sum(axis=-1) + self.c2 * frame.other.sum(axis=-1)
+        return team[..., None] * (1 - local_ratio) + own * local_ratio
 
     def reward(self, agent: Agent, world: StagedWorld) -> float:
         return -self.collision_penalty * float(world.frame.collisions[_index(agent)])
@@ -264,25 +296,78 @@ class TwoStageScenario(BaseScenario):
     def infos(self, world: StagedWorld, signals: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
         """Per agent: ``stl_signals`` (Python floats), ``collision`` (touching another now),
         ``crashed`` (touched another at some step so far: what the episode's safety counts),
-        ``visited_first``, ``covered_second`` (covered now, having visited the first)."""
+        ``visited_first``, ``covered_second`` (covered now, having visited the first); and
+        with difference credit ``stl_counterfactual``. ``signals``: ``[N]`` each."""
         frame = world.frame
-        covered = (frame.second <= self.eps_second) & frame.visited_first
-        values = {name: v.tolist() for name, v in signals.items()}
-        infos = {
-            agent.name: {
-                "stl_signals": {name: v[i] for name, v in values.items()},
-                "collision": bool(frame.collisions[i] > 0),
-                "crashed": bool(world.collided[i]),
-                "visited_first": bool(frame.visited_first[i]),
-                "covered_second": bool(covered[i]),
-            }
-            for i, agent in enumerate(world.agents)
-        }
-        if frame.counterfactual is not None:
-            rows = {name: v.tolist() for name, v in frame.counterfactual.items()}
-            for i, agent in enumerate(world.agents):
-                infos[agent.name][COUNTERFACTUAL_KEY] = {name: v[i] for name, v in rows.items()}
-        return infos
+        counterfactual = frame.counterfactual
+        return self.batch_infos(
+            [agent.name for agent in world.agents],
+            second=frame.second[None],
+            visited_first=frame.visited_first[None],
+            collisions=frame.collisions[None],
+            collided=world.collided[None],
+            signals={name: v[None] for name, v in signals.items()},
+            counterfactual=None if counterfactual is None else {k: v[None] for k, v in counterfactual.items()},
+        )[0]
+
+    def batch_infos(
+        self,
+        agents: list[str],
+        *,
+        second: np.ndarray,
+        visited_first: np.ndarray,
+        collisions: np.ndarray,
+        collided: np.ndarray,
+        signals: dict[str, np.ndarray],
+        counterfactual: dict[str, np.ndarray] | None,
+    ) -> list[dict[str, dict[str, Any]]]:
+        """:meth:`infos` of a batch of envs, one dict per env: the frame's ``second``,
+        ``visited_first`` and ``collisions``, ``collided`` and ``signals`` ``[E, N]`` each,
+        ``counterfactual`` ``[E, N, N]`` each."""
+        flags = np.stack(
+            [collisions > 0, collided.astype(bool), visited_first, (second <= self.eps_second) & visited_first], axis=-1
+        ).tolist()  # [E][N][4]
+        names = list(signals)
+        values = np.stack([signals[name] for name in names], axis=-1).tolist()  # [E][N][signals]
+        if counterfactual is not None:
+            counter_names = list(counterfactual)
+            counter_rows = np.stack([counterfactual[name] for name in counter_names], axis=-2).tolist()  # [E][N][k][N]
+        out = []
+        for e, (env_flags, env_values) in enumerate(zip(flags, values, strict=True)):
+            infos = {}
+            for i, agent in enumerate(agents):
+                collision, crashed, visited, covered = env_flags[i]
+                info = {
+                    "stl_signals": dict(zip(names, env_values[i], strict=True)),
+                    "collision": collision,
+                    "crashed": crashed,
+                    "visited_first": visited,
+                    "covered_second": covered,
+                }
+                if counterfactual is not None:
+                    info[COUNTERFACTUAL_KEY] = dict(zip(counter_names, counter_rows[e][i], strict=True))
+                infos[agent] = info
+            out.append(infos)
+        return out
+
+
+def frame_signals(
+    scenario: TwoStageScenario, gap_signal: str, frame: Frame, backup_gaps: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The spec's signals of a frame, ``[..., N]`` each (one env, or a batch along leading axes):
+    the scenario's stage-1 and stage-2 distances, ``visited_first`` (0/1), the shield's backup's
+    gap ``gap_signal`` (``brake_gap`` or ``coast_gap``: the least of ``backup_gaps`` ``[..., N,
+    N]``, :meth:`MPEModel.scene`), ``dist_nearest_agent`` (:mod:`.model`) and the scenario's
+    :meth:`~TwoStageScenario.agent_signals`."""
+    first, second = scenario.SIGNALS
+    return {
+        first: frame.first,
+        second: frame.second,
+        "visited_first": frame.visited_first.astype(float),
+        gap_signal: backup_gaps.min(axis=-1),
+        "dist_nearest_agent": nearest_agent_distance(frame.position),
+        **frame.agent_signals,
+    }
 
 
 def backup_of(spec: Spec, source: str | Path) -> str:
@@ -302,16 +387,17 @@ def backup_of(spec: Spec, source: str | Path) -> str:
 
 
 def current_goals(first: np.ndarray, second: np.ndarray, visited_first: np.ndarray) -> np.ndarray:
-    """``[N, 2]``: each landmark pair's current goal, stage-1 landmark ``i`` until it has been
+    """``[..., N, 2]``: each landmark pair's current goal, stage-1 landmark ``i`` until it has been
     visited, then stage-2 landmark ``i`` (world positions; the goal the baseline reward measures)."""
-    return np.where(visited_first[:, None], second, first)
+    return np.where(visited_first[..., None], second, first)
 
 
 def others_relative(position: np.ndarray) -> np.ndarray:
-    """``[N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
+    """``[..., N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
     own, in agent order (mpe2's ``other_pos``)."""
-    n = len(position)
-    return (position[None, :] - position[:, None])[~np.eye(n, dtype=bool)].reshape(n, 2 * (n - 1))
+    n = position.shape[-2]
+    relative = position[..., None, :, :] - position[..., :, None, :]  # [..., agent, other, 2]
+    return relative[..., ~np.eye(n, dtype=bool), :].reshape(*position.shape[:-2], n, 2 * (n - 1))
 
 
 def _index(agent: Agent) -> int:
@@ -442,20 +528,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
         self._write_infos()
 
     def stl_signals(self) -> dict[str, np.ndarray]:
-        """The spec's signals now, ``[N]`` each: the scenario's stage-1 and stage-2 distances,
-        ``visited_first`` (0/1), the shield's backup's gap (``brake_gap`` or ``coast_gap``) and
-        ``dist_nearest_agent`` (:mod:`.model`), and the scenario's :meth:`~TwoStageScenario.agent_signals`."""
-        frame = self.world.frame
-        first, second = self.scenario.SIGNALS
-        gaps, _ = self._scene()
-        return {
-            first: frame.first,
-            second: frame.second,
-            "visited_first": frame.visited_first.astype(float),
-            self._model.gap_signal: gaps.min(axis=1),
-            "dist_nearest_agent": nearest_agent_distance(frame.position),
-            **frame.agent_signals,
-        }
+        """The spec's signals now, ``[N]`` each (:func:`frame_signals`)."""
+        return frame_signals(self.scenario, self._model.gap_signal, self.world.frame, self._scene()[0])
 
     def _write_infos(self) -> None:
         self.infos = self.scenario.infos(self.world, self.stl_signals())

@@ -269,3 +269,22 @@ def braking_room(position, velocity, normals, offsets, dt, keep, push, mass):
                     reach = max(reach, nx * path[k, 0] + ny * path[k, 1])
                 room[b, i] = min(room[b, i], offsets[b, i, j] - reach)
     return room
+
+
+@njit(cache=True)
+def batch_lines(position, velocity, brake, coast, dt, keep, push, mass):
+    """The dividing lines of every scene of ``[E, N, 2]`` positions and velocities:
+    :func:`braking_lines` (``brake``; its ``dt``, ``keep``, ``push``, ``mass``) or
+    :func:`dividing_lines` (``coast``) per env; gaps ``[E, N, N]``, normals ``[E, N, N, 2]``,
+    offsets ``[E, N, N]``."""
+    e, n = position.shape[0], position.shape[1]
+    gaps = np.empty((e, n, n))
+    normals = np.empty((e, n, n, 2))
+    offsets = np.empty((e, n, n))
+    for k in range(e):
+        if brake:
+            g, m, o = braking_lines(position[k], velocity[k], dt, keep, push, mass)
+        else:
+            g, m, o = dividing_lines(position[k], velocity[k], coast)
+        gaps[k], normals[k], offsets[k] = g, m, o
+    return gaps, normals, offsets

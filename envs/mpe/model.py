@@ -229,6 +229,17 @@ class MPEModel:
             gaps, normals, offsets = kernels.braking_lines(position, velocity, *self.braking)
         return gaps, Snapshot(position, velocity, normals, offsets)
 
+    def batch_scene(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, Snapshot]:
+        """:meth:`scene` of every env of ``[E, N, 2]`` positions and velocities in one compiled
+        call: gaps ``[E, N, N]`` and the scenes as one snapshot with a leading env axis (the same
+        numbers as :meth:`scene` env by env)."""
+        position = np.ascontiguousarray(position, dtype=np.float64)
+        velocity = np.ascontiguousarray(velocity, dtype=np.float64)
+        gaps, normals, offsets = kernels.batch_lines(
+            position, velocity, self.backup == "brake", self.coast, *self.braking
+        )
+        return gaps, Snapshot(position, velocity, normals, offsets)
+
     def gap(self, snap: Snapshot) -> np.ndarray:
         """The backup's gap signal ``[..., N]`` (:func:`coast_gap` or :func:`brake_gap`)."""
         return coast_gap(snap, self.coast) if self.backup == "coast" else brake_gap(snap, self)

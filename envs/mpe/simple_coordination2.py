@@ -74,9 +74,9 @@ class Scenario(TwoStageScenario):
 
     def stage_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
         """Agent ``i``'s distances to its own landmarks."""
-        return np.linalg.norm(position - first, axis=1), np.linalg.norm(position - second, axis=1)
+        return np.linalg.norm(position - first, axis=-1), np.linalg.norm(position - second, axis=-1)
 
-    def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+    def observations(self, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
         position, velocity, first, second = parts
         goal = current_goals(first, second, frame.visited_first)
         return np.concatenate(
@@ -85,11 +85,11 @@ class Scenario(TwoStageScenario):
                 position,
                 first - position,
                 second - position,
-                frame.visited_first[:, None],
+                frame.visited_first[..., None],
                 goal - position,
                 others_relative(position),
             ],
-            axis=1,
+            axis=-1,
         )
 
 

@@ -56,7 +56,6 @@ from mpe2._mpe_utils.simple_env import make_env
 
 from .core import (
     Frame,
-    StagedWorld,
     TwoStageEnv,
     TwoStageScenario,
     current_goals,
@@ -73,54 +72,60 @@ class Scenario(TwoStageScenario):
 
     def stage_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
         """Landmark ``i``'s distance to the nearest agent, per stage. Keeps the agent-landmark
-        distances ``[agent, landmark]`` for the frame's other quantities (the same refresh)."""
-        landmarks = np.concatenate([first, second])  # [2N, 2]
-        self._to = np.sqrt(((position[:, None] - landmarks[None]) ** 2).sum(axis=-1))  # [agent, 2N]
-        nearest = self._to.min(axis=0)
-        n = len(first)
-        return nearest[:n], nearest[n:]
+        distances ``[..., agent, landmark]`` for the frame's other quantities (the same
+        :meth:`~envs.mpe.core.TwoStageScenario.compute_frame` call)."""
+        landmarks = np.concatenate([first, second], axis=-2)  # [..., 2N, 2]
+        self._to = np.sqrt(((position[..., :, None, :] - landmarks[..., None, :, :]) ** 2).sum(axis=-1))
+        nearest = self._to.min(axis=-2)
+        n = first.shape[-2]
+        return nearest[..., :n], nearest[..., n:]
 
     def counterfactual_distances(self, position: np.ndarray, first: np.ndarray, second: np.ndarray):
-        """Landmark ``k``'s distance to the nearest agent other than ``i``, ``[i, k]`` per stage
-        (None for one agent: removing it leaves no team): the nearest agent's removal leaves the
-        second nearest, anyone else's the nearest."""
-        n = len(position)
+        """Landmark ``k``'s distance to the nearest agent other than ``i``, ``[..., i, k]`` per
+        stage (None for one agent: removing it leaves no team): the nearest agent's removal
+        leaves the second nearest, anyone else's the nearest."""
+        n = position.shape[-2]
         if n < 2:
             return None
-        two = np.partition(self._to, 1, axis=0)[:2]  # [2, 2N]: the nearest and second nearest
-        nearest_is = self._to.argmin(axis=0)[None, :] == np.arange(n)[:, None]  # [removed, 2N]
-        without = np.where(nearest_is, two[1][None, :], two[0][None, :])
-        return without[:, :n], without[:, n:]
+        two = np.partition(self._to, 1, axis=-2)  # [..., agent, 2N]: rows 0, 1 the nearest, second nearest
+        nearest_is = self._to.argmin(axis=-2)[..., None, :] == np.arange(n)[:, None]  # [..., removed, 2N]
+        without = np.where(nearest_is, two[..., 1:2, :], two[..., 0:1, :])
+        return without[..., :n], without[..., n:]
 
     def agent_signals(self, frame: Frame, first: np.ndarray, second: np.ndarray) -> dict[str, np.ndarray]:
         """Agent ``i``'s distance to its nearest stage-1 landmark, and to its nearest open
         stage-2 landmark (one whose stage-1 partner has been visited; ``FAR`` if none), capped at
         ``FAR``."""
-        n = len(first)
-        open_second = np.where(frame.visited_first[None, :], self._to[:, n:], FAR)
+        n = first.shape[-2]
+        open_second = np.where(frame.visited_first[..., None, :], self._to[..., n:], FAR)
         return {
-            "nearest_first": np.minimum(self._to[:, :n].min(axis=1), FAR),
-            "nearest_second": np.minimum(open_second.min(axis=1), FAR),
+            "nearest_first": np.minimum(self._to[..., :n].min(axis=-1), FAR),
+            "nearest_second": np.minimum(open_second.min(axis=-1), FAR),
         }
 
     def counterfactual_agent_signals(self, signals: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Without agent ``i`` its own row reads ``FAR`` (nobody there); the others' are theirs."""
-        alone = np.eye(len(next(iter(signals.values()))), dtype=bool)
-        return {name: np.where(alone, FAR, v[None, :]) for name, v in signals.items()}
+        alone = np.eye(next(iter(signals.values())).shape[-1], dtype=bool)
+        return {name: np.where(alone, FAR, v[..., None, :]) for name, v in signals.items()}
 
-    def observations(self, world: StagedWorld, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+    def observations(self, frame: Frame, parts: tuple[np.ndarray, ...]) -> np.ndarray:
         """Each agent's view with the landmark pairs ranked by its distance to their current
         goal and the other agents by their distance to it (the module docstring's table)."""
         position, velocity, first, second = parts
-        n = len(position)
+        n = position.shape[-2]
+        lead = position.shape[:-2]
         visited = frame.visited_first
         goals = current_goals(first, second, visited)
-        rank = np.argsort(np.where(visited[None, :], self._to[:, n:], self._to[:, :n]), axis=1)  # [agent, N]
-        pairs = np.stack([first, second, goals], axis=1)[rank] - position[:, None, None]  # [agent, N, 3, 2]
-        ranked = pairs.transpose(0, 2, 1, 3).reshape(n, 3, 2 * n)  # first_rel, second_rel, goal_rel
+        rank = np.argsort(np.where(visited[..., None, :], self._to[..., n:], self._to[..., :n]), axis=-1)
+        pairs = np.stack([first, second, goals], axis=-2)  # [..., pair, 3, 2]
+        ranked = np.take_along_axis(pairs[..., None, :, :, :], rank[..., :, :, None, None], axis=-3)
+        ranked = ranked - position[..., :, None, None, :]  # [..., agent, pair by rank, 3, 2]
+        ranked = np.swapaxes(ranked, -3, -2).reshape(*lead, n, 3, 2 * n)  # first_rel, second_rel, goal_rel
+        visited_ranked = np.take_along_axis(np.broadcast_to(visited[..., None, :], rank.shape), rank, axis=-1)
         others = others_by_distance(position, frame.gaps)
         return np.concatenate(
-            [velocity, position, ranked[:, 0], ranked[:, 1], visited[rank], ranked[:, 2], others], axis=1
+            [velocity, position, ranked[..., 0, :], ranked[..., 1, :], visited_ranked, ranked[..., 2, :], others],
+            axis=-1,
         )
 
 
@@ -135,9 +140,10 @@ parallel_env = parallel_wrapper_fn(env, "simple_spread2")
 
 
 def others_by_distance(position: np.ndarray, gaps: np.ndarray) -> np.ndarray:
-    """``[N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
-    own, nearest first (``gaps`` ``[N, N]``: the distances between them)."""
-    n = len(position)
-    relative = position[None, :] - position[:, None]  # [agent, other, 2]
-    nearest = np.argsort(gaps + np.diag(np.full(n, np.inf)), axis=1)[:, : n - 1]  # itself last
-    return np.take_along_axis(relative, nearest[:, :, None], axis=1).reshape(n, 2 * (n - 1))
+    """``[..., N, 2 (N - 1)]``: each agent's view of the other agents' positions, relative to its
+    own, nearest first (``gaps`` ``[..., N, N]``: the distances between them)."""
+    n = position.shape[-2]
+    relative = position[..., None, :, :] - position[..., :, None, :]  # [..., agent, other, 2]
+    nearest = np.argsort(gaps + np.diag(np.full(n, np.inf)), axis=-1)[..., : n - 1]  # itself last
+    picked = np.take_along_axis(relative, nearest[..., None], axis=-2)
+    return picked.reshape(*position.shape[:-2], n, 2 * (n - 1))

@@ -63,7 +63,7 @@ from ray.rllib.utils.metrics import (
 
 from stlmarl.metrics import SHIELD_KEY, ShieldTally
 
-from .env import OBSERVATION
+from .env import OBSERVATION, adapter_batch
 from .numpy_policy import NumpyActor, greedy_actions, sample_actions
 from .settings import SAMPLERS
 from .shield_connector import ACTION_MASK, agent_rows, build_shields, env_masks, shield_settings
@@ -100,6 +100,10 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         RLlib seeds them), and the shields of its sub-envs when the training has the shield."""
         super().make_env()
         self._adapters = [env.unwrapped for env in self.env.envs]
+        #: the sub-envs as one batch where their envs batch (:func:`.env.adapter_batch`), built
+        #: at the first reset (the scenes must exist); None: each sub-env steps itself
+        self._batch = None
+        self._batch_tried = False
         settings = shield_settings(self.config._env_to_module_connector)
         self._shields = (
             build_shields(settings["spec"], [a.env for a in self._adapters], settings["gamma"]) if settings else []
@@ -172,6 +176,11 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         self._ongoing_episodes_for_metrics.clear()
         observations, infos = self._try_env_reset(seed=self._seed if self._needs_initial_reset else None)
         self._needs_initial_reset = False
+        if not self._batch_tried:
+            self._batch, self._batch_tried = adapter_batch(self._adapters), True
+        elif self._batch is not None:
+            for index in range(self.num_envs):
+                self._batch.loaded(index)
         masks = self._masks(range(self.num_envs))
         for index in range(self.num_envs):
             self._start_episode(index, observations[index], infos[index], masks)
@@ -186,7 +195,11 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         indices = list(indices)
         if not indices:
             return {}
-        mask, fell_back = env_masks([self._shields[i] for i in indices], [self._adapters[i].env for i in indices])
+        mask, fell_back = env_masks(
+            [self._shields[i] for i in indices],
+            [self._adapters[i].env for i in indices],
+            scenes=None if self._batch is None else self._batch.scenes(indices),
+        )
         return {index: (mask[k], fell_back[k]) for k, index in enumerate(indices)}
 
     def _with_masks(self, index: int, observations: dict, done: set, masks) -> dict:
@@ -282,7 +295,10 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
         failed and the env was rebuilt (``config.restart_failed_sub_environments``), as RLlib's
         ``_try_env_step``."""
         try:
-            results = [adapter.step(action) for adapter, action in zip(self._adapters, actions, strict=True)]
+            if self._batch is not None:
+                results = self._batch.step(actions)
+            else:
+                results = [adapter.step(action) for adapter, action in zip(self._adapters, actions, strict=True)]
             self._log_env_steps(metric=self._metrics_num_try_env_step, num_steps=1)
             return results
         except Exception as error:
@@ -328,6 +344,8 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
             self._new_episode(index, self._ongoing_episodes)
         if finished:
             fresh = {index: self._adapters[index].reset() for index in finished}
+            for index in finished if self._batch is not None else ():
+                self._batch.loaded(index)
             masks = self._masks(finished)
             for index, (observations, infos) in fresh.items():
                 self._start_episode(index, observations, infos, masks)

@@ -97,6 +97,80 @@ class ParallelEnvAdapter(MultiAgentEnv):
         self.env.close()
 
 
+class AdapterBatch:
+    """Sub-envs of one vector env stepped as one batch: :class:`ParallelEnvAdapter` s over
+    PettingZoo envs whose class offers ``batched(envs)`` (an env-side batch:
+    :class:`envs.mpe.batched.MPEBatch`). :meth:`step` gives what each adapter's own ``step``
+    would (``tests/envs/test_mpe_batched.py``); resets stay each adapter's own, followed by
+    :meth:`loaded`. Every agent of every env acts each step, and an env's agents end together."""
+
+    def __init__(self, adapters: list[ParallelEnvAdapter], batch: Any):
+        self.adapters, self.batch = adapters, batch
+        self.agents = list(adapters[0].possible_agents)
+        self.critic_state = adapters[0].critic_state
+        n = len(self.agents)
+        self._one_hot = np.eye(n, dtype=np.float32)
+
+    def loaded(self, index: int) -> None:
+        """Adapter ``index`` was reset: its new scene enters the batch."""
+        self.batch.load(index)
+
+    def scenes(self, indices: list[int]) -> tuple[list[Any], Any]:
+        """The shield's view of the current scenes of sub-envs ``indices``: one snapshot each,
+        and all of them stacked along a leading env axis."""
+        return [self.batch.snapshot(index) for index in indices], self.batch.stacked(indices)
+
+    def step(self, actions: list[dict[str, Any]]) -> list[tuple]:
+        """Every sub-env one step: per sub-env, ``(observations, rewards, terminateds,
+        truncateds, infos)`` as :meth:`ParallelEnvAdapter.step` returns them."""
+        agents = self.agents
+        chosen = np.array([[int(action[a]) for a in agents] for action in actions])
+        out = self.batch.step(chosen)
+        observations, rewards, truncated = out.observations, out.rewards.tolist(), out.truncated.tolist()
+        if self.critic_state:
+            e, n = observations.shape[:2]
+            states = np.concatenate(
+                [
+                    np.broadcast_to(out.state[:, None, :], (e, n, out.state.shape[-1])),
+                    np.broadcast_to(self._one_hot, (e, n, n)),
+                ],
+                axis=-1,
+            )
+        results = []
+        for index, adapter in enumerate(self.adapters):
+            if self.critic_state:
+                wrapped = {
+                    a: {OBSERVATION: observations[index, i], STATE: states[index, i]} for i, a in enumerate(agents)
+                }
+            else:
+                wrapped = {a: {OBSERVATION: observations[index, i]} for i, a in enumerate(agents)}
+            adapter.last_observations = wrapped
+            ended = truncated[index]
+            terminateds = dict.fromkeys(agents, False)
+            truncateds = dict.fromkeys(agents, ended)
+            terminateds["__all__"], truncateds["__all__"] = False, ended
+            if ended:
+                adapter.agents = []
+                self.batch.end(index)
+            results.append(
+                (wrapped, dict(zip(agents, rewards[index], strict=True)), terminateds, truncateds, out.infos[index])
+            )
+        return results
+
+
+def adapter_batch(adapters: list[ParallelEnvAdapter]) -> AdapterBatch | None:
+    """The sub-envs as one :class:`AdapterBatch`, or None where they do not batch (an env class
+    without ``batched``, envs of different classes, or a batch that refuses them)."""
+    kinds = {type(adapter.env) for adapter in adapters}
+    batched = getattr(next(iter(kinds)), "batched", None) if len(kinds) == 1 else None
+    if batched is None or len({adapter.critic_state for adapter in adapters}) != 1:
+        return None
+    try:
+        return AdapterBatch(adapters, batched([adapter.env for adapter in adapters]))
+    except ValueError:
+        return None
+
+
 def register_scenario_env(name: str, make_env: Callable[..., ParallelEnv]) -> None:
     """Register ``name`` with RLlib. ``env_config`` keys are ``make_env``'s keywords, plus
     ``critic_state`` (bool, default True) and ``run_seed`` (int): each sub-env then draws its

@@ -148,10 +148,15 @@ def build_shields(spec: str | Path, envs: list[Any], gamma: float | None = None)
     return shields
 
 
-def env_masks(shields: list[Shield], envs: list[Any]) -> tuple[np.ndarray, np.ndarray]:
+def env_masks(
+    shields: list[Shield], envs: list[Any], scenes: tuple[list[Any], Any] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The masks ``bool [E, N, A]`` and fallback flags ``bool [E, N]`` of the current scenes of
-    ``envs`` (PettingZoo envs, one shield each): one batched shield pass when the scenario model
-    can stack the scenes (``model.stack``), else one pass per env."""
+    ``envs`` (PettingZoo envs, one shield each; ``scenes``: their snapshots and those stacked,
+    where the caller holds them): one batched shield pass when the scenario model can stack the
+    scenes (``model.stack``), else one pass per env."""
+    if scenes is not None:
+        return shields[0].mask_batch(*scenes)
     snapshots = [env.snapshot() for env in envs]
     if hasattr(shields[0].model, "stack"):
         try:

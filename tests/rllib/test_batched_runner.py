@@ -19,6 +19,7 @@ from stlmarl.rllib.batched_runner import BatchedEnvRunner
 from .tiny import small_config
 
 MPE = get_scenario("simple_coordination2")
+SPREAD = get_scenario("simple_spread2")
 THROTTLE = 7  # Traffic-jam: target speed up by 4 m/s
 
 
@@ -99,6 +100,7 @@ def assert_same(reference: dict, ours: dict) -> None:
         pytest.param({"shield": True, "drive": THROTTLE}, id="traffic_jam-shield"),
         pytest.param({"shield": False, "reward": "baseline", "drive": THROTTLE}, id="traffic_jam-no-shield"),
         pytest.param({"shield": True, "scenario": MPE}, id="simple_coordination2-shield"),
+        pytest.param({"shield": False, "scenario": SPREAD}, id="simple_spread2-no-shield"),
     ],
 )
 def test_the_batched_sampler_gives_rllibs_episodes(ray_session, config):
@@ -106,6 +108,8 @@ def test_the_batched_sampler_gives_rllibs_episodes(ray_session, config):
     try:
         expected = whole_episodes(reference, calls=6, steps=150)
         got = whole_episodes(batched, calls=6, steps=150)
+        # the particle worlds step as one batch (envs.mpe.batched); Traffic-jam's sub-envs each step themselves
+        assert (batched._batch is not None) == ("scenario" in config)
     finally:
         reference.stop()
         batched.stop()

@@ -1,0 +1,202 @@
+"""Several compiled two-stage envs stepped as one array program (EnvPool's habit): the batched
+sampler's MPE core (:class:`stlmarl.rllib.batched_runner.BatchedEnvRunner`).
+
+:class:`MPEBatch` holds the scenes of ``E`` :class:`~envs.mpe.compiled.CompiledParallelEnv` of
+one configuration (scenario, N, physics, rewards, spec) as ``[E, N, 2]`` arrays and steps them
+all in one call, as each env's own ``step`` would:
+
+1. mpe2's physics for every env in one compiled call (:func:`batch_world_step`, the compiled
+   backend's :func:`~envs.mpe.compiled.world_step` per env);
+2. the frame of every env at once (:meth:`~envs.mpe.core.TwoStageScenario.compute_frame`: the
+   one definition of the scenario's distances, stage memory, observations and signals, here on
+   ``[E, ...]`` arrays), the rewards (:meth:`~envs.mpe.core.TwoStageScenario.rewards`), the
+   truncation after ``max_cycles`` steps;
+3. every env's backup scene for the shield in one compiled call
+   (:meth:`~envs.mpe.model.MPEModel.batch_scene`), the STL signals
+   (:func:`~envs.mpe.core.frame_signals`) and the infos
+   (:meth:`~envs.mpe.core.TwoStageScenario.batch_infos`).
+
+Between resets the batch owns the episodes: an env's own world (its entities, frame and stage
+memory) keeps the state it had at its reset until :meth:`MPEBatch.sync` writes the batch's back
+(rendering, or anyone reading the world). A reset is the env's own (its seeded spawn);
+:meth:`MPEBatch.load` then copies the new scene in. The two-stage scenarios end episodes only by
+truncation, all agents at once. ``tests/envs/test_mpe_batched.py`` steps a batch and the same
+envs one by one from the same seeds and actions: equal observations, rewards, infos and scenes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from mpe2._mpe_utils.scenario import BaseScenario
+from numba import njit
+
+from .compiled import PUSH, SENSITIVITY, CompiledParallelEnv, world_step
+from .core import StageMemory, frame_signals
+from .model import Snapshot
+
+
+@njit(cache=True)
+def batch_world_step(  # noqa: PLR0917
+    position: np.ndarray,
+    velocity: np.ndarray,
+    control: np.ndarray,
+    sizes: np.ndarray,
+    mass: float,
+    dt: float,
+    damping: float,
+    contact_force: float,
+    contact_margin: float,
+) -> None:
+    """:func:`~envs.mpe.compiled.world_step` for every env: ``[E, N, 2]`` positions, velocities
+    (updated in place) and control forces."""
+    for e in range(position.shape[0]):
+        world_step(position[e], velocity[e], control[e], sizes, mass, dt, damping, contact_force, contact_margin)
+
+
+@dataclass
+class BatchStep:
+    """One step of every env of a batch: ``observations`` ``[E, N, obs_dim]`` and ``state``
+    ``[E, N * obs_dim]`` (float32, mpe2's ``state()``), ``rewards`` ``[E, N]``, ``truncated``
+    ``[E]`` (after ``max_cycles`` steps; the two-stage scenarios never terminate), ``infos`` (per
+    env, per agent, as the env's own)."""
+
+    observations: np.ndarray
+    state: np.ndarray
+    rewards: np.ndarray
+    truncated: np.ndarray
+    infos: list[dict[str, dict[str, Any]]]
+
+
+class MPEBatch:
+    """``envs``' scenes as one batch (see the module doc). Every env must have been reset."""
+
+    def __init__(self, envs: list[CompiledParallelEnv]):
+        if not envs:
+            raise ValueError("MPEBatch: no envs")
+        first = envs[0]
+        key = _configuration(first)
+        odd = [k for k, env in enumerate(envs) if _configuration(env) != key]
+        if odd:
+            raise ValueError(f"MPEBatch: envs {odd} differ from env 0 in scenario, N, physics, rewards or spec")
+        if type(first.raw.scenario).is_terminal is not BaseScenario.is_terminal:
+            raise ValueError("MPEBatch: the scenario ends episodes early (is_terminal); step its envs one by one")
+        self.envs = list(envs)
+        raw = first.raw
+        self.agents = list(first.possible_agents)
+        self.scenario, self.model = raw.scenario, raw.scenario_model()
+        self.local_ratio, self.max_cycles = raw.local_ratio, raw.max_cycles
+        self._sizes, self._physics = first._sizes, first._physics
+        n, e = len(self.agents), len(envs)
+        self.position, self.velocity = np.zeros((e, n, 2)), np.zeros((e, n, 2))
+        self.first, self.second = np.zeros((e, n, 2)), np.zeros((e, n, 2))
+        self.memory = StageMemory(np.zeros((e, n), bool), np.zeros((e, n), bool), np.zeros((e, n, n), bool))
+        self.steps = np.zeros(e, dtype=np.int64)
+        #: the shield's view of every env's scene, with a leading env axis (:meth:`snapshot`)
+        self.scene = Snapshot(np.zeros((e, n, 2)), np.zeros((e, n, 2)), np.zeros((e, n, n, 2)), np.zeros((e, n, n)))
+        self._frames: list[Any] = [None] * e  # per env: the batch's frame arrays at its row, for sync
+        for index in range(e):
+            self.load(index)
+
+    def __len__(self) -> int:
+        return len(self.envs)
+
+    def load(self, index: int) -> None:
+        """Copy env ``index``'s scene (after its reset) into the batch."""
+        raw = self.envs[index].raw
+        world = raw.world
+        self.position[index], self.velocity[index], self.first[index], self.second[index] = world.positions()
+        for field, value in zip(self.memory, (world.visited_first, world.collided, world.visited_without), strict=True):
+            field[index] = value
+        self.steps[index] = raw.steps
+        snap = raw.snapshot()
+        for field in fields(Snapshot):
+            getattr(self.scene, field.name)[index] = getattr(snap, field.name)
+        self._frames[index] = None
+
+    def snapshot(self, index: int) -> Snapshot:
+        """Env ``index``'s scene for the shield (its env's ``snapshot()``; views of :attr:`scene`)."""
+        return Snapshot(*(getattr(self.scene, field.name)[index] for field in fields(Snapshot)))
+
+    def stacked(self, indices: list[int]) -> Snapshot:
+        """The scenes of envs ``indices`` with a leading env axis (``MPEModel.stack`` of their snapshots)."""
+        rows = np.asarray(indices)
+        return Snapshot(*(getattr(self.scene, field.name)[rows] for field in fields(Snapshot)))
+
+    def step(self, actions: np.ndarray) -> BatchStep:
+        """Every env one step: ``actions`` ``[E, N]`` (mpe2's discrete actions, agent order)."""
+        actions = np.asarray(actions)
+        if actions.shape != self.position.shape[:2]:
+            raise ValueError(
+                f"actions must be [envs, agents] = {list(self.position.shape[:2])}, got {list(actions.shape)}"
+            )
+        if ((actions < 0) | (actions >= len(PUSH))).any():
+            raise ValueError(f"actions must be in [0, {len(PUSH)}), got {actions.tolist()}")
+        live = self.steps < self.max_cycles
+        if not live.all():
+            raise RuntimeError(
+                f"MPEBatch.step: the episodes of envs {np.flatnonzero(~live).tolist()} ended: reset them"
+            )
+        batch_world_step(self.position, self.velocity, PUSH[actions] * SENSITIVITY, self._sizes, *self._physics)
+        parts = (self.position.copy(), self.velocity.copy(), self.first, self.second)
+        frame, self.memory = self.scenario.compute_frame(parts, self._sizes, self.memory)
+        backup_gaps, self.scene = self.model.batch_scene(parts[0], parts[1])
+        signals = frame_signals(self.scenario, self.model.gap_signal, frame, backup_gaps)
+        infos = self.scenario.batch_infos(
+            self.agents,
+            second=frame.second,
+            visited_first=frame.visited_first,
+            collisions=frame.collisions,
+            collided=self.memory.collided,
+            signals=signals,
+            counterfactual=frame.counterfactual,
+        )
+        self.steps += 1
+        self._frames = [(frame, e) for e in range(len(self))]
+        observations = frame.observations
+        return BatchStep(
+            observations=observations,
+            state=observations.reshape(len(self), -1),
+            rewards=self.scenario.rewards(frame, self.local_ratio),
+            truncated=self.steps >= self.max_cycles,
+            infos=infos,
+        )
+
+    def end(self, index: int) -> None:
+        """Env ``index``'s episode ended in the batch: its own env says so (no agents left)."""
+        self.envs[index].agents = []
+        self.envs[index].raw.steps = int(self.steps[index])
+
+    def sync(self, index: int) -> None:
+        """Write the batch's scene of env ``index`` back into its own world (entities, stage
+        memory, frame, infos), as if it had stepped itself."""
+        if self._frames[index] is None:
+            return
+        frame, e = self._frames[index]
+        raw = self.envs[index].raw
+        world = raw.world
+        for i, agent in enumerate(world.agents):
+            agent.state.p_pos, agent.state.p_vel = frame.position[e, i].copy(), frame.velocity[e, i].copy()
+        world.visited_first, world.collided, world.visited_without = (field[e].copy() for field in self.memory)
+        raw.scenario.refresh(world)
+        raw.steps = int(self.steps[index])
+        raw._write_infos()
+        self._frames[index] = None
+
+
+def _configuration(env: CompiledParallelEnv) -> tuple:
+    """What envs of one batch must share: scenario class and constants, agents, physics, rewards,
+    episode length and the shield model's backup."""
+    raw = env.raw
+    scenario = raw.scenario
+    return (
+        type(scenario),
+        tuple(env.possible_agents),
+        tuple(env._sizes.tolist()),
+        env._physics,
+        (scenario.c1, scenario.c2, scenario.collision_penalty, scenario.eps_first, scenario.eps_second),
+        (raw.local_ratio, raw.max_cycles),
+        raw.scenario_model().backup,
+    )
