@@ -16,7 +16,11 @@ steps per iteration, 5 epochs of minibatches of 256):
    the loop);
 4. the learner against its torch floor: the same number of minibatch updates of the same
    module on rows of the same shapes (actor and critic forward, PPO's clipped loss, backward,
-   Adam step), outside RLlib, per 1000 env steps.
+   Adam step), outside RLlib, per 1000 env steps;
+5. for the particle scenario, MADDPG end to end as in 1. (``jobs.train``'s MADDPG settings:
+   fragments of 25 env steps per sub-env, one update every 100 env steps, here from the first
+   iteration on), printing ``batched / rllib sampler, env steps per second (<scenario>,
+   maddpg): X.XXx``.
 """
 
 from __future__ import annotations
@@ -32,37 +36,51 @@ from envs.scenarios import get_scenario
 from jobs.run_config import TrainConfig
 from stlmarl.local_ray import start_local_ray
 from stlmarl.rllib import PPOSettings, mappo_config, register_scenario_env
+from stlmarl.rllib.algorithms import maddpg_config
+from stlmarl.rllib.settings import MADDPGSettings
 
 SCENARIOS = ("traffic_jam", "traffic_jam_expansion", "simple_coordination2")
 
 
-def sampler_config(scenario_name: str, sampler: str, *, env_runners: int, envs_per_runner: int, batch: int):
-    """MAPPO with the STL reward and the shield on ``scenario_name``, on ``sampler``."""
+def sampler_config(
+    scenario_name: str, sampler: str, *, env_runners: int, envs_per_runner: int, batch: int, algorithm: str = "mappo"
+):
+    """MAPPO (or MADDPG, with ``jobs.train``'s MADDPG settings but updates from the first
+    iteration on) with the STL reward and the shield on ``scenario_name``, on ``sampler``."""
     scenario = get_scenario(scenario_name)
     agents = scenario.make_env().possible_agents
     env = f"{scenario_name}_sampler_bench"
     register_scenario_env(env, scenario.make_env)
-    return mappo_config(
-        env=env,
-        env_config={"run_seed": 0},
-        agents=agents,
-        callbacks=stl_callbacks(scenario.spec_path, reward="stl"),
-        shield_spec=scenario.spec_path,
-        env_runners=env_runners,
-        envs_per_runner=envs_per_runner,
-        settings=PPOSettings(train_batch_size=batch),
-        sampler=sampler,
-    )
+    common = {
+        "env": env,
+        "env_config": {"run_seed": 0},
+        "agents": agents,
+        "callbacks": stl_callbacks(scenario.spec_path, reward="stl"),
+        "shield_spec": scenario.spec_path,
+        "env_runners": env_runners,
+        "envs_per_runner": envs_per_runner,
+        "sampler": sampler,
+    }
+    if algorithm == "maddpg":
+        return maddpg_config(**common, settings=MADDPGSettings(learning_starts=0))
+    return mappo_config(**common, settings=PPOSettings(train_batch_size=batch))
 
 
-def end_to_end(scenario: str, *, iterations: int, batch: int, envs_per_runner: int, env_runners: int) -> dict:
+def end_to_end(
+    scenario: str, *, iterations: int, batch: int, envs_per_runner: int, env_runners: int, algorithm: str = "mappo"
+) -> dict:
     """Env steps/s of each sampler's whole training loop, and the batched one's learner seconds
     per iteration."""
     from bench.timing import LEARNER_SECONDS, timed_rounds
 
     variants = {
         sampler: sampler_config(
-            scenario, sampler, env_runners=env_runners, envs_per_runner=envs_per_runner, batch=batch
+            scenario,
+            sampler,
+            env_runners=env_runners,
+            envs_per_runner=envs_per_runner,
+            batch=batch,
+            algorithm=algorithm,
         )
         for sampler in ("batched", "rllib")
     }
@@ -72,7 +90,8 @@ def end_to_end(scenario: str, *, iterations: int, batch: int, envs_per_runner: i
     rates = {name: steps[name] / seconds[name] for name in variants}
     for name in variants:
         print(f"  {name:8s} {steps[name]:7d} env steps in {seconds[name]:7.2f} s: {rates[name]:7.1f} env steps/s")
-    print(f"batched / rllib sampler, env steps per second ({scenario}): {rates['batched'] / rates['rllib']:.2f}x")
+    label = scenario if algorithm == "mappo" else f"{scenario}, {algorithm}"
+    print(f"batched / rllib sampler, env steps per second ({label}): {rates['batched'] / rates['rllib']:.2f}x")
     return {
         "rates": rates,
         "learner_per_iteration": LEARNER_SECONDS["batched"] / iterations,
@@ -184,10 +203,13 @@ def torch_floor(scenario: str, *, rows: int, settings: PPOSettings | None = None
     return best
 
 
-def compare_sampler(*, iterations: int, batch: int, envs_per_runner: int) -> None:
+def compare_sampler(*, iterations: int, batch: int, envs_per_runner: int, scenarios: list[str] | None = None) -> None:
+    unknown = sorted(set(scenarios or ()) - set(SCENARIOS))
+    if unknown:
+        raise SystemExit(f"--scenarios: unknown {unknown}; known: {', '.join(SCENARIOS)}")
     env_runners = TrainConfig.env_runners
     print(f"sampler: {env_runners} env runners x {envs_per_runner} envs, {batch} env steps per iteration")
-    for scenario in SCENARIOS:
+    for scenario in scenarios or SCENARIOS:
         print(scenario)
         run = end_to_end(
             scenario, iterations=iterations, batch=batch, envs_per_runner=envs_per_runner, env_runners=env_runners
@@ -204,3 +226,13 @@ def compare_sampler(*, iterations: int, batch: int, envs_per_runner: int) -> Non
             f"  learner {learner / steps * 1000:.3f} s per 1000 env steps, torch floor {floor / steps * 1000:.3f} s: "
             f"{learner / floor:.2f}x (target <= 2x)"
         )
+        if scenario.startswith("simple_"):  # MADDPG samples on the batched sampler too
+            print(f"{scenario}, maddpg")
+            end_to_end(
+                scenario,
+                iterations=iterations,
+                batch=batch,
+                envs_per_runner=envs_per_runner,
+                env_runners=env_runners,
+                algorithm="maddpg",
+            )

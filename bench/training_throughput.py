@@ -233,6 +233,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1024, help="env steps per iteration")
     parser.add_argument("--envs-per-runner", type=int, default=TrainConfig.envs_per_runner)
     parser.add_argument(
+        "--scenarios", nargs="+", default=None, help="--compare sampler: these scenarios only (default: all three)"
+    )
+    parser.add_argument(
         "--compare", choices=("sampler", "backends", "overhead", "algorithms", "models", "maddpg", "all"),
         default="all",
         help="sampler: the batched sampler vs RLlib's env runner (bench.sampler_speed); "
@@ -244,7 +247,9 @@ def main() -> None:
     if args.compare in ("sampler", "all"):
         from bench.sampler_speed import compare_sampler
 
-        compare_sampler(iterations=args.iterations, batch=args.batch, envs_per_runner=args.envs_per_runner)
+        compare_sampler(
+            iterations=args.iterations, batch=args.batch, envs_per_runner=args.envs_per_runner, scenarios=args.scenarios
+        )
     if args.compare != "sampler":  # the heading of the comparisons below (the sampler's prints its own)
         print(f"1 env runner x {args.envs_per_runner} envs each, {args.batch} env steps per iteration")
     if args.compare in ("backends", "all"):

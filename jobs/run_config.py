@@ -53,7 +53,7 @@ class TrainConfig:
     shared_policy: bool = True  # one module for all agents (else one per agent)
     model: Literal[tuple(MODELS)] = "mlp"  # mlp or gru (stlmarl.rllib.MODELS); ppo["model"] overrides single keys
     # batched: all sub-envs of a runner as one batch (stlmarl.rllib.batched_runner); rllib: RLlib's
-    # own env runner. MADDPG and the gru model always sample with rllib (see sampler_used)
+    # own env runner. The gru model always samples with rllib (see sampler_used)
     sampler: Literal[SAMPLERS] = "batched"
     checkpoint_every: NonNegativeInt = 10  # iterations; 0: only at the end
     eval_episodes: NonNegativeInt = 20  # greedy (and as many sampled) held-out episodes after training; 0: none
@@ -111,8 +111,8 @@ class TrainConfig:
 
     @property
     def sampler_used(self) -> str:
-        """The sampler this run samples with: ``sampler``, but ``rllib`` for MADDPG and for a
-        recurrent model (the batched sampler runs stateless PPO / A2C modules)."""
+        """The sampler this run samples with: ``sampler``, but ``rllib`` for a recurrent model
+        (the batched sampler runs stateless modules: the MLP actor of MAPPO, MAA2C and MADDPG)."""
         recurrent = self.model_config.get("recurrent")
         return "rllib" if not ALGORITHMS[self.algorithm].batched or recurrent else self.sampler
 

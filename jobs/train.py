@@ -91,7 +91,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
         choices=SAMPLERS,
         default=defaults.sampler,
         help="batched: every sub-env of a runner in one batch (default); rllib: RLlib's own env runner "
-        "(maddpg and --model gru always sample with rllib)",
+        "(--model gru always samples with rllib)",
     )
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 class Algorithm:
     """One of the platform's algorithms: ``settings`` names its settings group (``ppo``:
     ``PPOSettings``, ``maddpg``: ``MADDPGSettings``; a run config's field and an experiment
-    file's key), ``batched``: whether the batched sampler runs it (stateless on-policy modules)."""
+    file's key), ``batched``: whether the batched sampler runs it (its modules are stateless)."""
 
     name: str
     settings: str
@@ -46,7 +46,7 @@ class Algorithm:
 ALGORITHMS: dict[str, Algorithm] = {
     "mappo": Algorithm("mappo", "ppo", True, "MAPPO: RLlib's PPO, masking actor, centralized critic"),
     "maa2c": Algorithm("maa2c", "ppo", True, "MAA2C: one A2C step per batch, on PPO's extension points"),
-    "maddpg": Algorithm("maddpg", "maddpg", False, "MADDPG: Gumbel-softmax actors, a critic per agent"),
+    "maddpg": Algorithm("maddpg", "maddpg", True, "MADDPG: Gumbel-softmax actors, a critic per agent"),
 }
 #: the rewards a method trains on: ``stl`` (the spec's STL reward) or ``baseline`` (the env's hand reward)
 REWARDS = ("stl", "baseline")

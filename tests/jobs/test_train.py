@@ -71,7 +71,9 @@ def test_the_sampler_used_is_rllibs_where_the_batched_one_cannot_run():
     # the module the run builds decides: ppo["model"] overrides the named model's keys
     assert TrainConfig(model="gru", ppo={"model": {"recurrent": None}}).sampler_used == "batched"
     assert TrainConfig(ppo={"model": {"recurrent": "gru", "max_seq_len": 20}}).sampler_used == "rllib"
-    assert parse_args(["--method", "stl_maddpg", "--scenario", "simple_spread2"]).sampler_used == "rllib"
+    maddpg = ["--method", "stl_maddpg", "--scenario", "simple_spread2"]
+    assert parse_args(maddpg).sampler_used == "batched"
+    assert parse_args([*maddpg, "--sampler", "rllib"]).sampler_used == "rllib"
 
 
 def test_training_is_tracked_end_to_end(ray_session, store, tmp_path, monkeypatch, capsys):

@@ -23,12 +23,32 @@ SPREAD = get_scenario("simple_spread2")
 THROTTLE = 7  # Traffic-jam: target speed up by 4 m/s
 
 
-def runners(*, drive: int | None = None, **config):
-    """RLlib's runner and ours on one config, ours with the other's module weights; ``drive``:
-    the actor's output bias favours that action (a greedy untrained actor otherwise picks one
-    action that keeps every car where it is)."""
-    reference = MultiAgentEnvRunner(config=small_config(sampler="rllib", **config))
-    batched = BatchedEnvRunner(config=small_config(sampler="batched", **config))
+def maddpg_small_config(*, sampler: str, scenario, shield: bool, envs_per_runner: int, **_):
+    """MADDPG on ``scenario`` with the STL reward (and the shield), local env runner only."""
+    from callbacks.stl import stl_callbacks
+    from stlmarl.rllib import register_scenario_env
+    from stlmarl.rllib.algorithms import maddpg_config
+
+    register_scenario_env(f"{scenario.name}_maddpg_test", scenario.make_env)
+    return maddpg_config(
+        env=f"{scenario.name}_maddpg_test",
+        env_config={"run_seed": 0},
+        agents=[f"agent_{i}" for i in range(3)],
+        callbacks=stl_callbacks(scenario.spec_path, reward="stl"),
+        shield_spec=scenario.spec_path if shield else None,
+        env_runners=0,
+        envs_per_runner=envs_per_runner,
+        sampler=sampler,
+    )
+
+
+def runners(*, drive: int | None = None, maddpg: bool = False, **config):
+    """RLlib's runner and ours on one config (MAPPO's, or with ``maddpg`` MADDPG's), ours with
+    the other's module weights; ``drive``: the actor's output bias favours that action (a greedy
+    untrained actor otherwise picks one action that keeps every car where it is)."""
+    build = maddpg_small_config if maddpg else small_config
+    reference = MultiAgentEnvRunner(config=build(sampler="rllib", **config))
+    batched = BatchedEnvRunner(config=build(sampler="batched", **config))
     if drive is not None:
         for module in reference.module.values():
             last = [layer for layer in module.actor.modules() if isinstance(layer, torch.nn.Linear)][-1]
@@ -101,6 +121,7 @@ def assert_same(reference: dict, ours: dict) -> None:
         pytest.param({"shield": False, "reward": "baseline", "drive": THROTTLE}, id="traffic_jam-no-shield"),
         pytest.param({"shield": True, "scenario": MPE}, id="simple_coordination2-shield"),
         pytest.param({"shield": False, "scenario": SPREAD}, id="simple_spread2-no-shield"),
+        pytest.param({"shield": True, "scenario": MPE, "maddpg": True}, id="simple_coordination2-maddpg-shield"),
     ],
 )
 def test_the_batched_sampler_gives_rllibs_episodes(ray_session, config):
