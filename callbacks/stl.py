@@ -59,21 +59,21 @@ class STLCallbacks(RLlibCallback):
         #: steps recorded but not yet scored: (episode, its score, the agents present)
         self._pending: list[tuple[Any, EpisodeScore, np.ndarray]] = []
 
-    def on_episode_start(self, *, episode, env=None, env_index: int = 0, **kwargs) -> None:
+    def on_episode_start(self, *, episode, env=None, env_index: int = 0, env_runner=None, **kwargs) -> None:
         agents = env.envs[env_index].unwrapped.possible_agents
         score = EpisodeScore(self.spec, agents, flags=self.flags)
-        score.start(episode.get_infos(-1))
+        score.start(latest_infos(episode, env_runner, env_index))
         episode.custom_data[SCORE_KEY] = score
         self._flush_after(env, env_index)
 
-    def on_episode_step(self, *, episode, env=None, env_index: int = 0, **kwargs) -> None:
+    def on_episode_step(self, *, episode, env=None, env_index: int = 0, env_runner=None, **kwargs) -> None:
         score: EpisodeScore = episode.custom_data[SCORE_KEY]
         if any(pending is score for _, pending, _ in self._pending):  # its -1 is now the new step
             raise RuntimeError(
                 "the STL reward of an episode's previous step was never written: RLlib no longer "
                 "calls on_episode_step for sub-envs 0 .. num_envs - 1 after each vector step"
             )
-        infos = episode.get_infos(-1)
+        infos = latest_infos(episode, env_runner, env_index)
         ended = [a for a in infos if episode.is_done or episode.agent_episodes[a].is_done]
         self._pending.append((episode, score, score.push(infos, ended)))
         self._flush_after(env, env_index)
@@ -109,6 +109,14 @@ class STLCallbacks(RLlibCallback):
             rewards = score.apply(present, reward, robustness, counterfactual)
             if self.reward_mode == "stl":
                 episode.set_rewards(new_data=rewards, at_indices=-1)
+
+
+def latest_infos(episode, env_runner, env_index: int) -> dict[str, Any]:
+    """The infos of the episode's latest step (its reset or step): those the batched sampler
+    just added to it (its ``step_infos``, per sub-env: no lookup in the episode's buffers),
+    else ``episode.get_infos(-1)``; the same dict either way."""
+    step_infos = getattr(env_runner, "step_infos", None)
+    return episode.get_infos(-1) if step_infos is None else step_infos[env_index]
 
 
 def _make(spec: str, reward: str, flags: tuple[str, ...] = ()) -> STLCallbacks:

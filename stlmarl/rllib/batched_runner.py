@@ -80,6 +80,9 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
     def __init__(self, config, **kwargs):
         self._shields: list = []
         self._pending: list[dict[str, dict[str, np.ndarray]]] = []  # per sub-env: obs to act on
+        #: per sub-env: the infos of its latest step, as added to its episode (the STL callback
+        #: reads them here: :func:`callbacks.stl.latest_infos`)
+        self.step_infos: list[dict] = []
         self._numpy_actors: dict[str, NumpyActor] = {}
         super().__init__(config=config, **kwargs)
         # exploration's draws on the numpy path: a stream of its own per (run seed, runner, evaluation)
@@ -112,6 +115,7 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
             agent: self._adapters[0].get_action_space(agent).n for agent in self._adapters[0].possible_agents
         }
         self._pending = [{} for _ in self._adapters]
+        self.step_infos = [{} for _ in self._adapters]
 
     @override(MultiAgentEnvRunner)
     def _sample(
@@ -222,6 +226,7 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
     def _start_episode(self, index: int, observations: dict, infos: dict, masks) -> None:
         observations = self._with_masks(index, observations, set(), masks)
         self._ongoing_episodes[index].add_env_reset(observations=observations, infos=infos)
+        self.step_infos[index] = infos
         self._pending[index] = observations
 
     def _act(self, explore: bool, random_actions: bool, counts: _Counts) -> tuple[list[dict], list[dict]]:
@@ -330,6 +335,7 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
                 extra_model_outputs=extras[index],
             )
             counts.add(episode, observations)
+            self.step_infos[index] = infos
             self._pending[index] = {a: o for a, o in observations.items() if a not in done}
             self._make_on_episode_callback("on_episode_step", index, self._ongoing_episodes)
             if not ended[index]:
