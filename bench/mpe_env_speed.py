@@ -11,7 +11,7 @@ best round of each counts. Target: ours >= 0.8x stock on mpe2's backend.
 
 ``(batch of B)``: B compiled envs stepped as one (:class:`envs.mpe.batched.MPEBatch`, the batched
 sampler's core; ``--batch``, default 16, as a sweep cell's env runner holds): env steps/s over
-all B, each env reset (seeded, its own) when its episode ends, with the same observations,
+all B, the envs whose episodes ended reset together (``MPEBatch.reset``), with the same observations,
 ``state()``, rewards, infos and shield scenes as the envs stepped one by one. Target (issue 38):
 >= 20x stock at N = 3.
 """
@@ -51,7 +51,6 @@ class BatchOf:
         for k, env in enumerate(self.envs):
             env.reset(seed=k)
         self.batch = MPEBatch(self.envs)
-        self.episodes = size
 
 
 def batch_steps_per_second(group: BatchOf, seconds: float, seed: int = 0) -> float:
@@ -62,11 +61,11 @@ def batch_steps_per_second(group: BatchOf, seconds: float, seed: int = 0) -> flo
     while time.perf_counter() - start < seconds:
         out = batch.step(rng.integers(5, size=shape))
         steps += len(batch)
-        for index in np.flatnonzero(out.truncated):
+        ended = np.flatnonzero(out.truncated).tolist()
+        for index in ended:
             batch.end(index)
-            group.episodes += 1
-            batch.envs[index].reset(seed=group.episodes)
-            batch.load(index)
+        if ended:  # new episodes, as the batched sampler starts them (unseeded, computed together)
+            batch.reset(ended)
     return steps / (time.perf_counter() - start)
 
 

@@ -96,7 +96,7 @@ class MPEBatch:
         self.steps = np.zeros(e, dtype=np.int64)
         #: the shield's view of every env's scene, with a leading env axis (:meth:`snapshot`)
         self.scene = Snapshot(np.zeros((e, n, 2)), np.zeros((e, n, 2)), np.zeros((e, n, n, 2)), np.zeros((e, n, n)))
-        self._frames: list[Any] = [None] * e  # per env: the batch's frame arrays at its row, for sync
+        self._stale = np.zeros(e, dtype=bool)  # envs whose own world lags the batch (:meth:`sync`)
         for index in range(e):
             self.load(index)
 
@@ -114,7 +114,7 @@ class MPEBatch:
         snap = raw.snapshot()
         for field in fields(Snapshot):
             getattr(self.scene, field.name)[index] = getattr(snap, field.name)
-        self._frames[index] = None
+        self._stale[index] = False
 
     def snapshot(self, index: int) -> Snapshot:
         """Env ``index``'s scene for the shield (its env's ``snapshot()``; views of :attr:`scene`)."""
@@ -124,6 +124,49 @@ class MPEBatch:
         """The scenes of envs ``indices`` with a leading env axis (``MPEModel.stack`` of their snapshots)."""
         rows = np.asarray(indices)
         return Snapshot(*(getattr(self.scene, field.name)[rows] for field in fields(Snapshot)))
+
+    def reset(self, indices: list[int]) -> tuple[np.ndarray, list[dict[str, dict[str, Any]]]]:
+        """Start new episodes in envs ``indices`` (unseeded: each env's generator goes on), as
+        each env's own ``reset`` would, their frames computed together: the observations
+        ``[k, N, obs_dim]`` and the infos, per env of ``indices``."""
+        rows = np.asarray(indices, dtype=np.int64)
+        for index in indices:
+            env = self.envs[index]
+            world = env.raw.world
+            world.place_only = True
+            try:
+                env.raw.reset()
+            finally:
+                world.place_only = False
+            env.agents = list(env.possible_agents)
+            self.position[index], self.velocity[index], self.first[index], self.second[index] = world.positions()
+        for field in self.memory:
+            field[rows] = False
+        self.steps[rows] = 0
+        self._stale[rows] = True
+        frame, memory = self.scenario.compute_frame(
+            (self.position[rows], self.velocity[rows], self.first[rows], self.second[rows]),
+            self._sizes,
+            StageMemory(*(field[rows] for field in self.memory)),
+        )
+        for field, value in zip(self.memory, memory, strict=True):
+            field[rows] = value
+        gaps, scene = self.model.batch_scene(frame.position, frame.velocity)
+        for f in fields(Snapshot):
+            getattr(self.scene, f.name)[rows] = getattr(scene, f.name)
+        return frame.observations, self._infos(frame, memory, gaps)
+
+    def _infos(self, frame, memory: StageMemory, backup_gaps: np.ndarray) -> list[dict[str, dict[str, Any]]]:
+        """The infos of ``frame``'s envs (the stage memory after it, the backups' gaps)."""
+        return self.scenario.batch_infos(
+            self.agents,
+            second=frame.second,
+            visited_first=frame.visited_first,
+            collisions=frame.collisions,
+            collided=memory.collided,
+            signals=frame_signals(self.scenario, self.model.gap_signal, frame, backup_gaps),
+            counterfactual=frame.counterfactual,
+        )
 
     def step(self, actions: np.ndarray) -> BatchStep:
         """Every env one step: ``actions`` ``[E, N]`` (mpe2's discrete actions, agent order)."""
@@ -143,18 +186,9 @@ class MPEBatch:
         parts = (self.position.copy(), self.velocity.copy(), self.first, self.second)
         frame, self.memory = self.scenario.compute_frame(parts, self._sizes, self.memory)
         backup_gaps, self.scene = self.model.batch_scene(parts[0], parts[1])
-        signals = frame_signals(self.scenario, self.model.gap_signal, frame, backup_gaps)
-        infos = self.scenario.batch_infos(
-            self.agents,
-            second=frame.second,
-            visited_first=frame.visited_first,
-            collisions=frame.collisions,
-            collided=self.memory.collided,
-            signals=signals,
-            counterfactual=frame.counterfactual,
-        )
+        infos = self._infos(frame, self.memory, backup_gaps)
         self.steps += 1
-        self._frames = [(frame, e) for e in range(len(self))]
+        self._stale[:] = True
         observations = frame.observations
         return BatchStep(
             observations=observations,
@@ -172,18 +206,17 @@ class MPEBatch:
     def sync(self, index: int) -> None:
         """Write the batch's scene of env ``index`` back into its own world (entities, stage
         memory, frame, infos), as if it had stepped itself."""
-        if self._frames[index] is None:
+        if not self._stale[index]:
             return
-        frame, e = self._frames[index]
         raw = self.envs[index].raw
         world = raw.world
         for i, agent in enumerate(world.agents):
-            agent.state.p_pos, agent.state.p_vel = frame.position[e, i].copy(), frame.velocity[e, i].copy()
-        world.visited_first, world.collided, world.visited_without = (field[e].copy() for field in self.memory)
+            agent.state.p_pos, agent.state.p_vel = self.position[index, i].copy(), self.velocity[index, i].copy()
+        world.visited_first, world.collided, world.visited_without = (field[index].copy() for field in self.memory)
         raw.scenario.refresh(world)
         raw.steps = int(self.steps[index])
         raw._write_infos()
-        self._frames[index] = None
+        self._stale[index] = False
 
 
 def _configuration(env: CompiledParallelEnv) -> tuple:

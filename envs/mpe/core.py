@@ -86,6 +86,9 @@ class StagedWorld(World):
         #: [N removed, N rows]: row k's stage-1 landmark visited so far by an agent other than the removed one
         self.visited_without = np.zeros((0, 0), dtype=bool)
         self.frame: Frame | None = None
+        #: a reset places the entities only, without the frame and the infos: a batch computes
+        #: those for several envs at once (:meth:`envs.mpe.batched.MPEBatch.reset`)
+        self.place_only = False
 
     def step(self) -> None:
         super().step()
@@ -189,7 +192,8 @@ class TwoStageScenario(BaseScenario):
         world.visited_first = np.zeros(n, dtype=bool)
         world.collided = np.zeros(n, dtype=bool)
         world.visited_without = np.zeros((n, n), dtype=bool)
-        self.refresh(world)
+        if not world.place_only:
+            self.refresh(world)
 
     def post_step(self, world: StagedWorld) -> None:
         self.refresh(world)
@@ -521,7 +525,8 @@ class TwoStageEnv(SimpleEnv, EzPickle):
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
         super().reset(seed=seed, options=options)
-        self._write_infos()
+        if not self.world.place_only:
+            self._write_infos()
 
     def _execute_world_step(self) -> None:
         super()._execute_world_step()

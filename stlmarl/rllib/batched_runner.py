@@ -349,9 +349,10 @@ class BatchedEnvRunner(MultiAgentEnvRunner):
             finished.append(index)
             self._new_episode(index, self._ongoing_episodes)
         if finished:
-            fresh = {index: self._adapters[index].reset() for index in finished}
-            for index in finished if self._batch is not None else ():
-                self._batch.loaded(index)
+            if self._batch is not None:
+                fresh = dict(zip(finished, self._batch.reset(finished), strict=True))
+            else:
+                fresh = {index: self._adapters[index].reset() for index in finished}
             masks = self._masks(finished)
             for index, (observations, infos) in fresh.items():
                 self._start_episode(index, observations, infos, masks)

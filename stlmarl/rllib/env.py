@@ -120,31 +120,26 @@ class AdapterBatch:
         and all of them stacked along a leading env axis."""
         return [self.batch.snapshot(index) for index in indices], self.batch.stacked(indices)
 
+    def reset(self, indices: list[int]) -> list[tuple[dict, dict]]:
+        """New episodes in sub-envs ``indices`` (unseeded, as RLlib resets a finished sub-env),
+        their frames computed together: per sub-env ``(observations, infos)`` as
+        :meth:`ParallelEnvAdapter.reset` returns them."""
+        observations, infos = self.batch.reset(indices)
+        wrapped = self._wrap(observations, observations.reshape(len(indices), -1), indices)
+        for index in indices:
+            self.adapters[index].agents = list(self.agents)
+        return list(zip(wrapped, infos, strict=True))
+
     def step(self, actions: list[dict[str, Any]]) -> list[tuple]:
         """Every sub-env one step: per sub-env, ``(observations, rewards, terminateds,
         truncateds, infos)`` as :meth:`ParallelEnvAdapter.step` returns them."""
         agents = self.agents
         chosen = np.array([[int(action[a]) for a in agents] for action in actions])
         out = self.batch.step(chosen)
-        observations, rewards, truncated = out.observations, out.rewards.tolist(), out.truncated.tolist()
-        if self.critic_state:
-            e, n = observations.shape[:2]
-            states = np.concatenate(
-                [
-                    np.broadcast_to(out.state[:, None, :], (e, n, out.state.shape[-1])),
-                    np.broadcast_to(self._one_hot, (e, n, n)),
-                ],
-                axis=-1,
-            )
+        rewards, truncated = out.rewards.tolist(), out.truncated.tolist()
+        wrapped = self._wrap(out.observations, out.state, range(len(self.adapters)))
         results = []
         for index, adapter in enumerate(self.adapters):
-            if self.critic_state:
-                wrapped = {
-                    a: {OBSERVATION: observations[index, i], STATE: states[index, i]} for i, a in enumerate(agents)
-                }
-            else:
-                wrapped = {a: {OBSERVATION: observations[index, i]} for i, a in enumerate(agents)}
-            adapter.last_observations = wrapped
             ended = truncated[index]
             terminateds = dict.fromkeys(agents, False)
             truncateds = dict.fromkeys(agents, ended)
@@ -153,9 +148,39 @@ class AdapterBatch:
                 adapter.agents = []
                 self.batch.end(index)
             results.append(
-                (wrapped, dict(zip(agents, rewards[index], strict=True)), terminateds, truncateds, out.infos[index])
+                (
+                    wrapped[index],
+                    dict(zip(agents, rewards[index], strict=True)),
+                    terminateds,
+                    truncateds,
+                    out.infos[index],
+                )
             )
         return results
+
+    def _wrap(self, observations: np.ndarray, state: np.ndarray, indices) -> list[dict[str, dict[str, np.ndarray]]]:
+        """Per sub-env of ``indices``: its agents' observation dicts (``observations`` ``[k, N,
+        obs_dim]``, ``state`` ``[k, S]``), as :meth:`ParallelEnvAdapter._wrap` makes them; each
+        adapter's ``last_observations`` set."""
+        agents = self.agents
+        if self.critic_state:
+            k, n = observations.shape[:2]
+            states = np.concatenate(
+                [
+                    np.broadcast_to(state[:, None, :], (k, n, state.shape[-1])),
+                    np.broadcast_to(self._one_hot, (k, n, n)),
+                ],
+                axis=-1,
+            )
+        out = []
+        for row, index in enumerate(indices):
+            if self.critic_state:
+                wrapped = {a: {OBSERVATION: observations[row, i], STATE: states[row, i]} for i, a in enumerate(agents)}
+            else:
+                wrapped = {a: {OBSERVATION: observations[row, i]} for i, a in enumerate(agents)}
+            self.adapters[index].last_observations = wrapped
+            out.append(wrapped)
+        return out
 
 
 def adapter_batch(adapters: list[ParallelEnvAdapter]) -> AdapterBatch | None:

@@ -55,9 +55,21 @@ def test_a_batch_steps_as_its_envs_one_by_one(name, n):
                 batch.end(e)
                 assert batched[e].agents == []
                 assert env.agents == []
+        ended = np.flatnonzero(out.truncated).tolist()
+        if ended and ends % (2 * ENVS) == 0:  # a seeded reset of each env, then load
+            for e in ended:
                 for envs in (batched, alone):
                     envs[e].reset(seed=1000 + step * ENVS + e)
                 batch.load(e)
+        elif ended:  # the batch's own reset: unseeded, the envs' generators go on
+            observations, infos = batch.reset(ended)
+            for row, e in enumerate(ended):
+                obs, info = alone[e].reset()
+                np.testing.assert_array_equal(observations[row], np.stack(list(obs.values())))
+                assert infos[row] == info
+                assert batched[e].agents == alone[e].agents
+        for e in ended:
+            assert_scene_equal(batch.snapshot(e), alone[e].snapshot())
         for field in ("position", "normals"):  # the stacked scenes are the envs' own
             stacked = getattr(batch.stacked([2, 0]), field)
             np.testing.assert_array_equal(stacked, np.stack([getattr(alone[e].snapshot(), field) for e in (2, 0)]))
@@ -76,10 +88,24 @@ def test_sync_writes_the_batch_scene_back_into_the_env():
     before = batched[1].state().copy()
     assert not np.array_equal(before, alone[1].state())  # the batch owns the episode until synced
     batch.sync(1)
-    ours, theirs = batched[1].raw, alone[1].raw
-    np.testing.assert_array_equal(batched[1].state(), alone[1].state())
+    check_synced(batched[1], alone[1], steps=5)
+    for _ in range(20):  # the whole episode, then the batch's reset: synced, the new episode's start
+        batch.step(np.zeros((ENVS, 3), dtype=int))
+        for env in alone:
+            env.step(dict.fromkeys(env.possible_agents, 0))
+    for e in range(ENVS):
+        batch.end(e)
+    batch.reset([1])
+    alone[1].reset()
+    batch.sync(1)
+    check_synced(batched[1], alone[1], steps=0)
+
+
+def check_synced(env, twin, *, steps: int) -> None:
+    ours, theirs = env.raw, twin.raw
+    np.testing.assert_array_equal(env.state(), twin.state())
     assert ours.infos == theirs.infos
-    assert ours.steps == theirs.steps == 5
+    assert ours.steps == theirs.steps == steps
     for field in ("visited_first", "collided", "visited_without"):
         np.testing.assert_array_equal(getattr(ours.world, field), getattr(theirs.world, field))
     np.testing.assert_array_equal(ours.world.frame.gaps, theirs.world.frame.gaps)

@@ -20,18 +20,31 @@ def test_the_adapter_batch_gives_each_adapters_step():
     group = adapter_batch(ours)
     assert group is not None
     rng = np.random.default_rng(1)
-    for _ in range(4):
-        actions = [{a: int(rng.integers(5)) for a in adapter.possible_agents} for adapter in ours]
-        got = group.step(actions)
-        for e, adapter in enumerate(theirs):
-            expected = adapter.step(actions[e])
-            for agent, obs in expected[0].items():
-                for key, value in obs.items():
-                    np.testing.assert_array_equal(got[e][0][agent][key], value, err_msg=key)
-                    assert got[e][0][agent][key].dtype == value.dtype
-            assert got[e][1:] == expected[1:]
-            assert ours[e].agents == adapter.agents
-    assert all(adapter.agents == [] for adapter in ours)  # truncated together after max_cycles
+    for episode in range(2):
+        for _ in range(4):
+            actions = [{a: int(rng.integers(5)) for a in adapter.possible_agents} for adapter in ours]
+            got = group.step(actions)
+            for e, adapter in enumerate(theirs):
+                expected = adapter.step(actions[e])
+                assert_same_observations(got[e][0], expected[0])
+                assert got[e][1:] == expected[1:]
+                assert ours[e].agents == adapter.agents
+        assert all(adapter.agents == [] for adapter in ours)  # truncated together after max_cycles
+        if episode == 0:  # the batch's reset, unseeded, as RLlib resets a finished sub-env
+            for (observations, infos), adapter, mine in zip(group.reset([0, 1, 2, 3]), theirs, ours, strict=True):
+                expected_observations, expected_infos = adapter.reset()
+                assert_same_observations(observations, expected_observations)
+                assert infos == expected_infos
+                assert mine.agents == adapter.agents
+                assert_same_observations(mine.last_observations, adapter.last_observations)
+
+
+def assert_same_observations(got: dict, expected: dict) -> None:
+    assert got.keys() == expected.keys()
+    for agent, obs in expected.items():
+        for key, value in obs.items():
+            np.testing.assert_array_equal(got[agent][key], value, err_msg=key)
+            assert got[agent][key].dtype == value.dtype
 
 
 def test_envs_that_do_not_batch_step_one_by_one():
