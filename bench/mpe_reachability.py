@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     dynamics = Dynamics.of(raw.scenario_model())
     _, c = control_map(dynamics, raw.max_cycles)
     eps = {"eps_first": scenario.eps_first, "eps_second": scenario.eps_second}
-    d_safe = scenario.spacing  # the spec's D_safe (envs.mpe.core.TwoStageEnv)
+    d_safe = scenario.spacing  # the spec's D_safe (envs.mpe.raw.TwoStageEnv)
     relaxed, outer, inner, team = [], [], [], []
     for k in range(args.episodes):
         env.reset(seed=EVAL_SEED_BASE + k)

@@ -5,8 +5,10 @@
 >>> safe = simple_spread2.parallel_env(N=4, shield=True)     # observations with an action_mask
 
 Each module follows mpe2's layout (``raw_env``, ``env``, ``parallel_env``, ``Scenario``; its
-docstring is the doc table). What both share: :mod:`.core`; their parallel envs (the backend, the
-shield): :mod:`.parallel`; the particle shield's model and its coast-gap barrier: :mod:`.model`.
+docstring is the doc table). What both share: the scenario :mod:`.core` and the raw env :mod:`.raw`;
+their parallel envs (the backend, the shield): :mod:`.parallel`; the compiled step :mod:`.compiled`
+and a runner's envs stepped as one batch :mod:`.batched`; the particle shield's model and its
+backups' barriers: :mod:`.model`.
 """
 
 from . import simple_coordination2, simple_spread2

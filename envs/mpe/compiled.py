@@ -5,7 +5,7 @@ the reference and the renderer).
 mpe2 steps a parallel env as N agent turns of its AEC env: every turn goes through PettingZoo's
 wrappers and bookkeeping, and the world step loops over entity objects. That Python, not the
 physics, is most of an MPE step. :class:`CompiledParallelEnv` steps the same raw env
-(:class:`~envs.mpe.core.TwoStageEnv`: its world, scenario, seeds, spaces and infos) in one call:
+(:class:`~envs.mpe.raw.TwoStageEnv`: its world, scenario, seeds, spaces and infos) in one call:
 
 1. the actions become mpe2's control forces (``_set_action``: a unit push along -x, +x, -y or +y
    times the sensitivity 5);
@@ -32,7 +32,7 @@ import numpy as np
 from numba import njit
 from pettingzoo import ParallelEnv
 
-from .core import TwoStageEnv
+from .raw import TwoStageEnv
 
 LOG2 = math.log(2.0)
 #: mpe2's discrete actions: 0 stay, 1 -x, 2 +x, 3 -y, 4 +y; its push times this sensitivity

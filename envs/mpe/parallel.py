@@ -13,8 +13,8 @@ from envs.specs import spec_path
 from stlmarl.checks import ConfigError, key_path
 
 from .compiled import CompiledParallelEnv
-from .core import TwoStageEnv
 from .model import MPEModel
+from .raw import TwoStageEnv
 
 
 class MPEParallelEnv(aec_to_parallel_wrapper):

@@ -53,12 +53,12 @@ from mpe2._mpe_utils.simple_env import make_env
 from .core import (
     Frame,
     StagedWorld,
-    TwoStageEnv,
     TwoStageScenario,
     current_goals,
     others_relative,
 )
 from .parallel import parallel_wrapper_fn
+from .raw import TwoStageEnv
 
 
 class Scenario(TwoStageScenario):

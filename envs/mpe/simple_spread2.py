@@ -56,11 +56,11 @@ from mpe2._mpe_utils.simple_env import make_env
 
 from .core import (
     Frame,
-    TwoStageEnv,
     TwoStageScenario,
     current_goals,
 )
 from .parallel import parallel_wrapper_fn
+from .raw import TwoStageEnv
 
 #: world units: ``nearest_second`` while no stage-2 landmark is open, and an agent's own signals
 #: with it removed (more than the arena's diagonal, 2.83; distances beyond are capped at it)
