@@ -5,8 +5,8 @@ sampler's MPE core (:class:`stlmarl.rllib.batched_runner.BatchedEnvRunner`).
 one configuration (scenario, N, physics, rewards, spec) as ``[E, N, 2]`` arrays and steps them
 all in one call, as each env's own ``step`` would:
 
-1. mpe2's physics for every env in one compiled call (:func:`batch_world_step`, the compiled
-   backend's :func:`~envs.mpe.compiled.world_step` per env);
+1. mpe2's physics for every env in one compiled call (:func:`~.physics.batch_world_step`,
+   the compiled backend's :func:`~.physics.world_step` per env);
 2. the frame of every env at once (:meth:`~envs.mpe.core.TwoStageScenario.compute_frame`: the
    one definition of the scenario's distances, stage memory, observations and signals, here on
    ``[E, ...]`` arrays), the rewards (:meth:`~envs.mpe.core.TwoStageScenario.rewards`), the
@@ -18,8 +18,9 @@ all in one call, as each env's own ``step`` would:
 
 Between resets the batch owns the episodes: an env's own world (its entities, frame and stage
 memory) keeps the state it had at its reset until :meth:`MPEBatch.sync` writes the batch's back
-(rendering, or anyone reading the world). A reset is the env's own (its seeded spawn);
-:meth:`MPEBatch.load` then copies the new scene in. The two-stage scenarios end episodes only by
+(rendering, or anyone reading the world). New episodes: :meth:`MPEBatch.reset` starts them in
+several envs together (each env's own unseeded spawn, then their frames at once), or an env's own
+seeded reset followed by :meth:`MPEBatch.load`. The two-stage scenarios end episodes only by
 truncation, all agents at once. ``tests/envs/test_mpe_batched.py`` steps a batch and the same
 envs one by one from the same seeds and actions: equal observations, rewards, infos and scenes.
 """
@@ -27,33 +28,17 @@ envs one by one from the same seeds and actions: equal observations, rewards, in
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mpe2._mpe_utils.scenario import BaseScenario
-from numba import njit
 
-from .compiled import PUSH, SENSITIVITY, CompiledParallelEnv, world_step
 from .core import StageMemory, frame_signals
 from .model import Snapshot
+from .physics import PUSH, SENSITIVITY, batch_world_step
 
-
-@njit(cache=True)
-def batch_world_step(  # noqa: PLR0917
-    position: np.ndarray,
-    velocity: np.ndarray,
-    control: np.ndarray,
-    sizes: np.ndarray,
-    mass: float,
-    dt: float,
-    damping: float,
-    contact_force: float,
-    contact_margin: float,
-) -> None:
-    """:func:`~envs.mpe.compiled.world_step` for every env: ``[E, N, 2]`` positions, velocities
-    (updated in place) and control forces."""
-    for e in range(position.shape[0]):
-        world_step(position[e], velocity[e], control[e], sizes, mass, dt, damping, contact_force, contact_margin)
+if TYPE_CHECKING:
+    from .compiled import CompiledParallelEnv
 
 
 @dataclass

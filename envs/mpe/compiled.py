@@ -9,7 +9,7 @@ physics, is most of an MPE step. :class:`CompiledParallelEnv` steps the same raw
 
 1. the actions become mpe2's control forces (``_set_action``: a unit push along -x, +x, -y or +y
    times the sensitivity 5);
-2. :func:`world_step` (numba) does mpe2's ``World.step`` on ``[N, 2]`` arrays: the soft contact
+2. :func:`~.physics.world_step` (numba) does mpe2's ``World.step`` on ``[N, 2]`` arrays: the soft contact
    force of every pair of agents (``contact_force * delta / dist * k * logaddexp(0, -(dist -
    dist_min) / k)``, summed in mpe2's pair order), then position ``+= v dt`` and velocity
    ``v (1 - damping) + F / m dt``; the results are written back into the entities;
@@ -25,67 +25,13 @@ acceleration or unequal masses (none in these scenarios) are refused.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 from pettingzoo import ParallelEnv
 
+from .physics import PUSH, SENSITIVITY, world_step
 from .raw import TwoStageEnv
-
-LOG2 = math.log(2.0)
-#: mpe2's discrete actions: 0 stay, 1 -x, 2 +x, 3 -y, 4 +y; its push times this sensitivity
-PUSH = np.array([[0.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
-SENSITIVITY = 5.0
-
-
-@njit(cache=True)
-def _logaddexp(x: float, y: float) -> float:
-    """numpy's ``logaddexp`` (its scalar algorithm)."""
-    if x == y:
-        return x + LOG2
-    tmp = x - y
-    if tmp > 0:
-        return x + math.log1p(math.exp(-tmp))
-    if tmp <= 0:
-        return y + math.log1p(math.exp(tmp))
-    return tmp  # NaN
-
-
-@njit(cache=True)
-def world_step(  # noqa: PLR0917
-    position: np.ndarray,
-    velocity: np.ndarray,
-    control: np.ndarray,
-    sizes: np.ndarray,
-    mass: float,
-    dt: float,
-    damping: float,
-    contact_force: float,
-    contact_margin: float,
-) -> None:
-    """mpe2's ``World.step`` for N colliding, movable agents (``[N, 2]`` positions, velocities
-    and control forces, updated in place; ``sizes`` ``[N]``)."""
-    n = position.shape[0]
-    force = control.copy()
-    k = contact_margin
-    for a in range(n):
-        for b in range(a + 1, n):
-            dx = position[a, 0] - position[b, 0]
-            dy = position[a, 1] - position[b, 1]
-            dist = math.sqrt(dx * dx + dy * dy)
-            penetration = _logaddexp(0.0, -(dist - (sizes[a] + sizes[b])) / k) * k
-            fx = contact_force * dx / dist * penetration
-            fy = contact_force * dy / dist * penetration
-            force[a, 0] += fx
-            force[a, 1] += fy
-            force[b, 0] -= fx
-            force[b, 1] -= fy
-    for i in range(n):
-        for d in range(2):
-            position[i, d] += velocity[i, d] * dt
-            velocity[i, d] = velocity[i, d] * (1 - damping) + (force[i, d] / mass) * dt
 
 
 class CompiledParallelEnv(ParallelEnv):
