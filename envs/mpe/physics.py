@@ -74,7 +74,7 @@ def batch_world_step(  # noqa: PLR0917
     contact_force: float,
     contact_margin: float,
 ) -> None:
-    """:func:`~envs.mpe.compiled.world_step` for every env: ``[E, N, 2]`` positions, velocities
+    """:func:`world_step` for every env: ``[E, N, 2]`` positions, velocities
     (updated in place) and control forces."""
     for e in range(position.shape[0]):
         world_step(position[e], velocity[e], control[e], sizes, mass, dt, damping, contact_force, contact_margin)
