@@ -5,8 +5,8 @@ sampler's MPE core (:class:`stlmarl.rllib.batched_runner.BatchedEnvRunner`).
 one configuration (scenario, N, physics, rewards, spec) as ``[E, N, 2]`` arrays and steps them
 all in one call, as each env's own ``step`` would:
 
-1. mpe2's physics for every env in one compiled call (:func:`~.physics.batch_world_step`,
-   the compiled backend's :func:`~.physics.world_step` per env);
+1. mpe2's physics for every env in one compiled call (:func:`~.physics.world_step`, the compiled
+   backend's, over a leading env axis);
 2. the frame of every env at once (:meth:`~envs.mpe.core.TwoStageScenario.compute_frame`: the
    one definition of the scenario's distances, stage memory, observations and signals, here on
    ``[E, ...]`` arrays), the rewards (:meth:`~envs.mpe.core.TwoStageScenario.rewards`), the
@@ -35,7 +35,7 @@ from mpe2._mpe_utils.scenario import BaseScenario
 
 from .core import StageMemory, frame_signals
 from .model import Snapshot
-from .physics import PUSH, SENSITIVITY, batch_world_step
+from .physics import PUSH, SENSITIVITY, world_step
 
 if TYPE_CHECKING:
     from .compiled import CompiledParallelEnv
@@ -167,7 +167,7 @@ class MPEBatch:
             raise RuntimeError(
                 f"MPEBatch.step: the episodes of envs {np.flatnonzero(~live).tolist()} ended: reset them"
             )
-        batch_world_step(self.position, self.velocity, PUSH[actions] * SENSITIVITY, self._sizes, *self._physics)
+        world_step(self.position, self.velocity, PUSH[actions] * SENSITIVITY, self._sizes, *self._physics)
         parts = (self.position.copy(), self.velocity.copy(), self.first, self.second)
         frame, self.memory = self.scenario.compute_frame(parts, self._sizes, self.memory)
         backup_gaps, self.scene = self.model.batch_scene(parts[0], parts[1])

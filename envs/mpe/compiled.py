@@ -105,7 +105,7 @@ class CompiledParallelEnv(ParallelEnv):
             raise ValueError(f"actions must be in [0, {len(PUSH)}), got {given}")
         control = PUSH[chosen] * SENSITIVITY
         position, velocity, _, _ = world.positions()
-        world_step(position, velocity, control, self._sizes, *self._physics)
+        world_step(position[None], velocity[None], control[None], self._sizes, *self._physics)
         for i, agent in enumerate(world.agents):
             agent.action.u, agent.action.c = control[i], self._silent
             agent.state.p_pos, agent.state.p_vel = position[i], velocity[i]

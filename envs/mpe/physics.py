@@ -39,42 +39,27 @@ def world_step(  # noqa: PLR0917
     contact_force: float,
     contact_margin: float,
 ) -> None:
-    """mpe2's ``World.step`` for N colliding, movable agents (``[N, 2]`` positions, velocities
-    and control forces, updated in place; ``sizes`` ``[N]``)."""
-    n = position.shape[0]
-    force = control.copy()
+    """mpe2's ``World.step`` for N colliding, movable agents in each of E envs: ``[E, N, 2]``
+    positions, velocities (updated in place) and control forces (one env: ``position[None]``
+    and so on); ``sizes`` ``[N]``."""
+    n = position.shape[1]
     k = contact_margin
-    for a in range(n):
-        for b in range(a + 1, n):
-            dx = position[a, 0] - position[b, 0]
-            dy = position[a, 1] - position[b, 1]
-            dist = math.sqrt(dx * dx + dy * dy)
-            penetration = _logaddexp(0.0, -(dist - (sizes[a] + sizes[b])) / k) * k
-            fx = contact_force * dx / dist * penetration
-            fy = contact_force * dy / dist * penetration
-            force[a, 0] += fx
-            force[a, 1] += fy
-            force[b, 0] -= fx
-            force[b, 1] -= fy
-    for i in range(n):
-        for d in range(2):
-            position[i, d] += velocity[i, d] * dt
-            velocity[i, d] = velocity[i, d] * (1 - damping) + (force[i, d] / mass) * dt
-
-
-@njit(cache=True)
-def batch_world_step(  # noqa: PLR0917
-    position: np.ndarray,
-    velocity: np.ndarray,
-    control: np.ndarray,
-    sizes: np.ndarray,
-    mass: float,
-    dt: float,
-    damping: float,
-    contact_force: float,
-    contact_margin: float,
-) -> None:
-    """:func:`world_step` for every env: ``[E, N, 2]`` positions, velocities
-    (updated in place) and control forces."""
     for e in range(position.shape[0]):
-        world_step(position[e], velocity[e], control[e], sizes, mass, dt, damping, contact_force, contact_margin)
+        p, v = position[e], velocity[e]
+        force = control[e].copy()
+        for a in range(n):
+            for b in range(a + 1, n):
+                dx = p[a, 0] - p[b, 0]
+                dy = p[a, 1] - p[b, 1]
+                dist = math.sqrt(dx * dx + dy * dy)
+                penetration = _logaddexp(0.0, -(dist - (sizes[a] + sizes[b])) / k) * k
+                fx = contact_force * dx / dist * penetration
+                fy = contact_force * dy / dist * penetration
+                force[a, 0] += fx
+                force[a, 1] += fy
+                force[b, 0] -= fx
+                force[b, 1] -= fy
+        for i in range(n):
+            for d in range(2):
+                p[i, d] += v[i, d] * dt
+                v[i, d] = v[i, d] * (1 - damping) + (force[i, d] / mass) * dt
