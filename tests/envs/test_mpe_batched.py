@@ -8,6 +8,8 @@ import pytest
 
 from envs.mpe import simple_coordination2, simple_spread2
 from envs.mpe.batched import MPEBatch
+from envs.mpe.model import spec_with_backup
+from envs.scenarios import get_scenario
 
 MODULES = {"simple_coordination2": simple_coordination2, "simple_spread2": simple_spread2}
 ENVS = 4
@@ -74,6 +76,22 @@ def test_a_batch_steps_as_its_envs_one_by_one(name, n):
             stacked = getattr(batch.stacked([2, 0]), field)
             np.testing.assert_array_equal(stacked, np.stack([getattr(alone[e].snapshot(), field) for e in (2, 0)]))
     assert ends == 3 * ENVS
+
+
+def test_a_batch_under_the_coasting_backup_has_its_envs_scenes(tmp_path):
+    spec = spec_with_backup(get_scenario("simple_coordination2").spec_path, "coast", tmp_path)
+    batched, alone = pairs("simple_coordination2", 3, seed=5, spec=str(spec))
+    batch = MPEBatch(batched)
+    assert batch.model.backup == "coast"
+    rng = np.random.default_rng(2)
+    for _ in range(6):
+        actions = rng.integers(5, size=(ENVS, 3))
+        out = batch.step(actions)
+        for e, env in enumerate(alone):
+            env.step(dict(zip(env.possible_agents, actions[e].tolist(), strict=True)))
+            assert_scene_equal(batch.snapshot(e), env.snapshot())
+            assert out.infos[e] == env.raw.infos  # coast_gap among the signals
+            assert "coast_gap" in out.infos[e]["agent_0"]["stl_signals"]
 
 
 def test_sync_writes_the_batch_scene_back_into_the_env():
