@@ -100,9 +100,10 @@ class ParallelEnvAdapter(MultiAgentEnv):
 class AdapterBatch:
     """Sub-envs of one vector env stepped as one batch: :class:`ParallelEnvAdapter` s over
     PettingZoo envs whose class offers ``batched(envs)`` (an env-side batch:
-    :class:`envs.mpe.batched.MPEBatch`). :meth:`step` gives what each adapter's own ``step``
-    would (``tests/envs/test_mpe_batched.py``); resets stay each adapter's own, followed by
-    :meth:`loaded`. Every agent of every env acts each step, and an env's agents end together."""
+    :class:`envs.mpe.batched.MPEBatch`). :meth:`step` and :meth:`reset` give what each
+    adapter's own ``step`` and unseeded ``reset`` would (``tests/rllib/test_env_batch.py``); after
+    an adapter's own (seeded) reset, :meth:`loaded`. Every agent of every env acts each step, and
+    an env's agents end together."""
 
     def __init__(self, adapters: list[ParallelEnvAdapter], batch: Any):
         self.adapters, self.batch = adapters, batch
