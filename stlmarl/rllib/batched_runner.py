@@ -14,16 +14,19 @@ callbacks, metrics, checkpoints and fault tolerance, and replaces the loop of ``
    RLlib's categorical distribution, the same in numpy (:mod:`.numpy_policy`: about 5x less
    time at these sizes), exploration drawing from the runner's own generator (its stream
    ``(run seed, runner index, evaluation)``) and greedy rows on a near-tie of logits decided in torch;
-2. every sub-env steps (the :class:`~stlmarl.rllib.env.ParallelEnvAdapter` itself, no vector-env
-   copies); a sub-env whose episode ended is reset at once (RLlib's vector env spends the next
-   step on it);
+2. every sub-env steps: as one batch where their envs batch (:class:`~stlmarl.rllib.env.AdapterBatch`
+   over :class:`envs.mpe.batched.MPEBatch`: the particle worlds as one array program), else each
+   :class:`~stlmarl.rllib.env.ParallelEnvAdapter` itself (no vector-env copies); a sub-env whose
+   episode ended is reset at once (RLlib's vector env spends the next step on it; the batch
+   starts several together);
 3. one batched shield pass over every sub-env's scene
    (:func:`~stlmarl.rllib.shield_connector.env_masks`) gives the observations their
    ``action_mask`` before they enter the episode (an agent's last observation gets all ones, as
    the shield connector writes), and the shield's tallies;
 4. the episodes get the step (``add_env_step`` / ``add_env_reset``) and the callbacks run in
-   sub-env order, as RLlib calls them (the STL reward callback scores the step's windows in one
-   batch and rewrites the rewards);
+   sub-env order, as RLlib calls them (the STL reward callback reads the step's infos from
+   :attr:`BatchedEnvRunner.step_infos`, scores the step's windows in one batch and rewrites the
+   rewards);
 5. the sample counters are logged once per ``sample`` call, not once per sub-env and step.
 
 The episodes are RLlib's own :class:`MultiAgentEpisode`: the learners do not know which sampler
