@@ -69,6 +69,11 @@ def batch_steps_per_second(group: BatchOf, seconds: float, seed: int = 0) -> flo
     return steps / (time.perf_counter() - start)
 
 
+def measure(env, seconds: float) -> float:
+    """Env steps/s of a PettingZoo env or of a :class:`BatchOf`."""
+    return (batch_steps_per_second if isinstance(env, BatchOf) else steps_per_second)(env, seconds)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="per env and round")
@@ -83,15 +88,12 @@ def main() -> None:
                 envs[f"{module.__name__.rsplit('.', 1)[1]} ({backend})"] = module.parallel_env(N=n, backend=backend)
             envs[f"{module.__name__.rsplit('.', 1)[1]} (batch of {args.batch})"] = BatchOf(module, n, args.batch)
 
-        def rate(env, seconds):
-            return (batch_steps_per_second if isinstance(env, BatchOf) else steps_per_second)(env, seconds)
-
         for env in envs.values():  # compile (numba) and warm up outside the timing
-            rate(env, 0.2)
+            measure(env, 0.2)
         best = dict.fromkeys(envs, 0.0)
         for _ in range(args.rounds):
             for name, env in envs.items():
-                best[name] = max(best[name], rate(env, args.seconds))
+                best[name] = max(best[name], measure(env, args.seconds))
         for name, rate in best.items():
             print(f"{n:2d} {name:32s} {rate:9.0f} {rate / best['simple_spread_v4']:7.2f}x", flush=True)
 

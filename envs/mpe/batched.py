@@ -12,7 +12,7 @@ all in one call, as each env's own ``step`` would:
    ``[E, ...]`` arrays), the rewards (:meth:`~envs.mpe.core.TwoStageScenario.rewards`), the
    truncation after ``max_cycles`` steps;
 3. every env's backup scene for the shield in one compiled call
-   (:meth:`~envs.mpe.model.MPEModel.batch_scene`), the STL signals
+   (:meth:`~envs.mpe.model.MPEModel.scene`), the STL signals
    (:func:`~envs.mpe.core.frame_signals`) and the infos
    (:meth:`~envs.mpe.core.TwoStageScenario.batch_infos`).
 
@@ -92,22 +92,33 @@ class MPEBatch:
         """Copy env ``index``'s scene (after its reset) into the batch."""
         raw = self.envs[index].raw
         world = raw.world
-        self.position[index], self.velocity[index], self.first[index], self.second[index] = world.positions()
+        self._place(index)
         for field, value in zip(self.memory, (world.visited_first, world.collided, world.visited_without), strict=True):
             field[index] = value
         self.steps[index] = raw.steps
-        snap = raw.snapshot()
-        for field in fields(Snapshot):
-            getattr(self.scene, field.name)[index] = getattr(snap, field.name)
+        self._write_scenes(index, raw.snapshot())
         self._stale[index] = False
+
+    def _place(self, index: int) -> None:
+        """Env ``index``'s entities (agents' positions and velocities, landmarks) into the batch."""
+        world = self.envs[index].raw.world
+        self.position[index], self.velocity[index], self.first[index], self.second[index] = world.positions()
+
+    def _write_scenes(self, rows, snap: Snapshot) -> None:
+        """``snap`` (one env's scene, or several along a leading axis) into :attr:`scene` at ``rows``."""
+        for field in fields(Snapshot):
+            getattr(self.scene, field.name)[rows] = getattr(snap, field.name)
 
     def snapshot(self, index: int) -> Snapshot:
         """Env ``index``'s scene for the shield (its env's ``snapshot()``; views of :attr:`scene`)."""
-        return Snapshot(*(getattr(self.scene, field.name)[index] for field in fields(Snapshot)))
+        return self._scenes_at(index)
 
     def stacked(self, indices: list[int]) -> Snapshot:
         """The scenes of envs ``indices`` with a leading env axis (``MPEModel.stack`` of their snapshots)."""
-        rows = np.asarray(indices)
+        return self._scenes_at(np.asarray(indices))
+
+    def _scenes_at(self, rows) -> Snapshot:
+        """:attr:`scene` at ``rows`` (an env index, or an index array: a leading env axis)."""
         return Snapshot(*(getattr(self.scene, field.name)[rows] for field in fields(Snapshot)))
 
     def reset(self, indices: list[int]) -> tuple[np.ndarray, list[dict[str, dict[str, Any]]]]:
@@ -124,7 +135,7 @@ class MPEBatch:
             finally:
                 world.place_only = False
             env.agents = list(env.possible_agents)
-            self.position[index], self.velocity[index], self.first[index], self.second[index] = world.positions()
+            self._place(index)
         for field in self.memory:
             field[rows] = False
         self.steps[rows] = 0
@@ -136,9 +147,8 @@ class MPEBatch:
         )
         for field, value in zip(self.memory, memory, strict=True):
             field[rows] = value
-        gaps, scene = self.model.batch_scene(frame.position, frame.velocity)
-        for f in fields(Snapshot):
-            getattr(self.scene, f.name)[rows] = getattr(scene, f.name)
+        gaps, scenes = self.model.scene(frame.position, frame.velocity)
+        self._write_scenes(rows, scenes)
         return frame.observations, self._infos(frame, memory, gaps)
 
     def _infos(self, frame, memory: StageMemory, backup_gaps: np.ndarray) -> list[dict[str, dict[str, Any]]]:
@@ -170,7 +180,7 @@ class MPEBatch:
         world_step(self.position, self.velocity, PUSH[actions] * SENSITIVITY, self._sizes, *self._physics)
         parts = (self.position.copy(), self.velocity.copy(), self.first, self.second)
         frame, self.memory = self.scenario.compute_frame(parts, self._sizes, self.memory)
-        backup_gaps, self.scene = self.model.batch_scene(parts[0], parts[1])
+        backup_gaps, self.scene = self.model.scene(parts[0], parts[1])
         infos = self._infos(frame, self.memory, backup_gaps)
         self.steps += 1
         self._stale[:] = True

@@ -270,21 +270,27 @@ class TwoStageScenario(BaseScenario):
             }
         return frame, StageMemory(visited, memory.collided | (collisions > 0), visited_without)
 
+    def own_rewards(self, frame: Frame) -> np.ndarray:
+        """``[..., N]``: each agent's own reward, ``-collision_penalty`` per agent touching it."""
+        return -self.collision_penalty * frame.collisions.astype(float)
+
+    def team_reward(self, frame: Frame) -> np.ndarray:
+        """``[...]``: the team's ``-c1 sum_i goal_i + c2 sum_i other_i``."""
+        return -self.c1 * frame.goal.sum(axis=-1) + self.c2 * frame.other.sum(axis=-1)
+
     def rewards(self, frame: Frame, local_ratio: float | None) -> np.ndarray:
-        """``[..., N]``: every agent's reward, the team's :meth:`global_reward` mixed with its own
-        :meth:`reward` by ``local_ratio`` as mpe2 mixes them (its own alone for None)."""
-        own = -self.collision_penalty * frame.collisions.astype(float)
+        """``[..., N]``: every agent's reward, the team's mixed with its own by ``local_ratio`` as
+        mpe2 mixes :meth:`global_reward` and :meth:`reward` (its own alone for None)."""
+        own = self.own_rewards(frame)
         if local_ratio is None:
             return own
-        team = -self.c1 * frame.goal.sum(axis=-1) + self.c2 * frame.other.sum(axis=-1)
-        return team[..., None] * (1 - local_ratio) + own * local_ratio
+        return self.team_reward(frame)[..., None] * (1 - local_ratio) + own * local_ratio
 
     def reward(self, agent: Agent, world: StagedWorld) -> float:
-        return -self.collision_penalty * float(world.frame.collisions[_index(agent)])
+        return float(self.own_rewards(world.frame)[_index(agent)])
 
     def global_reward(self, world: StagedWorld) -> float:
-        frame = world.frame
-        return float(-self.c1 * frame.goal.sum() + self.c2 * frame.other.sum())
+        return float(self.team_reward(world.frame))
 
     def observation(self, agent: Agent, world: StagedWorld) -> np.ndarray:
         return world.frame.observations[_index(agent)]

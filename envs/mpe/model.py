@@ -218,27 +218,19 @@ class MPEModel:
         return self.scene(position, velocity)[1]
 
     def scene(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, Snapshot]:
-        """The backup sets' pairwise distances ``[N, N]`` (+inf on the diagonal) and the scene
-        with its own dividing lines, from one pass of :func:`dividing_lines` (coast) or
-        :func:`.kernels.braking_lines` (brake)."""
+        """The backup sets' pairwise distances ``[..., N, N]`` (+inf on the diagonal) and the
+        scene with its own dividing lines, for positions and velocities ``[..., N, 2]`` (one env,
+        or a batch along leading axes), in one compiled call (:func:`.kernels.batch_lines`:
+        :func:`dividing_lines` for coast, :func:`.kernels.braking_lines` for brake, per env)."""
         position = np.ascontiguousarray(position, dtype=np.float64)
         velocity = np.ascontiguousarray(velocity, dtype=np.float64)
-        if self.backup == "coast":
-            gaps, normals, offsets = dividing_lines(position, velocity, self.coast)
-        else:
-            gaps, normals, offsets = kernels.braking_lines(position, velocity, *self.braking)
-        return gaps, Snapshot(position, velocity, normals, offsets)
-
-    def batch_scene(self, position: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, Snapshot]:
-        """:meth:`scene` of every env of ``[E, N, 2]`` positions and velocities in one compiled
-        call: gaps ``[E, N, N]`` and the scenes as one snapshot with a leading env axis (the same
-        numbers as :meth:`scene` env by env)."""
-        position = np.ascontiguousarray(position, dtype=np.float64)
-        velocity = np.ascontiguousarray(velocity, dtype=np.float64)
+        lead, n = position.shape[:-2], position.shape[-2]
         gaps, normals, offsets = kernels.batch_lines(
-            position, velocity, self.backup == "brake", self.coast, *self.braking
+            position.reshape(-1, n, 2), velocity.reshape(-1, n, 2), self.backup == "brake", self.coast, *self.braking
         )
-        return gaps, Snapshot(position, velocity, normals, offsets)
+        return gaps.reshape(*lead, n, n), Snapshot(
+            position, velocity, normals.reshape(*lead, n, n, 2), offsets.reshape(*lead, n, n)
+        )
 
     def gap(self, snap: Snapshot) -> np.ndarray:
         """The backup's gap signal ``[..., N]`` (:func:`coast_gap` or :func:`brake_gap`)."""

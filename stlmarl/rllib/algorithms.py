@@ -145,11 +145,11 @@ def maddpg_config(
     env_runners: int = 2,
     envs_per_runner: int = 8,
     settings: MADDPGSettings | None = None,
-    sampler: str = "batched",
+    sampler: str | None = None,
 ) -> MADDPGConfig:
     """MADDPG (:mod:`stlmarl.rllib.maddpg`) on the registered env ``env``, with the shield when
     ``shield_spec`` is given; one module shared by all agents or one per agent. ``sampler``: as
-    :func:`mappo_config`'s (its env runners sample the stateless actor's categorical)."""
+    :func:`mappo_config`'s, None: batched (its env runners sample the stateless actor's categorical)."""
     settings = settings or MADDPGSettings()
     module = RLModuleSpec(module_class=MADDPGModule, model_config={**settings.model, "n_agents": len(agents)})
     config = _on_platform(
@@ -165,7 +165,7 @@ def maddpg_config(
         rollout_fragment_length=settings.rollout_fragment_length,
         callbacks=callbacks,
         seed=seed,
-        sampler=sampler,
+        sampler=sampler or "batched",
     )
     mapping = _share if shared_policy else _own
     return config.training(agent_modules={str(agent): mapping(agent) for agent in agents}, **settings.training_kwargs())
@@ -179,7 +179,7 @@ def algorithm_config(algorithm: str, *, settings: Any, sampler: str | None = Non
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm: one of {sorted(ALGORITHMS)}, got {algorithm!r}")
     if ALGORITHMS[algorithm].settings == "maddpg":
-        return maddpg_config(**common, settings=settings, **({} if sampler is None else {"sampler": sampler}))
+        return maddpg_config(**common, settings=settings, sampler=sampler)
     return mappo_config(**common, settings=settings, algorithm=algorithm, sampler=sampler)
 
 

@@ -94,7 +94,7 @@ def test_a_batch_under_the_coasting_backup_has_its_envs_scenes(tmp_path):
             assert "coast_gap" in out.infos[e]["agent_0"]["stl_signals"]
 
 
-def test_sync_writes_the_batch_scene_back_into_the_env():
+def test_sync_writes_the_scene_back_into_the_env():
     batched, alone = pairs("simple_spread2", 3, seed=3)
     batch = MPEBatch(batched)
     rng = np.random.default_rng(0)
